@@ -1,0 +1,85 @@
+"""Name -> env factory. Modules are imported lazily so that `envs.make("hopper")` never builds Fetch."""
+
+from __future__ import annotations
+
+import difflib
+import importlib
+import inspect
+from typing import Callable, Dict, Tuple
+
+from envs.core import Env
+
+# name -> (module, factory, fixed kwargs). Factories take the env's overrides as keyword arguments.
+_REGISTRY: Dict[str, Tuple[str, str, dict]] = {}
+
+
+def register(env_name: str, module: str, factory: str, **fixed) -> None:
+    _REGISTRY[env_name] = (module, factory, fixed)
+
+
+for _name in (
+    "inverted_pendulum",
+    "inverted_double_pendulum",
+    "reacher",
+    "halfcheetah",
+    "hopper",
+    "walker2d",
+    "ant",
+    "humanoid",
+    "pusher",
+    "swimmer",
+):
+    register(_name, "envs.locomotion", "make_brax_task", name=_name)
+
+for _task in ("Reach", "Push", "Slide", "PickAndPlace"):
+    for _dense in (False, True):
+        register(
+            f"Fetch{_task}{'Dense' if _dense else ''}",
+            "envs.fetch",
+            "make_fetch",
+            task=_task,
+            reward_type="dense" if _dense else "sparse",
+        )
+
+for _map in ("UMaze", "Open", "Medium", "Large"):
+    for _dense in (False, True):
+        register(
+            f"PointMaze_{_map}{'Dense' if _dense else ''}",
+            "envs.point_maze",
+            "make_point_maze",
+            maze=_map,
+            reward_type="dense" if _dense else "sparse",
+        )
+
+
+def list_envs() -> list[str]:
+    return sorted(_REGISTRY)
+
+
+def _factory(name: str) -> Tuple[Callable[..., Env], dict]:
+    if name not in _REGISTRY:
+        close = difflib.get_close_matches(name, list(_REGISTRY), n=3)
+        hint = f" Did you mean {', '.join(close)}?" if close else ""
+        raise ValueError(f"unknown env {name!r}.{hint} Valid names: {', '.join(list_envs())}")
+    module, factory, fixed = _REGISTRY[name]
+    return getattr(importlib.import_module(module), factory), fixed
+
+
+def override_names(name: str) -> list[str]:
+    """The keyword overrides `make(name, ...)` accepts."""
+    fn, fixed = _factory(name)
+    names = getattr(fn, "override_names", None)
+    if names is not None:
+        return sorted(names(**fixed))
+    params = inspect.signature(fn).parameters
+    return sorted(p for p in params if p not in fixed and params[p].kind is not inspect.Parameter.VAR_KEYWORD)
+
+
+def make(name: str, **overrides) -> Env:
+    """Builds the raw env `name` (no vmap, no auto-reset). Unknown names or overrides raise ValueError."""
+    fn, fixed = _factory(name)
+    valid = override_names(name)
+    bad = sorted(set(overrides) - set(valid))
+    if bad:
+        raise ValueError(f"env {name!r} has no override {', '.join(map(repr, bad))}; valid overrides: {', '.join(valid)}")
+    return fn(**fixed, **overrides)

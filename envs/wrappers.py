@@ -1,0 +1,127 @@
+"""Time limit and the batched auto-reset env used by the training loop.
+
+`TimeLimit` counts steps and sets `truncated` when the episode reaches its length; it never touches
+`terminated`. `VectorEnv` vmaps an env over `num_envs` copies and resets the finished ones. Unlike
+Brax's `AutoResetWrapper` it returns the *true* next observation of every transition (the pre-reset
+one at an episode end) next to the observation the policy acts on next, and every reset draws a fresh
+initial state and goal from the carried key.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from envs.core import Env, State, Wrapper
+
+
+class TimeLimit(Wrapper):
+    """Truncates episodes after `episode_length` steps (default: the env's own) and tracks the return."""
+
+    def __init__(self, env: Env, episode_length: int | None = None):
+        super().__init__(env)
+        length = env.episode_length if episode_length is None else episode_length
+        if not isinstance(length, int) or isinstance(length, bool) or length <= 0:
+            raise ValueError(f"episode_length must be a positive int, got {length!r}")
+        self._length = length
+
+    @property
+    def episode_length(self) -> int:  # type: ignore[override]
+        return self._length
+
+    def reset(self, key: jax.Array) -> State:
+        state = self.env.reset(key)
+        info = dict(state.info, steps=jnp.zeros((), jnp.int32), episode_return=jnp.zeros((), jnp.float32))
+        return state.replace(info=info)
+
+    def step(self, state: State, action: jax.Array) -> State:
+        inner = state.replace(info={k: v for k, v in state.info.items() if k not in ("steps", "episode_return")})
+        nxt = self.env.step(inner, action)
+        steps = state.info["steps"] + 1
+        truncated = (steps >= self._length).astype(jnp.float32)
+        info = dict(nxt.info, steps=steps, episode_return=state.info["episode_return"] + nxt.reward)
+        return nxt.replace(truncated=truncated, info=info)
+
+
+@struct.dataclass
+class VecState:
+    """Batched env state (leading axis num_envs) plus the one key that draws resets."""
+
+    env: State
+    key: jax.Array
+
+
+@struct.dataclass
+class Transition:
+    """What one vector step produced, per env. `next_obs` is the true successor (pre-reset)."""
+
+    obs: Any
+    action: jax.Array
+    reward: jax.Array
+    terminated: jax.Array
+    truncated: jax.Array
+    next_obs: Any
+    # Episode bookkeeping for logging, valid where `done`.
+    done: jax.Array
+    episode_return: jax.Array
+    episode_length: jax.Array
+    is_success: jax.Array
+
+
+class VectorEnv:
+    """`num_envs` copies of a time-limited env, auto-reset, stepped as one batch."""
+
+    def __init__(self, env: Env, num_envs: int, episode_length: int | None = None):
+        if not isinstance(num_envs, int) or isinstance(num_envs, bool) or num_envs <= 0:
+            raise ValueError(f"num_envs must be a positive int, got {num_envs!r}")
+        self.env = env if isinstance(env, TimeLimit) and episode_length is None else TimeLimit(env, episode_length)
+        self.num_envs = num_envs
+
+    @property
+    def action_size(self) -> int:
+        return self.env.action_size
+
+    @property
+    def episode_length(self) -> int:
+        return self.env.episode_length
+
+    def _reset_batch(self, key: jax.Array) -> State:
+        return jax.vmap(self.env.reset)(jax.random.split(key, self.num_envs))
+
+    def reset(self, key: jax.Array) -> VecState:
+        key, k_reset = jax.random.split(key)
+        return VecState(env=self._reset_batch(k_reset), key=key)
+
+    def step(self, vstate: VecState, action: jax.Array) -> tuple[VecState, Transition]:
+        prev = vstate.env
+        nxt = jax.vmap(self.env.step)(prev, action)
+        done = jnp.maximum(nxt.terminated, nxt.truncated) > 0
+        key, k_reset = jax.random.split(vstate.key)
+
+        def reset_done(_):
+            fresh = self._reset_batch(k_reset)
+
+            def pick(new, old):
+                mask = done.reshape(done.shape + (1,) * (old.ndim - 1))
+                return jnp.where(mask, new, old)
+
+            return jax.tree_util.tree_map(pick, fresh, nxt)
+
+        # Resetting costs about one physics step; skip it on the (common) steps where no env is done.
+        after = jax.lax.cond(jnp.any(done), reset_done, lambda _: nxt, None)
+        transition = Transition(
+            obs=prev.obs,
+            action=action,
+            reward=nxt.reward,
+            terminated=nxt.terminated,
+            truncated=nxt.truncated,
+            next_obs=nxt.obs,
+            done=done.astype(jnp.float32),
+            episode_return=nxt.info["episode_return"],
+            episode_length=nxt.info["steps"],
+            is_success=nxt.info.get("is_success", jnp.zeros_like(nxt.reward)),
+        )
+        return VecState(env=after, key=key), transition
