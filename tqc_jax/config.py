@@ -1,0 +1,228 @@
+"""Typed, frozen configuration, one dataclass per concern. `tyro` parses them in the scripts.
+
+Every field is used by the code; invalid values raise `ConfigError` naming the field and the value.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Literal, Optional, Tuple
+
+
+class ConfigError(ValueError):
+    """An invalid configuration value. The message names the field and the value."""
+
+
+def _positive_int(obj, *names: str) -> None:
+    for n in names:
+        v = getattr(obj, n)
+        if not isinstance(v, int) or isinstance(v, bool) or v <= 0:
+            raise ConfigError(f"{type(obj).__name__}.{n} must be a positive integer, got {v!r}")
+
+
+def _nonneg_int(obj, *names: str) -> None:
+    for n in names:
+        v = getattr(obj, n)
+        if not isinstance(v, int) or isinstance(v, bool) or v < 0:
+            raise ConfigError(f"{type(obj).__name__}.{n} must be a non-negative integer, got {v!r}")
+
+
+def _positive_float(obj, *names: str) -> None:
+    for n in names:
+        v = getattr(obj, n)
+        if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v) or v <= 0:
+            raise ConfigError(f"{type(obj).__name__}.{n} must be a positive finite number, got {v!r}")
+
+
+def _in_range(obj, name: str, lo: float, hi: float, lo_open=False, hi_open=False) -> None:
+    v = getattr(obj, name)
+    ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+    ok = ok and (v > lo if lo_open else v >= lo) and (v < hi if hi_open else v <= hi)
+    if not ok:
+        lb, rb = ("(" if lo_open else "["), (")" if hi_open else "]")
+        raise ConfigError(f"{type(obj).__name__}.{name} must be in {lb}{lo}, {hi}{rb}, got {v!r}")
+
+
+def _hidden(obj, name: str) -> None:
+    v = getattr(obj, name)
+    if not isinstance(v, tuple) or not v or any(not isinstance(h, int) or isinstance(h, bool) or h <= 0 for h in v):
+        raise ConfigError(f"{type(obj).__name__}.{name} must be a non-empty tuple of positive layer widths, got {v!r}")
+
+
+@dataclass(frozen=True)
+class TQCConfig:
+    """The TQC agent: networks, losses and optimisers."""
+
+    n_quantiles: int = 25
+    """N: atoms per critic."""
+    n_critics: int = 3
+    """N_c: critics in the ensemble."""
+    drop_per_critic: int = 2
+    """d: the largest d * N_c atoms of the pooled target are dropped."""
+    actor_drop_per_critic: int = 0
+    """Atoms per critic dropped from the actor's Q estimate (0 = mean of all atoms, the authors' code)."""
+    actor_hidden: Tuple[int, ...] = (256, 256)
+    critic_hidden: Tuple[int, ...] = (256, 256)
+    activation: Literal["relu", "elu", "gelu", "silu", "tanh"] = "relu"
+    critic_layer_norm: bool = False
+    """LayerNorm after each critic hidden layer (helps at large batch / high update ratios)."""
+    actor_lr: float = 3e-4
+    critic_lr: float = 3e-4
+    alpha_lr: float = 3e-4
+    gamma: float = 0.99
+    tau: float = 0.005
+    """Polyak rate of the target critics."""
+    kappa: float = 1.0
+    """Huber threshold of the quantile loss."""
+    init_alpha: float = 1.0
+    target_entropy: Optional[float] = None
+    """Entropy target of the temperature loss; None means -dim(A)."""
+    log_std_min: float = -20.0
+    log_std_max: float = 2.0
+
+    def __post_init__(self):
+        _positive_int(self, "n_quantiles", "n_critics")
+        _nonneg_int(self, "drop_per_critic", "actor_drop_per_critic")
+        for name in ("drop_per_critic", "actor_drop_per_critic"):
+            if getattr(self, name) >= self.n_quantiles:
+                raise ConfigError(
+                    f"TQCConfig.{name} must be smaller than n_quantiles={self.n_quantiles}, got {getattr(self, name)}"
+                )
+        _hidden(self, "actor_hidden")
+        _hidden(self, "critic_hidden")
+        if self.activation not in ("relu", "elu", "gelu", "silu", "tanh"):
+            raise ConfigError(f"TQCConfig.activation must be one of relu, elu, gelu, silu, tanh; got {self.activation!r}")
+        _positive_float(self, "actor_lr", "critic_lr", "alpha_lr", "kappa", "init_alpha")
+        _in_range(self, "gamma", 0.0, 1.0, hi_open=False)
+        _in_range(self, "tau", 0.0, 1.0, lo_open=True)
+        if self.target_entropy is not None and not math.isfinite(self.target_entropy):
+            raise ConfigError(f"TQCConfig.target_entropy must be finite or None, got {self.target_entropy!r}")
+        if not self.log_std_min < self.log_std_max:
+            raise ConfigError(
+                f"TQCConfig.log_std_min ({self.log_std_min}) must be smaller than log_std_max ({self.log_std_max})"
+            )
+
+
+@dataclass(frozen=True)
+class BufferConfig:
+    """The replay buffer."""
+
+    capacity: int = 1_000_000
+    """Transitions kept, over all envs (rounded down to a multiple of num_envs)."""
+    max_memory_fraction: float = 0.5
+    """Refuse to allocate a buffer larger than this fraction of the device memory that is free."""
+
+    def __post_init__(self):
+        _positive_int(self, "capacity")
+        _in_range(self, "max_memory_fraction", 0.0, 1.0, lo_open=True)
+
+
+@dataclass(frozen=True)
+class HerConfig:
+    """Hindsight experience replay (goal-conditioned envs only)."""
+
+    strategy: Literal["future", "final", "episode", "none"] = "future"
+    n_sampled_goal: int = 4
+    """k: a fraction k / (k + 1) of every batch gets a relabeled goal."""
+
+    def __post_init__(self):
+        if self.strategy not in ("future", "final", "episode", "none"):
+            raise ConfigError(f"HerConfig.strategy must be one of future, final, episode, none; got {self.strategy!r}")
+        _nonneg_int(self, "n_sampled_goal")
+
+    @property
+    def relabel_fraction(self) -> float:
+        return 0.0 if self.strategy == "none" else self.n_sampled_goal / (self.n_sampled_goal + 1)
+
+
+@dataclass(frozen=True)
+class NormalizerConfig:
+    """Running mean/std normalisation of the policy and critic inputs (observation and goal)."""
+
+    enabled: bool = False
+    clip: float = 5.0
+    """Normalised inputs are clipped to [-clip, clip]."""
+    eps: float = 1e-2
+    """Floor of the standard deviation (HER baselines use 1e-2)."""
+
+    def __post_init__(self):
+        _positive_float(self, "clip", "eps")
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    """The on-device training loop."""
+
+    num_envs: int = 16
+    total_steps: int = 40_000
+    """Environment steps (transitions, summed over envs) to train for."""
+    learning_starts: int = 1_000
+    """Environment steps with uniform random actions before the first update."""
+    batch_size: int = 256
+    grad_updates_per_step: int = 16
+    """G: gradient updates after every vector env step (each step adds num_envs transitions)."""
+    steps_per_chunk: int = 250
+    """K: vector env steps per jitted `lax.scan` chunk; the host only acts between chunks."""
+    eval_every: int = 10_000
+    """Environment steps between evaluations (rounded up to whole chunks); 0 disables periodic eval."""
+    num_eval_envs: int = 16
+    """Episodes per evaluation (one per eval env, deterministic policy)."""
+    seed: int = 0
+
+    def __post_init__(self):
+        _positive_int(self, "num_envs", "total_steps", "batch_size", "grad_updates_per_step", "steps_per_chunk", "num_eval_envs")
+        _nonneg_int(self, "learning_starts", "eval_every")
+        if not isinstance(self.seed, int) or isinstance(self.seed, bool):
+            raise ConfigError(f"LoopConfig.seed must be an integer, got {self.seed!r}")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Everything one training run needs."""
+
+    env: str = "inverted_pendulum"
+    agent: TQCConfig = field(default_factory=TQCConfig)
+    buffer: BufferConfig = field(default_factory=BufferConfig)
+    her: HerConfig = field(default_factory=HerConfig)
+    normalizer: NormalizerConfig = field(default_factory=NormalizerConfig)
+    loop: LoopConfig = field(default_factory=LoopConfig)
+    episode_length: Optional[int] = None
+    """Time limit override; None uses the env's own."""
+
+    def __post_init__(self):
+        if self.episode_length is not None:
+            _positive_int(self, "episode_length")
+
+    def replace(self, **changes) -> "TrainConfig":
+        return dataclasses.replace(self, **changes)
+
+
+def to_dict(cfg) -> dict:
+    return dataclasses.asdict(cfg)
+
+
+def from_dict(d: dict) -> TrainConfig:
+    """Inverse of `to_dict` (for checkpoints and exported policies)."""
+    sub = {
+        "agent": TQCConfig,
+        "buffer": BufferConfig,
+        "her": HerConfig,
+        "normalizer": NormalizerConfig,
+        "loop": LoopConfig,
+    }
+    kwargs = {}
+    for k, v in d.items():
+        if k in sub:
+            cls = sub[k]
+            fields = {f.name: f for f in dataclasses.fields(cls)}
+            vv = {}
+            for fk, fv in v.items():
+                if fk not in fields:
+                    raise ConfigError(f"unknown field {k}.{fk} in stored config")
+                vv[fk] = tuple(fv) if isinstance(fv, list) else fv
+            kwargs[k] = cls(**vv)
+        else:
+            kwargs[k] = v
+    return TrainConfig(**kwargs)

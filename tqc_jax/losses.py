@@ -1,0 +1,86 @@
+"""TQC's losses as pure functions (Kuznetsov et al., 2020; conventions of the authors' code).
+
+Shapes: B batch, C critics, N atoms per critic, M = C (N - d) kept target atoms.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+
+def huber(delta: jax.Array, kappa: float = 1.0) -> jax.Array:
+    """Huber function with threshold kappa: delta^2/2 for |delta| <= kappa, kappa (|delta| - kappa/2) beyond.
+
+    Not divided by kappa (with the default kappa = 1 this is the authors' and sb3-contrib's function)."""
+    a = jnp.abs(delta)
+    return jnp.where(a <= kappa, 0.5 * delta**2, kappa * (a - 0.5 * kappa))
+
+
+def quantile_midpoints(n: int, dtype=jnp.float32) -> jax.Array:
+    """tau_j = (j + 1/2) / N for j = 0..N-1."""
+    return (jnp.arange(n, dtype=dtype) + 0.5) / n
+
+
+def quantile_huber_loss(pred: jax.Array, target: jax.Array, kappa: float = 1.0) -> jax.Array:
+    """Quantile Huber loss between predicted atoms `pred` (B, C, N) and target samples `target` (B, M).
+
+    delta = target - pred for every (batch, critic, quantile, target) quadruple; each term is
+    |tau_j - 1{delta < 0}| * huber(delta, kappa), and the loss is the **mean over all quadruples**.
+    The target is treated as a constant (no gradient flows into it).
+    """
+    if pred.ndim != 3 or target.ndim != 2 or pred.shape[0] != target.shape[0]:
+        raise ValueError(f"quantile_huber_loss wants pred (B, C, N) and target (B, M); got {pred.shape} and {target.shape}")
+    target = jax.lax.stop_gradient(target)
+    tau = quantile_midpoints(pred.shape[-1], pred.dtype)
+    delta = target[:, None, None, :] - pred[:, :, :, None]  # (B, C, N, M)
+    weight = jnp.abs(tau[None, None, :, None] - (delta < 0).astype(pred.dtype))
+    return jnp.mean(weight * huber(delta, kappa))
+
+
+def truncated_target_atoms(next_atoms: jax.Array, drop_per_critic: int) -> jax.Array:
+    """Pool the atoms of all critics, sort them and drop the largest `drop_per_critic * C`.
+
+    next_atoms (B, C, N) -> (B, C * (N - d)), sorted ascending.
+    """
+    b, c, n = next_atoms.shape
+    if not 0 <= drop_per_critic < n:
+        raise ValueError(f"drop_per_critic must be in [0, {n}) for {n} atoms per critic, got {drop_per_critic}")
+    pooled = jnp.sort(next_atoms.reshape(b, c * n), axis=-1)
+    return pooled[:, : c * (n - drop_per_critic)]
+
+
+def critic_target(
+    reward: jax.Array,
+    terminated: jax.Array,
+    kept_atoms: jax.Array,
+    next_log_prob: jax.Array,
+    alpha: jax.Array,
+    gamma: float,
+) -> jax.Array:
+    """y = r + gamma * (1 - terminated) * (z - alpha * log pi(a'|s')) for every kept atom z: (B, M).
+
+    Truncation (a time limit) is *not* an argument: the target bootstraps through it."""
+    not_done = 1.0 - terminated
+    return jax.lax.stop_gradient(
+        reward[:, None] + gamma * not_done[:, None] * (kept_atoms - alpha * next_log_prob[:, None])
+    )
+
+
+def actor_loss(alpha: jax.Array, log_prob: jax.Array, atoms: jax.Array, drop_per_critic: int = 0) -> jax.Array:
+    """alpha * log pi(a|s) - Q(s, a), averaged over the batch, a ~ pi freshly sampled.
+
+    Q is the mean of **all** atoms of all current critics (`drop_per_critic=0`, the authors' code). With
+    `drop_per_critic=d > 0` the actor sees the same truncated pool as the target (the largest d*C atoms
+    dropped), a variant from our brief. atoms (B, C, N), log_prob (B,).
+    """
+    if drop_per_critic:
+        q = jnp.mean(truncated_target_atoms(atoms, drop_per_critic), axis=-1)
+    else:
+        q = jnp.mean(atoms, axis=(1, 2))
+    return jnp.mean(jax.lax.stop_gradient(alpha) * log_prob - q)
+
+
+def temperature_loss(log_alpha: jax.Array, log_prob: jax.Array, target_entropy: float) -> jax.Array:
+    """-log(alpha) * mean(log pi + target_entropy): alpha grows while the entropy is below target."""
+    return -log_alpha * jnp.mean(jax.lax.stop_gradient(log_prob + target_entropy))
