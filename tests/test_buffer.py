@@ -1,0 +1,122 @@
+"""Replay ring buffer: exact contents at every step past capacity, sampling, episode bounds, memory plan."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from tqc_jax import buffer as rb
+
+ROWS, ENVS = 4, 3
+
+
+def _transition(t, e_count=ENVS):
+    # Value encodes (step, env): 10 * t + e. next_obs = value + 0.5 so obs and next_obs are distinguishable.
+    v = 10.0 * t + jnp.arange(e_count, dtype=jnp.float32)
+    return {
+        "obs": v[:, None] * jnp.ones((1, 2)),
+        "action": -v[:, None],
+        "reward": v,
+        "terminated": jnp.zeros(e_count),
+        "truncated": jnp.zeros(e_count),
+        "next_obs": (v + 0.5)[:, None] * jnp.ones((1, 2)),
+    }
+
+
+@pytest.fixture(scope="module")
+def ops():
+    p = rb.plan(ROWS * ENVS, ENVS, jnp.zeros(2), 1)
+    add = jax.jit(rb.add)
+    return p, add
+
+
+def test_plan_counts_bytes_before_allocating():
+    p = rb.plan(1000, 8, {"observation": jnp.zeros(25), "achieved_goal": jnp.zeros(3), "desired_goal": jnp.zeros(3)}, 4)
+    # obs and next_obs: 2 * 31 floats, action 4, reward/terminated/truncated 3 -> 69 floats = 276 B, + 12 B bookkeeping
+    assert p.rows == 125 and p.capacity == 1000
+    assert p.bytes_per_transition == 69 * 4 + 12
+    assert p.total_bytes == 1000 * (69 * 4 + 12)
+
+
+def test_too_large_buffer_raises_before_allocation():
+    p = rb.plan(10**13, 1, jnp.zeros(100), 10)
+    with pytest.raises(rb.BufferTooLargeError, match=r"buffer.capacity=10,000,000,000,000 needs"):
+        rb.check_fits(p, 0.5)
+
+
+def test_capacity_below_num_envs_is_an_error():
+    with pytest.raises(rb.BufferTooLargeError, match="smaller than num_envs=8"):
+        rb.plan(4, 8, jnp.zeros(2), 1)
+
+
+def test_filled_past_capacity_exact_contents_every_step(ops):
+    p, add = ops
+    state = rb.init(p, jnp.zeros(2), 1)
+    for t in range(11):  # almost three laps of a 4-row ring
+        state = add(state, _transition(t), jnp.zeros(ENVS))
+        assert int(state.insert_count) == t + 1
+        assert int(rb.size(state)) == min(t + 1, ROWS)
+        for row in range(ROWS):
+            # The step stored in a row is the newest t' <= t with t' % ROWS == row (if any was written).
+            written = [s for s in range(t + 1) if s % ROWS == row]
+            if not written:
+                np.testing.assert_array_equal(state.data["reward"][row], 0.0)
+                continue
+            s = written[-1]
+            v = 10.0 * s + np.arange(ENVS)
+            np.testing.assert_array_equal(state.data["reward"][row], v)
+            np.testing.assert_array_equal(state.data["obs"][row], np.repeat(v[:, None], 2, 1))
+            np.testing.assert_array_equal(state.data["next_obs"][row], np.repeat(v[:, None] + 0.5, 2, 1))
+            np.testing.assert_array_equal(state.data["action"][row, :, 0], -v)
+
+
+def test_sampling_is_uniform_over_valid_entries_only(ops):
+    p, add = ops
+    state = rb.init(p, jnp.zeros(2), 1)
+    for t in range(6):  # steps 2..5 alive after wrap
+        state = add(state, _transition(t), jnp.zeros(ENVS))
+    data, t, e = jax.jit(rb.sample, static_argnums=2)(state, jax.random.PRNGKey(0), 24000)
+    t, e = np.asarray(t), np.asarray(e)
+    assert t.min() == 2 and t.max() == 5
+    np.testing.assert_array_equal(np.asarray(data["reward"]), 10.0 * t + e)
+    counts = np.zeros((4, ENVS))
+    np.add.at(counts, (t - 2, e), 1)
+    # 12 entries, 2000 expected each; binomial std ~ 43
+    assert np.abs(counts - 2000).max() < 250
+
+
+def _episode_model(done_seq):
+    """Brute force: per env, list of (start, end) absolute steps of every episode (end None if open)."""
+    eps = []
+    for e in range(done_seq.shape[1]):
+        cur, lst = 0, []
+        for t in range(done_seq.shape[0]):
+            if done_seq[t, e]:
+                lst.append((cur, t))
+                cur = t + 1
+        lst.append((cur, None))
+        eps.append(lst)
+    return eps
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_episode_bounds_match_brute_force_through_many_wraps(seed):
+    rows, envs, steps = 5, 4, 40
+    rng = np.random.default_rng(seed)
+    # Mixed episode lengths 1..7 (terminations and truncations look the same to the buffer).
+    done_seq = rng.random((steps, envs)) < 0.3
+    p = rb.plan(rows * envs, envs, jnp.zeros(2), 1)
+    state = rb.init(p, jnp.zeros(2), 1)
+    add = jax.jit(rb.add)
+    bounds = jax.jit(rb.episode_bounds)
+    model = _episode_model(done_seq)
+    for step in range(steps):
+        state = add(state, _transition(step, envs), jnp.asarray(done_seq[step], jnp.float32))
+        oldest = max(0, step + 1 - rows)
+        ts, es = np.meshgrid(np.arange(oldest, step + 1), np.arange(envs), indexing="ij")
+        ts, es = ts.ravel(), es.ravel()
+        start, end = (np.asarray(x) for x in bounds(state, jnp.asarray(ts), jnp.asarray(es)))
+        for i, (t, e) in enumerate(zip(ts, es)):
+            s, en = next((s, en) for s, en in model[e] if s <= t and (en is None or t <= en))
+            assert start[i] == max(s, oldest), (step, t, e)
+            assert end[i] == (step if en is None or en > step else en), (step, t, e)

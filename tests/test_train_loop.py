@@ -1,0 +1,110 @@
+"""The on-device loop: no recompilation across chunks, seeds, truncation vs termination end to end."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import toy_envs
+from tqc_jax.config import LoopConfig, TQCConfig, TrainConfig
+from tqc_jax.train import Trainer
+
+TOY_AGENT = TQCConfig(
+    n_quantiles=5, n_critics=2, drop_per_critic=0, actor_hidden=(32, 32), critic_hidden=(32, 32),
+    gamma=0.9, tau=0.05, critic_lr=1e-3, actor_lr=1e-3, alpha_lr=1e-9, init_alpha=1e-4,
+)
+
+
+def toy_cfg(**loop):
+    base = dict(num_envs=4, total_steps=4 * 100 * 6, learning_starts=40, batch_size=64, grad_updates_per_step=4,
+                steps_per_chunk=100, eval_every=0, num_eval_envs=2, seed=0)
+    base.update(loop)
+    return TrainConfig(env="counting", agent=TOY_AGENT, loop=LoopConfig(**base))
+
+
+def test_no_recompilation_across_chunks():
+    trainer = Trainer(toy_cfg(total_steps=4 * 100 * 3), env=toy_envs.CountingEnv())
+    carry = trainer.init()
+    before = dict(toy_envs.TRACES)
+    carry, m1 = trainer.chunk(carry)
+    after_first = dict(toy_envs.TRACES)
+    assert after_first["step"] > before["step"], "the first chunk traces the env"
+    for _ in range(3):
+        carry, _ = trainer.chunk(carry)
+    assert toy_envs.TRACES == after_first, "later chunks must reuse the compiled chunk"
+    assert trainer.chunk._cache_size() == 1
+    assert int(carry.vec_step) == 400 and int(carry.buffer.insert_count) == 400
+
+
+def test_two_seeds_give_different_results_and_same_seed_repeats():
+    env = toy_envs.CountingEnv()
+    trainer = Trainer(toy_cfg(total_steps=400), env=env)
+    outs = []
+    for seed in (0, 0, 1):
+        carry, _ = trainer.chunk(trainer.init(seed=seed))
+        outs.append(jax.tree_util.tree_leaves(carry.agent.actor_params))
+    assert all(np.array_equal(a, b) for a, b in zip(outs[0], outs[1]))
+    assert any(not np.allclose(a, b) for a, b in zip(outs[0], outs[2]))
+
+
+@pytest.fixture(scope="module")
+def trained():
+    """Reward 1 per step; episodes end at step 5 by truncation (time limit) in one env and by termination
+    in the other. In the truncated env the observation is constant (~0), so the MDP has one state whose
+    value is 1 / (1 - gamma); in the terminating env it is t / 5."""
+    results = {}
+    for kind, env in (("truncation", toy_envs.CountingEnv(episode_length=5, horizon=1e9)),
+                      ("termination", toy_envs.CountingEnv(episode_length=1000, terminate_at=5))):
+        trainer = Trainer(toy_cfg(), env=env)
+        carry, history = trainer.run()
+        results[kind] = (trainer, carry, history)
+    return results
+
+
+@pytest.mark.parametrize("kind", ["truncation", "termination"])
+def test_buffer_keeps_true_final_obs_and_separates_flags(kind):
+    env = (toy_envs.CountingEnv(episode_length=5) if kind == "truncation"
+           else toy_envs.CountingEnv(episode_length=1000, terminate_at=5))
+    trainer = Trainer(toy_cfg(total_steps=400, learning_starts=10_000), env=env)
+    carry, _ = trainer.chunk(trainer.init())
+    n = int(carry.buffer.insert_count)
+    data = jax.tree_util.tree_map(lambda x: np.asarray(x[:n]), carry.buffer.data)
+    t_next = np.round(data["next_obs"][..., 0] * 5.0)  # step index after the transition
+    t_obs = np.round(data["obs"][..., 0] * 5.0)
+    ends = t_next == 5.0
+    assert ends.any()
+    # The stored successor of a final step is the true final observation (t = 5), not the reset one.
+    np.testing.assert_array_equal(t_obs[ends], 4.0)
+    np.testing.assert_array_equal(t_next, t_obs + 1.0)
+    if kind == "truncation":
+        np.testing.assert_array_equal(data["truncated"][ends], 1.0)
+        np.testing.assert_array_equal(data["truncated"][~ends], 0.0)
+        np.testing.assert_array_equal(data["terminated"], 0.0)
+    else:
+        np.testing.assert_array_equal(data["terminated"][ends], 1.0)
+        np.testing.assert_array_equal(data["terminated"][~ends], 0.0)
+        np.testing.assert_array_equal(data["truncated"], 0.0)
+    # The env the policy acts on was reset after the end.
+    assert float(np.asarray(carry.env.env.obs[..., 0]).max()) <= 0.8 + 1e-6
+
+
+def test_loop_bootstraps_through_truncation_not_termination(trained):
+    # gamma = 0.9, reward 1 per step. Bootstrapping through the time limit: Q = 1 / (1 - 0.9) = 10 at every
+    # step. Terminating at step 5: Q(t=0) = 1 + .9 + .81 + .729 + .6561 = 4.0951 and Q(t=4) = 1.
+    q = {}
+    for kind, (trainer, carry, _) in trained.items():
+        obs = jnp.array([[0.0, 0.0], [0.8 if kind == "termination" else 0.0, 0.0]])
+        atoms = trainer.agent.critic_atoms(carry.agent, obs, jnp.zeros((2, 1)))
+        q[kind] = np.asarray(atoms.mean(axis=(0, 2)))
+    assert 8.5 < q["truncation"][0] < 11.5 and 8.5 < q["truncation"][1] < 11.5, q
+    assert 3.6 < q["termination"][0] < 4.6 and 0.7 < q["termination"][1] < 1.3, q
+
+
+def test_history_and_eval(trained):
+    trainer, carry, history = trained["truncation"]
+    assert len(history) == trainer.num_chunks == 6
+    last = history[-1]
+    assert last["env_steps"] == 2400 and "eval_return" in last
+    assert last["eval_return"] == pytest.approx(5.0)  # 5 steps of reward 1 before the time limit
+    assert last["train_return"] == pytest.approx(5.0)
+    assert np.isfinite(last["critic_loss"])
