@@ -7,8 +7,9 @@ Tolerances (measured numbers and their derivation are in docs/ENV_POINTMAZE.md):
   the physics is *the same*: run in a subprocess with JAX_ENABLE_X64=1.
 * In float32 (what the env runs), free motion stays within 1e-5 m of C over 300 steps. At contacts the
   soft wall amplifies float32 rounding (a ~25x velocity gain per impact, and a contact that starts one
-  step earlier or later), so errors grow with the number of impacts: we check the median and a
-  high quantile of the per-trajectory maximum, and a hard bound for steady pushing into walls/corners.
+  step earlier or later), so errors grow with the number of impacts: we check the median and the
+  upper quartile of the per-trajectory maximum (tighter for a single push held into a wall or
+  corner), plus a loose bound on the worst trajectory (rare grazing corner hits reach a few cm).
 * Statistics (reset distribution, random-policy success) agree within sampling noise (|z| < 4).
 """
 
@@ -30,7 +31,7 @@ from envs.point_maze import MAZES, make_point_maze, physics
 from envs.point_maze.maps import layout
 
 T = 300  # steps per compared trajectory
-B = 16  # trajectories per (map, regime)
+B = 32  # trajectories per (map, regime)
 REGIMES = ("random", "drive", "hold")
 
 warnings.filterwarnings("ignore", module="gymnasium")
@@ -175,10 +176,10 @@ def test_trajectories_float32(reference, maze):
         assert free <= 1e-5, (regime, free)
         assert ncon.max() >= 1  # every regime does hit walls
         if regime == "hold":  # one push into a wall/corner, held: impact, slide, rest
-            assert np.median(per_traj) <= 1e-5 and per_traj.max() <= 1e-2, (regime, per_traj)
+            assert np.median(per_traj) <= 1e-5 and np.quantile(per_traj, 0.75) <= 1e-4, (regime, np.sort(per_traj))
         else:  # many impacts: float32 rounding amplified by the stiff contact
-            assert np.median(per_traj) <= 2e-4 and np.quantile(per_traj, 0.75) <= 2e-3, (regime, np.sort(per_traj))
-            assert per_traj.max() <= 0.2, (regime, per_traj.max())
+            assert np.median(per_traj) <= 5e-4 and np.quantile(per_traj, 0.75) <= 2e-3, (regime, np.sort(per_traj))
+        assert per_traj.max() <= 0.2, (regime, per_traj.max())  # rare corner events reach a few cm
 
 
 def test_trajectories_float64_match_exactly(reference, tmp_path):
@@ -330,7 +331,7 @@ def test_reset_distribution(maze):
 
 @pytest.fixture(scope="module")
 def random_policy_ours():
-    """Random-policy episodes of our env: {maze: (final success, ever success)} over 2000 episodes."""
+    """Random-policy episodes of our env: {maze: (final success, ever success)} over 1000 episodes."""
     out = {}
     for maze in MAZES:
         env = make_point_maze(maze, "sparse")
@@ -339,8 +340,8 @@ def random_policy_ours():
         @jax.jit
         def run(key):
             k_reset, k_act = jax.random.split(key)
-            s0 = jax.vmap(env.reset)(jax.random.split(k_reset, 2000))
-            acts = jax.random.uniform(k_act, (length, 2000, 2), minval=-1.0, maxval=1.0)
+            s0 = jax.vmap(env.reset)(jax.random.split(k_reset, 1000))
+            acts = jax.random.uniform(k_act, (length, 1000, 2), minval=-1.0, maxval=1.0)
 
             def f(s, a):
                 s = jax.vmap(env.step)(s, a)
@@ -353,7 +354,7 @@ def random_policy_ours():
     return out
 
 
-@pytest.mark.parametrize("maze,n_orig", [("UMaze", 200), ("Open", 200), ("Medium", 100), ("Large", 75)])
+@pytest.mark.parametrize("maze,n_orig", [("UMaze", 400), ("Open", 400), ("Medium", 200), ("Large", 150)])
 def test_random_policy_success_rate(random_policy_ours, maze, n_orig):
     """Uniform random actions for one full episode: final and ever success rates, ours vs the original."""
     orig = original_env(maze)

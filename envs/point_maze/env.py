@@ -137,8 +137,15 @@ class PointMaze(GoalEnv):
         k_goal, k_reset, k_carry = jax.random.split(_raw_key(key), 3)
         goal = self._draw_goal(k_goal)
         qpos = self._draw_reset(k_reset, goal)
-        qvel = jnp.zeros((2,), jnp.float32)
-        data = PointMazeData(qpos=qpos, qvel=qvel, goal=goal, key=k_carry)
+        return self.init_state(qpos, goal, key=k_carry)
+
+    def init_state(self, qpos, goal, qvel=None, key=None) -> State:
+        """The state `reset` would return for a given ball position and goal (qvel defaults to 0)."""
+        qpos = jnp.asarray(qpos, jnp.float32)
+        goal = jnp.asarray(goal, jnp.float32)
+        qvel = jnp.zeros((2,), jnp.float32) if qvel is None else jnp.asarray(qvel, jnp.float32)
+        key = jax.random.PRNGKey(0) if key is None else _raw_key(key)
+        data = PointMazeData(qpos=qpos, qvel=qvel, goal=goal, key=key)
         info = {"is_success": self.compute_success(qpos, goal)}
         return make_state(data, self._obs(qpos, qvel, goal), info=info)
 
