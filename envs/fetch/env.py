@@ -1,0 +1,319 @@
+"""The four Gymnasium-Robotics Fetch tasks (``Fetch{Reach,Push,Slide,PickAndPlace}-v4``) as MJX envs.
+
+One env step is what ``MujocoFetchEnv.step`` does:
+
+1. clip the action to [-1, 1]^4; ``pos_ctrl = a[:3] * 0.05``;
+2. gripper (PickAndPlace only, the other tasks have no actuators): ``ctrl[i] = qpos[finger_i] + a[3]``;
+3. mocap: ``mocap_pos = xpos[gripper_link] + pos_ctrl``, ``mocap_quat = xquat[gripper_link] + (1, 0, 1, 0)``
+   (unnormalised; MuJoCo and MJX normalise it in kinematics), from the positions left by the previous step;
+4. 20 physics substeps of 0.002 s (`mjx.step` plus C MuJoCo's weld J̇v term, see `envs.fetch.physics`);
+5. ``block_gripper`` tasks (Reach, Push, Slide): both finger joints set to 0, then positions recomputed
+   (the original calls ``mj_forward``; only its position stage is observable, see `_refresh_positions`);
+6. observation as ``generate_mujoco_observations`` (velocities x dt = 0.04), reward and ``is_success``.
+
+Reset restores the state ``_env_setup`` reached (computed once with C MuJoCo on the original model), moves
+the object to a random xy at least 0.1 from the gripper and samples a goal, with the original's ranges.
+
+The goal is carried in ``obs["desired_goal"]``; ``info`` holds ``is_success`` only, with the same shape
+after `reset` and `step`. The model is the original MJCF with the collision edits of
+`envs.fetch.model.MJX_EDITS`; ``docs/ENV_FETCH.md`` lists and measures every deviation.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Dict
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from mujoco import mjx
+
+from envs.core import GoalEnv, State, make_state
+from envs.fetch import model as fm
+from envs.fetch.physics import make_step
+
+# rotations.mat2euler's threshold (4 x float64 eps), kept as in the original.
+_EPS4 = float(np.finfo(np.float64).eps * 4.0)
+
+# Defaults of the overrides. Solver settings: see docs/ENV_FETCH.md ("Solver iterations").
+DEFAULT_SOLVER_ITERATIONS = 4
+DEFAULT_LS_ITERATIONS = 8
+
+
+def mat2euler(mat: jax.Array) -> jax.Array:
+    """``gymnasium_robotics.utils.rotations.mat2euler`` in JAX: (..., 3, 3) rotation matrices -> (..., 3)."""
+    cy = jnp.sqrt(mat[..., 2, 2] ** 2 + mat[..., 1, 2] ** 2)
+    ok = cy > _EPS4
+    z = jnp.where(ok, -jnp.arctan2(mat[..., 0, 1], mat[..., 0, 0]), -jnp.arctan2(-mat[..., 1, 0], mat[..., 1, 1]))
+    y = -jnp.arctan2(-mat[..., 0, 2], cy)
+    x = jnp.where(ok, -jnp.arctan2(mat[..., 1, 2], mat[..., 2, 2]), 0.0)
+    return jnp.stack([x, y, z], axis=-1)
+
+
+def goal_distance(goal_a: jax.Array, goal_b: jax.Array) -> jax.Array:
+    return jnp.linalg.norm(goal_a - goal_b, axis=-1)
+
+
+def _check_int(name: str, value, low: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
+        raise ValueError(f"{name} must be an int >= {low}, got {value!r}")
+    return int(value)
+
+
+def _check_positive_float(name: str, value) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
+        raise ValueError(f"{name} must be a positive number, got {value!r}")
+    value = float(value)
+    if not (math.isfinite(value) and value > 0):
+        raise ValueError(f"{name} must be a positive number, got {value!r}")
+    return value
+
+
+class FetchEnv(GoalEnv):
+    """One Fetch task in MJX. See the module docstring for the step semantics."""
+
+    def __init__(
+        self,
+        task: str,
+        reward_type: str = "sparse",
+        *,
+        solver_iterations: int = DEFAULT_SOLVER_ITERATIONS,
+        ls_iterations: int = DEFAULT_LS_ITERATIONS,
+        distance_threshold: float | None = None,
+        episode_length: int = fm.EPISODE_LENGTH,
+    ):
+        self.spec = fm.task_spec(task)
+        if reward_type not in ("sparse", "dense"):
+            raise ValueError(f"reward_type must be 'sparse' or 'dense', got {reward_type!r}")
+        self.task = task
+        self.reward_type = reward_type
+        self.name = f"Fetch{task}{'Dense' if reward_type == 'dense' else ''}"
+        self.solver_iterations = _check_int("solver_iterations", solver_iterations, 1)
+        self.ls_iterations = _check_int("ls_iterations", ls_iterations, 1)
+        threshold = self.spec.distance_threshold if distance_threshold is None else distance_threshold
+        self.distance_threshold = _check_positive_float("distance_threshold", threshold)
+        self.episode_length = _check_int("episode_length", episode_length, 1)
+
+        # Reset state: the original _env_setup, run on the original (unedited) model.
+        setup = fm.env_setup(fm.original_model(task), task)
+        self.initial_gripper_xpos = setup.initial_gripper_xpos
+        self.height_offset = setup.height_offset
+
+        # The edited model MJX steps.
+        self.mj_model = fm.mjx_model(task, self.solver_iterations, self.ls_iterations)
+        m = self.mj_model
+        self.mjx_model = mjx.put_model(m)
+        # mjx.step plus C MuJoCo's weld Jdot*v term (envs.fetch.physics).
+        self._substep = make_step(m, self.mjx_model)
+        self.n_substeps = fm.N_SUBSTEPS
+        self.dt = float(m.opt.timestep) * self.n_substeps
+
+        # Ids, once.
+        self._grip_body = m.body(fm.GRIPPER_BODY).id
+        self._grip_site = m.site(fm.GRIP_SITE).id
+        self._grip_site_body = int(m.site_bodyid[self._grip_site])
+        self._mocap = int(m.body_mocapid[m.body(fm.MOCAP_BODY).id])
+        robot_joints = [j for j in range(m.njnt) if m.joint(j).name.startswith("robot")]
+        fingers = robot_joints[-2:]  # robot_get_obs(...)[-2:]: r then l finger, in model order
+        self._finger_qpos = np.array([m.jnt_qposadr[j] for j in fingers])
+        self._finger_qvel = np.array([m.jnt_dofadr[j] for j in fingers])
+        self._act_qpos = np.array([m.jnt_qposadr[m.actuator_trnid[i, 0]] for i in range(m.nu)], dtype=np.int64)
+        if self.spec.has_object:
+            self._obj_site = m.site(fm.OBJECT_SITE).id
+            self._obj_site_body = int(m.site_bodyid[self._obj_site])
+            self._obj_qpos = int(m.joint(fm.OBJECT_JOINT).qposadr[0])
+
+        # Template data: what mj_resetData + the restored qpos/qvel/time give (mocap at the model's pose,
+        # ctrl, act and warm start zero).
+        data0 = mjx.make_data(self.mjx_model)
+        self._data0 = data0.replace(
+            qpos=jnp.asarray(setup.qpos, data0.qpos.dtype),
+            qvel=jnp.asarray(setup.qvel, data0.qvel.dtype),
+            time=jnp.asarray(setup.time, data0.time.dtype),
+        )
+        self._grip0 = jnp.asarray(self.initial_gripper_xpos, jnp.float32)
+        self._target_offset = jnp.asarray(self.spec.target_offset, jnp.float32)
+
+    # -- GoalEnv ------------------------------------------------------------------------------------------
+    @property
+    def action_size(self) -> int:
+        return 4
+
+    @property
+    def observation_size(self) -> Dict[str, int]:
+        return {"observation": 25 if self.spec.has_object else 10, "achieved_goal": 3, "desired_goal": 3}
+
+    def compute_reward(self, achieved_goal: jax.Array, desired_goal: jax.Array) -> jax.Array:
+        d = goal_distance(achieved_goal, desired_goal)
+        if self.reward_type == "sparse":
+            return -(d > self.distance_threshold).astype(jnp.float32)
+        return -d.astype(jnp.float32)
+
+    def compute_success(self, achieved_goal: jax.Array, desired_goal: jax.Array) -> jax.Array:
+        return (goal_distance(achieved_goal, desired_goal) < self.distance_threshold).astype(jnp.float32)
+
+    def compute_terminated(self, achieved_goal: jax.Array, desired_goal: jax.Array) -> jax.Array:
+        shape = jnp.broadcast_shapes(achieved_goal.shape[:-1], desired_goal.shape[:-1])
+        return jnp.zeros(shape, jnp.float32)
+
+    # -- reset --------------------------------------------------------------------------------------------
+    def _sample_object_xy(self, key: jax.Array) -> jax.Array:
+        """``_reset_sim``: U(+-obj_range)^2 around the gripper, redrawn until >= 0.1 from it (exact rejection)."""
+        r = self.spec.obj_range
+
+        def draw(k):
+            return jax.random.uniform(k, (2,), jnp.float32, -r, r)
+
+        def cond(carry):
+            _, offset = carry
+            return jnp.linalg.norm(offset) < fm.OBJECT_MIN_DIST
+
+        def body(carry):
+            k, _ = carry
+            k, k_draw = jax.random.split(k)
+            return k, draw(k_draw)
+
+        # The original starts from offset 0 (invalid), so the first draw always happens.
+        _, offset = jax.lax.while_loop(cond, body, (key, jnp.zeros((2,), jnp.float32)))
+        return self._grip0[:2] + offset
+
+    def _sample_goal(self, key: jax.Array) -> jax.Array:
+        k_xyz, k_air, k_height = jax.random.split(key, 3)
+        tr = self.spec.target_range
+        goal = self._grip0 + jax.random.uniform(k_xyz, (3,), jnp.float32, -tr, tr)
+        if self.spec.has_object:
+            goal = goal + self._target_offset
+            z = jnp.asarray(self.height_offset, jnp.float32)
+            if self.spec.target_in_the_air:
+                up = jax.random.uniform(k_air) < fm.AIR_PROBABILITY
+                z = z + jnp.where(up, jax.random.uniform(k_height, (), jnp.float32, 0.0, fm.AIR_HEIGHT), 0.0)
+            goal = goal.at[2].set(z)
+        return goal
+
+    def sample_reset(self, key: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """The random part of a reset: (object xy, goal), as ``_reset_sim`` and ``_sample_goal`` draw them."""
+        k_obj, k_goal = jax.random.split(key)
+        if self.spec.has_object:
+            object_xy = self._sample_object_xy(k_obj)
+        else:
+            object_xy = jnp.zeros((2,), jnp.float32)  # Reach has no object; ignored by `reset_to`
+        return object_xy, self._sample_goal(k_goal)
+
+    def reset_to(self, object_xy: jax.Array, goal: jax.Array) -> State:
+        """The reset state with a given object xy (ignored for Reach) and goal. Pure and jittable."""
+        qpos = self._data0.qpos
+        if self.spec.has_object:
+            xy = jnp.asarray(object_xy, qpos.dtype)
+            qpos = qpos.at[self._obj_qpos : self._obj_qpos + 2].set(xy)
+        data = self._refresh_positions(self._data0.replace(qpos=qpos))
+        goal = jnp.asarray(goal, jnp.float32)
+        obs = self._get_obs(data, goal)
+        success = self.compute_success(obs["achieved_goal"], goal)
+        return make_state(data, obs, reward=0.0, terminated=0.0, info={"is_success": success})
+
+    def reset(self, key: jax.Array) -> State:
+        return self.reset_to(*self.sample_reset(key))
+
+    # -- step ---------------------------------------------------------------------------------------------
+    def _refresh_positions(self, data: mjx.Data) -> mjx.Data:
+        """The position stage of ``mj_forward``: everything the observation and the next action read.
+
+        The original calls a full ``mj_forward`` here (after a reset and after zeroing the fingers). Its
+        velocity, force and constraint outputs are never observed and are recomputed by the first
+        ``mj_step`` of the next env step (``mj_forward`` does not touch the warm start), so stopping after
+        kinematics and the com/Jacobian frames gives the same observations and the same next step.
+        """
+        data = mjx.kinematics(self.mjx_model, data)
+        return mjx.com_pos(self.mjx_model, data)
+
+    def step(self, state: State, action: jax.Array) -> State:
+        m = self.mjx_model
+        data = state.data
+        goal = state.obs["desired_goal"]
+        a = jnp.clip(jnp.asarray(action, jnp.float32), -1.0, 1.0)
+
+        if m.nu:
+            grip = jnp.zeros((), jnp.float32) if self.spec.block_gripper else a[3]
+            data = data.replace(ctrl=data.qpos[self._act_qpos] + grip)
+        mocap_pos = data.xpos[self._grip_body] + a[:3] * fm.POS_CTRL_SCALE
+        mocap_quat = data.xquat[self._grip_body] + jnp.asarray(fm.ROT_CTRL, data.xquat.dtype)
+        data = data.replace(
+            mocap_pos=data.mocap_pos.at[self._mocap].set(mocap_pos),
+            mocap_quat=data.mocap_quat.at[self._mocap].set(mocap_quat),
+        )
+
+        data = jax.lax.fori_loop(0, self.n_substeps, lambda _, d: self._substep(d), data)
+
+        if self.spec.block_gripper:
+            data = data.replace(qpos=data.qpos.at[self._finger_qpos].set(0.0))
+            data = self._refresh_positions(data)
+
+        obs = self._get_obs(data, goal)
+        reward = self.compute_reward(obs["achieved_goal"], goal)
+        success = self.compute_success(obs["achieved_goal"], goal)
+        return make_state(data, obs, reward=reward, terminated=0.0, info={**state.info, "is_success": success})
+
+    # -- observation --------------------------------------------------------------------------------------
+    def _site_vel(self, data: mjx.Data, site: int, body: int):
+        jacp, jacr = mjx.jac(self.mjx_model, data, data.site_xpos[site], body)
+        return data.qvel @ jacp, data.qvel @ jacr
+
+    def _get_obs(self, data: mjx.Data, goal: jax.Array) -> Dict[str, jax.Array]:
+        dt = self.dt
+        grip_pos = data.site_xpos[self._grip_site]
+        grip_velp = self._site_vel(data, self._grip_site, self._grip_site_body)[0] * dt
+        gripper_state = data.qpos[self._finger_qpos]
+        gripper_vel = data.qvel[self._finger_qvel] * dt
+        if self.spec.has_object:
+            object_pos = data.site_xpos[self._obj_site]
+            object_rot = mat2euler(data.site_xmat[self._obj_site].reshape(3, 3))
+            velp, velr = self._site_vel(data, self._obj_site, self._obj_site_body)
+            parts = [
+                grip_pos,
+                object_pos,
+                object_pos - grip_pos,
+                gripper_state,
+                object_rot,
+                velp * dt - grip_velp,
+                velr * dt,
+                grip_velp,
+                gripper_vel,
+            ]
+            achieved = object_pos
+        else:
+            parts = [grip_pos, gripper_state, grip_velp, gripper_vel]
+            achieved = grip_pos
+        return {
+            "observation": jnp.concatenate(parts).astype(jnp.float32),
+            "achieved_goal": achieved.astype(jnp.float32),
+            "desired_goal": goal.astype(jnp.float32),
+        }
+
+
+def make_fetch(
+    task: str,
+    reward_type: str = "sparse",
+    *,
+    solver_iterations: int = DEFAULT_SOLVER_ITERATIONS,
+    ls_iterations: int = DEFAULT_LS_ITERATIONS,
+    distance_threshold: float | None = None,
+    episode_length: int = fm.EPISODE_LENGTH,
+) -> FetchEnv:
+    """Builds ``Fetch<task>`` (``Fetch<task>Dense`` with ``reward_type="dense"``).
+
+    Overrides (the registry reads them from this signature):
+      solver_iterations: MJX Newton iterations per substep (the original uses 100).
+      ls_iterations: line-search iterations per Newton iteration (the original uses 50).
+      distance_threshold: success radius in metres (0.05).
+      episode_length: the time limit `TimeLimit` applies (50).
+    """
+    return FetchEnv(
+        task,
+        reward_type,
+        solver_iterations=solver_iterations,
+        ls_iterations=ls_iterations,
+        distance_threshold=distance_threshold,
+        episode_length=episode_length,
+    )

@@ -1,0 +1,325 @@
+"""Fetch task settings and the MuJoCo models behind the MJX Fetch envs.
+
+Everything here runs once, on the host, with C MuJoCo:
+
+* `TASKS`: the per-task settings of Gymnasium-Robotics ``Fetch*-v4`` (initial joint values, ranges, ...).
+* `original_model(task)`: the task's MJCF file shipped in the installed ``gymnasium_robotics`` package,
+  compiled unmodified. Used for the reset state and by the fidelity tests.
+* `mjx_model(task, ...)`: the same MJCF, edited in memory with `mujoco.MjSpec` so that MJX (JAX
+  implementation) can load it and step it cheaply. Every edit is listed in `MJX_EDITS` and measured in
+  ``docs/ENV_FETCH.md``. No body, joint, inertia or actuator changes: ``nq``/``nv``/``nu`` and the qpos
+  layout are those of the original, so states can be copied between the two models.
+* `env_setup(model, task)`: the original ``MujocoFetchEnv._env_setup`` procedure (set the initial joints,
+  reset the mocap weld, drive the mocap to the start pose for 10 x 20 substeps), returning the state
+  every episode starts from plus ``initial_gripper_xpos`` and ``height_offset``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib.util
+import math
+import os
+from typing import Dict, Optional, Tuple
+
+import mujoco
+import numpy as np
+
+N_SUBSTEPS = 20
+"""Physics substeps per env step (``n_substeps`` of every Fetch env)."""
+EPISODE_LENGTH = 50
+"""``max_episode_steps`` of every registered ``Fetch*-v4`` env."""
+POS_CTRL_SCALE = 0.05
+"""``_set_action``: ``pos_ctrl *= 0.05``."""
+ROT_CTRL = (1.0, 0.0, 1.0, 0.0)
+"""``_set_action``: the fixed quaternion added to the gripper's ``xquat`` (unnormalised, as the original)."""
+SETUP_GRIPPER_OFFSET = (-0.498, 0.005, -0.431)
+"""``_env_setup``: mocap target = grip site + this + (0, 0, gripper_extra_height)."""
+SETUP_STEPS = 10
+"""``_env_setup``: number of ``mj_step(nstep=n_substeps)`` calls."""
+OBJECT_MIN_DIST = 0.1
+"""``_reset_sim``: the object's xy is redrawn until it is at least this far from the gripper's."""
+AIR_PROBABILITY = 0.5
+AIR_HEIGHT = 0.45
+"""``_sample_goal``: with ``target_in_the_air``, the goal z is raised by U(0, 0.45) with probability 0.5."""
+
+GRIPPER_BODY = "robot0:gripper_link"
+GRIP_SITE = "robot0:grip"
+MOCAP_BODY = "robot0:mocap"
+OBJECT_SITE = "object0"
+OBJECT_JOINT = "object0:joint"
+OBJECT_GEOM = "object0"
+FINGER_GEOMS = ("robot0:r_gripper_finger_link", "robot0:l_gripper_finger_link")
+PALM_GEOM = "robot0:palm_collision"
+
+# Slide's puck as a convex prism (MJX has no cylinder-box or cylinder-mesh collision).
+PUCK_SIDES = 16
+
+
+@dataclasses.dataclass(frozen=True)
+class FetchTask:
+    """The constructor arguments of one Gymnasium-Robotics Fetch env (``envs/fetch/<task>.py``)."""
+
+    name: str
+    xml: str
+    initial_qpos: Tuple[Tuple[str, Tuple[float, ...]], ...]
+    has_object: bool
+    block_gripper: bool
+    gripper_extra_height: float
+    target_in_the_air: bool
+    target_offset: Tuple[float, float, float]
+    obj_range: float
+    target_range: float
+    distance_threshold: float = 0.05
+
+
+_BASE = (("robot0:slide1", (0.48,)), ("robot0:slide2", (0.0,)))
+_BLOCK = (("object0:joint", (1.25, 0.53, 0.4, 1.0, 0.0, 0.0, 0.0)),)
+
+TASKS: Dict[str, FetchTask] = {
+    "Reach": FetchTask(
+        name="Reach",
+        xml="reach.xml",
+        initial_qpos=(("robot0:slide0", (0.4049,)),) + _BASE,
+        has_object=False,
+        block_gripper=True,
+        gripper_extra_height=0.2,
+        target_in_the_air=True,
+        target_offset=(0.0, 0.0, 0.0),
+        obj_range=0.15,
+        target_range=0.15,
+    ),
+    "Push": FetchTask(
+        name="Push",
+        xml="push.xml",
+        initial_qpos=(("robot0:slide0", (0.405,)),) + _BASE + _BLOCK,
+        has_object=True,
+        block_gripper=True,
+        gripper_extra_height=0.0,
+        target_in_the_air=False,
+        target_offset=(0.0, 0.0, 0.0),
+        obj_range=0.15,
+        target_range=0.15,
+    ),
+    "Slide": FetchTask(
+        name="Slide",
+        xml="slide.xml",
+        initial_qpos=(("robot0:slide0", (0.05,)),)
+        + _BASE
+        + (("object0:joint", (1.7, 1.1, 0.41, 1.0, 0.0, 0.0, 0.0)),),
+        has_object=True,
+        block_gripper=True,
+        gripper_extra_height=-0.02,
+        target_in_the_air=False,
+        target_offset=(0.4, 0.0, 0.0),
+        obj_range=0.1,
+        target_range=0.3,
+    ),
+    "PickAndPlace": FetchTask(
+        name="PickAndPlace",
+        xml="pick_and_place.xml",
+        initial_qpos=(("robot0:slide0", (0.405,)),) + _BASE + _BLOCK,
+        has_object=True,
+        block_gripper=False,
+        gripper_extra_height=0.2,
+        target_in_the_air=True,
+        target_offset=(0.0, 0.0, 0.0),
+        obj_range=0.15,
+        target_range=0.15,
+    ),
+}
+
+# The original's solver settings (all four MJCF files use MuJoCo's defaults): Newton, 100 / 50 iterations.
+ORIGINAL_SOLVER_ITERATIONS = 100
+ORIGINAL_LS_ITERATIONS = 50
+
+MJX_EDITS = (
+    "robot mesh geoms are visual only (contype = conaffinity = 0); the base-floor and robot self-contacts go",
+    f"a collision box '{PALM_GEOM}' on {GRIPPER_BODY}: the bounding box of the gripper_link mesh, with the mesh's "
+    "contact parameters (margin 0.001, solref 0.01 1, solimp 0.99 0.99 0.01)",
+    f"Slide only: the cylinder puck is a {PUCK_SIDES}-sided convex prism mesh of equal perimeter, with the "
+    "cylinder's mass and inertia set explicitly; margins of the finger and palm boxes are 0 (MJX has no margin on "
+    "mesh pairs)",
+    "the mocap weld's eq_data[:7] = (0,0,0, 0,0,0, 1) is applied to the model (the original's reset_mocap_welds)",
+    "solver iterations / line-search iterations lowered (overridable)",
+)
+
+
+def task_spec(task: str) -> FetchTask:
+    if task not in TASKS:
+        raise ValueError(f"unknown Fetch task {task!r}; valid tasks: {', '.join(TASKS)}")
+    return TASKS[task]
+
+
+def asset_dir() -> str:
+    """The folder of the Fetch MJCF files inside the installed gymnasium_robotics (found without importing it)."""
+    spec = importlib.util.find_spec("gymnasium_robotics")
+    if spec is None or not spec.submodule_search_locations:
+        raise ImportError("gymnasium_robotics is not installed; the Fetch envs are built from its MJCF assets")
+    path = os.path.join(list(spec.submodule_search_locations)[0], "envs", "assets", "fetch")
+    if not os.path.isdir(path):
+        raise FileNotFoundError(f"no Fetch assets at {path}")
+    return path
+
+
+def xml_path(task: str) -> str:
+    return os.path.join(asset_dir(), task_spec(task).xml)
+
+
+def original_model(task: str) -> mujoco.MjModel:
+    """The unmodified task model, exactly as ``MujocoRobotEnv._initialize_simulation`` compiles it."""
+    return mujoco.MjModel.from_xml_path(xml_path(task))
+
+
+# ---------------------------------------------------------------------------------------------------------
+# MJX edits
+
+
+def _mesh_geom_box(model: mujoco.MjModel, geom: str) -> Tuple[np.ndarray, np.ndarray]:
+    """Centre and half-size, in the body frame, of the axis-aligned bounding box of a mesh geom's vertices."""
+    g = model.geom(geom)
+    mesh = model.geom_dataid[g.id]
+    start, num = model.mesh_vertadr[mesh], model.mesh_vertnum[mesh]
+    verts = model.mesh_vert[start : start + num].astype(np.float64)
+    rot = np.zeros(9)
+    mujoco.mju_quat2Mat(rot, g.quat)
+    body = verts @ rot.reshape(3, 3).T + g.pos
+    lo, hi = body.min(0), body.max(0)
+    return (lo + hi) / 2, (hi - lo) / 2
+
+
+def puck_prism_vertices(radius: float, half_height: float, sides: int = PUCK_SIDES) -> np.ndarray:
+    """Vertices of a regular `sides`-gon prism with the same perimeter (hence mean width) as the cylinder.
+
+    The circumradius R = r (pi/n) / sin(pi/n) makes the prism's support distance, averaged over directions,
+    equal to r; it stays within r * [cos(pi/n), 1] * (pi/n)/sin(pi/n), i.e. -1.3 % .. +0.6 % for n = 16.
+    """
+    circum = radius * (math.pi / sides) / math.sin(math.pi / sides)
+    angles = 2 * math.pi * (np.arange(sides) + 0.5) / sides
+    ring = np.stack([circum * np.cos(angles), circum * np.sin(angles)], axis=1)
+    top = np.concatenate([ring, np.full((sides, 1), half_height)], axis=1)
+    bottom = np.concatenate([ring, np.full((sides, 1), -half_height)], axis=1)
+    return np.concatenate([top, bottom], axis=0)
+
+
+def mjx_spec(task: str) -> mujoco.MjSpec:
+    """The task's MJCF as an `MjSpec` with the collision edits of `MJX_EDITS` applied (no solver settings)."""
+    spec_task = task_spec(task)
+    original = original_model(task)
+    spec = mujoco.MjSpec.from_file(xml_path(task))
+
+    for geom in spec.geoms:
+        if geom.type == mujoco.mjtGeom.mjGEOM_MESH and geom.name.startswith("robot0:"):
+            geom.contype = 0
+            geom.conaffinity = 0
+
+    centre, half = _mesh_geom_box(original, GRIPPER_BODY)
+    mesh_geom = original.geom(GRIPPER_BODY)
+    palm = spec.body(GRIPPER_BODY).add_geom(
+        name=PALM_GEOM,
+        type=mujoco.mjtGeom.mjGEOM_BOX,
+        pos=centre.tolist(),
+        size=half.tolist(),
+        contype=1,
+        conaffinity=1,
+        condim=int(mesh_geom.condim[0]),
+        friction=mesh_geom.friction.tolist(),
+        solref=mesh_geom.solref.tolist(),
+        solimp=mesh_geom.solimp.tolist(),
+        margin=float(mesh_geom.margin[0]),
+        rgba=[0.0, 0.0, 0.0, 0.0],
+        group=3,
+    )
+
+    if task == "Slide":
+        cyl = original.geom(OBJECT_GEOM)
+        assert cyl.type[0] == mujoco.mjtGeom.mjGEOM_CYLINDER, "Slide's object0 is expected to be a cylinder"
+        radius, half_height = float(cyl.size[0]), float(cyl.size[1])
+        spec.add_mesh(name="object0_prism", uservert=puck_prism_vertices(radius, half_height).ravel().tolist())
+        puck = spec.geom(OBJECT_GEOM)
+        puck.type = mujoco.mjtGeom.mjGEOM_MESH
+        puck.meshname = "object0_prism"
+        # Keep the cylinder's mass properties exactly (a prism's inertia differs slightly).
+        body = original.body(original.geom_bodyid[cyl.id])
+        sbody = spec.body(body.name)
+        sbody.explicitinertial = True
+        sbody.mass = float(body.mass[0])
+        sbody.ipos = body.ipos.tolist()
+        sbody.iquat = body.iquat.tolist()
+        sbody.inertia = body.inertia.tolist()
+        # MJX (JAX) has no margin on mesh pairs: zero it on everything that can touch the puck.
+        for geom in spec.geoms:
+            if geom.contype or geom.conaffinity:
+                geom.margin = 0.0
+        palm.margin = 0.0
+    del spec_task
+    return spec
+
+
+def reset_mocap_welds(model: mujoco.MjModel) -> None:
+    """``mujoco_utils.reset_mocap_welds`` applied to the model: weld ``eq_data[:7] = (0,0,0, 0,0,0, 1)``."""
+    for i in range(model.neq):
+        if model.eq_type[i] == mujoco.mjtEq.mjEQ_WELD:
+            model.eq_data[i, :7] = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
+
+
+def mjx_model(task: str, solver_iterations: int, ls_iterations: int) -> mujoco.MjModel:
+    """The compiled, edited C model that `mjx.put_model` receives."""
+    model = mjx_spec(task).compile()
+    reset_mocap_welds(model)
+    model.opt.iterations = int(solver_iterations)
+    model.opt.ls_iterations = int(ls_iterations)
+    return model
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Reset state (C MuJoCo, once)
+
+
+@dataclasses.dataclass(frozen=True)
+class SetupState:
+    """What ``_env_setup`` leaves behind: the state every episode starts from, and the sampling anchors."""
+
+    qpos: np.ndarray
+    qvel: np.ndarray
+    time: float
+    initial_gripper_xpos: np.ndarray
+    height_offset: Optional[float]
+
+
+def _set_joint_qpos(model: mujoco.MjModel, data: mujoco.MjData, name: str, value) -> None:
+    joint = model.joint(name)
+    width = {mujoco.mjtJoint.mjJNT_FREE: 7, mujoco.mjtJoint.mjJNT_BALL: 4}.get(int(joint.type[0]), 1)
+    value = np.asarray(value, np.float64).reshape(-1)
+    if value.size != width:
+        raise ValueError(f"joint {name!r} takes {width} qpos values, got {value.size}")
+    adr = int(joint.qposadr[0])
+    data.qpos[adr : adr + width] = value
+
+
+def env_setup(model: mujoco.MjModel, task: str) -> SetupState:
+    """Runs the original ``MujocoFetchEnv._env_setup`` on `model` (edited in place: the weld reset)."""
+    spec = task_spec(task)
+    data = mujoco.MjData(model)
+    for name, value in spec.initial_qpos:
+        _set_joint_qpos(model, data, name, value)
+    reset_mocap_welds(model)
+    mujoco.mj_forward(model, data)  # reset_mocap_welds ends with one
+    mujoco.mj_forward(model, data)
+
+    grip = model.site(GRIP_SITE).id
+    target = np.array(SETUP_GRIPPER_OFFSET) + (0.0, 0.0, spec.gripper_extra_height) + data.site_xpos[grip]
+    mocap = model.body_mocapid[model.body(MOCAP_BODY).id]
+    data.mocap_pos[mocap] = target
+    data.mocap_quat[mocap] = ROT_CTRL
+    for _ in range(SETUP_STEPS):
+        mujoco.mj_step(model, data, nstep=N_SUBSTEPS)
+
+    height = float(data.site_xpos[model.site(OBJECT_SITE).id][2]) if spec.has_object else None
+    return SetupState(
+        qpos=data.qpos.copy(),
+        qvel=data.qvel.copy(),
+        time=float(data.time),
+        initial_gripper_xpos=data.site_xpos[grip].copy(),
+        height_offset=height,
+    )
