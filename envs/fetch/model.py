@@ -51,6 +51,9 @@ OBJECT_JOINT = "object0:joint"
 OBJECT_GEOM = "object0"
 FINGER_GEOMS = ("robot0:r_gripper_finger_link", "robot0:l_gripper_finger_link")
 PALM_GEOM = "robot0:palm_collision"
+BASE_GEOM = "robot0:base_floor_collision"
+BASE_BODY = "robot0:base_link"
+FLOOR_GEOM = "floor0"
 
 # Slide's puck as a convex prism (MJX has no cylinder-box or cylinder-mesh collision).
 PUCK_SIDES = 16
@@ -134,12 +137,16 @@ ORIGINAL_SOLVER_ITERATIONS = 100
 ORIGINAL_LS_ITERATIONS = 50
 
 MJX_EDITS = (
-    "robot mesh geoms are visual only (contype = conaffinity = 0); the base-floor and robot self-contacts go",
-    f"a collision box '{PALM_GEOM}' on {GRIPPER_BODY}: the bounding box of the gripper_link mesh, with the mesh's "
-    "contact parameters (margin 0.001, solref 0.01 1, solimp 0.99 0.99 0.01)",
+    "robot mesh geoms are visual only (contype = conaffinity = 0): MJX would otherwise test 84 mesh-mesh and 56 "
+    "box-mesh pairs per substep, and refuses meshes with a margin; the rare arm-head self-contacts go with them",
+    f"a box '{BASE_GEOM}' under robot0:base_link (the footprint of the base mesh's lowest vertices) that collides with "
+    "the floor only, with the mesh's contact parameters: the original base rests on the floor through margin contacts, "
+    "and without them the constraint solver (which does not see the base joints' 1e11 damping) lets the base give way",
+    f"a box '{PALM_GEOM}' on {GRIPPER_BODY}: the bounding box of the gripper_link mesh, with the mesh's contact "
+    "parameters (margin 0.001, solref 0.01 1, solimp 0.99 0.99 0.01)",
     f"Slide only: the cylinder puck is a {PUCK_SIDES}-sided convex prism mesh of equal perimeter, with the "
-    "cylinder's mass and inertia set explicitly; margins of the finger and palm boxes are 0 (MJX has no margin on "
-    "mesh pairs)",
+    "cylinder's mass and inertia; its contacts with the fingers and the palm are explicit pairs with margin 0 "
+    "(0.001 in the original; MJX has no margin on mesh pairs), all other parameters mixed as MuJoCo mixes them",
     "the mocap weld's eq_data[:7] = (0,0,0, 0,0,0, 1) is applied to the model (the original's reset_mocap_welds)",
     "solver iterations / line-search iterations lowered (overridable)",
 )
@@ -175,17 +182,60 @@ def original_model(task: str) -> mujoco.MjModel:
 # MJX edits
 
 
-def _mesh_geom_box(model: mujoco.MjModel, geom: str) -> Tuple[np.ndarray, np.ndarray]:
-    """Centre and half-size, in the body frame, of the axis-aligned bounding box of a mesh geom's vertices."""
+def _mesh_vertices_in_body(model: mujoco.MjModel, geom: str) -> np.ndarray:
+    """A mesh geom's vertices in its body's frame (float64)."""
     g = model.geom(geom)
     mesh = model.geom_dataid[g.id]
     start, num = model.mesh_vertadr[mesh], model.mesh_vertnum[mesh]
     verts = model.mesh_vert[start : start + num].astype(np.float64)
     rot = np.zeros(9)
     mujoco.mju_quat2Mat(rot, g.quat)
-    body = verts @ rot.reshape(3, 3).T + g.pos
+    return verts @ rot.reshape(3, 3).T + g.pos
+
+
+def _mesh_geom_box(model: mujoco.MjModel, geom: str) -> Tuple[np.ndarray, np.ndarray]:
+    """Centre and half-size, in the body frame, of the axis-aligned bounding box of a mesh geom's vertices."""
+    body = _mesh_vertices_in_body(model, geom)
     lo, hi = body.min(0), body.max(0)
     return (lo + hi) / 2, (hi - lo) / 2
+
+
+def _base_footprint_box(model: mujoco.MjModel, half_height: float = 0.01) -> Tuple[np.ndarray, np.ndarray]:
+    """A thin box whose bottom face is the xy bounding box of the base mesh's lowest vertices (within 10 um)."""
+    verts = _mesh_vertices_in_body(model, BASE_BODY)
+    z0 = verts[:, 2].min()
+    low = verts[verts[:, 2] < z0 + 1e-5]
+    lo, hi = low[:, :2].min(0), low[:, :2].max(0)
+    centre = np.array([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, z0 + half_height])
+    half = np.array([(hi[0] - lo[0]) / 2, (hi[1] - lo[1]) / 2, half_height])
+    return centre, half
+
+
+def _contact_params(model: mujoco.MjModel, g1: int, g2: int) -> dict:
+    """The parameters MuJoCo gives a dynamic contact between two geoms of equal priority (for an explicit pair)."""
+    mix1, mix2 = float(model.geom_solmix[g1]), float(model.geom_solmix[g2])
+    if mix1 < mujoco.mjMINVAL and mix2 < mujoco.mjMINVAL:
+        mix = 0.5
+    elif mix1 < mujoco.mjMINVAL:
+        mix = 0.0
+    elif mix2 < mujoco.mjMINVAL:
+        mix = 1.0
+    else:
+        mix = mix1 / (mix1 + mix2)
+    ref1, ref2 = model.geom_solref[g1], model.geom_solref[g2]
+    if ref1[0] > 0 and ref2[0] > 0:
+        solref = mix * ref1 + (1 - mix) * ref2
+    else:
+        solref = np.minimum(ref1, ref2)
+    friction = np.maximum(model.geom_friction[g1], model.geom_friction[g2])
+    if model.geom_priority[g1] != model.geom_priority[g2]:
+        raise NotImplementedError("geoms with different priorities")
+    return dict(
+        condim=int(max(model.geom_condim[g1], model.geom_condim[g2])),
+        friction=[friction[0], friction[0], friction[1], friction[2], friction[2]],
+        solref=solref.tolist(),
+        solimp=(mix * model.geom_solimp[g1] + (1 - mix) * model.geom_solimp[g2]).tolist(),
+    )
 
 
 def puck_prism_vertices(radius: float, half_height: float, sides: int = PUCK_SIDES) -> np.ndarray:
@@ -204,7 +254,7 @@ def puck_prism_vertices(radius: float, half_height: float, sides: int = PUCK_SID
 
 def mjx_spec(task: str) -> mujoco.MjSpec:
     """The task's MJCF as an `MjSpec` with the collision edits of `MJX_EDITS` applied (no solver settings)."""
-    spec_task = task_spec(task)
+    task_spec(task)
     original = original_model(task)
     spec = mujoco.MjSpec.from_file(xml_path(task))
 
@@ -213,27 +263,50 @@ def mjx_spec(task: str) -> mujoco.MjSpec:
             geom.contype = 0
             geom.conaffinity = 0
 
+    def mesh_contact_params(name):
+        g = original.geom(name)
+        return dict(
+            condim=int(g.condim[0]),
+            friction=g.friction.tolist(),
+            solref=g.solref.tolist(),
+            solimp=g.solimp.tolist(),
+            margin=float(g.margin[0]),
+            gap=float(g.gap[0]),
+        )
+
+    # The base rests on the floor: a thin box on contype bit 2, which only the floor accepts.
+    centre, half = _base_footprint_box(original)
+    spec.body(BASE_BODY).add_geom(
+        name=BASE_GEOM,
+        type=mujoco.mjtGeom.mjGEOM_BOX,
+        pos=centre.tolist(),
+        size=half.tolist(),
+        contype=2,
+        conaffinity=0,
+        rgba=[0.0, 0.0, 0.0, 0.0],
+        group=3,
+        **mesh_contact_params(BASE_BODY),
+    )
+    floor = spec.geom(FLOOR_GEOM)
+    floor.conaffinity = floor.conaffinity | 2
+
     centre, half = _mesh_geom_box(original, GRIPPER_BODY)
-    mesh_geom = original.geom(GRIPPER_BODY)
-    palm = spec.body(GRIPPER_BODY).add_geom(
+    spec.body(GRIPPER_BODY).add_geom(
         name=PALM_GEOM,
         type=mujoco.mjtGeom.mjGEOM_BOX,
         pos=centre.tolist(),
         size=half.tolist(),
         contype=1,
         conaffinity=1,
-        condim=int(mesh_geom.condim[0]),
-        friction=mesh_geom.friction.tolist(),
-        solref=mesh_geom.solref.tolist(),
-        solimp=mesh_geom.solimp.tolist(),
-        margin=float(mesh_geom.margin[0]),
         rgba=[0.0, 0.0, 0.0, 0.0],
         group=3,
+        **mesh_contact_params(GRIPPER_BODY),
     )
 
     if task == "Slide":
         cyl = original.geom(OBJECT_GEOM)
-        assert cyl.type[0] == mujoco.mjtGeom.mjGEOM_CYLINDER, "Slide's object0 is expected to be a cylinder"
+        if cyl.type[0] != mujoco.mjtGeom.mjGEOM_CYLINDER:
+            raise RuntimeError("Slide's object0 is expected to be a cylinder")
         radius, half_height = float(cyl.size[0]), float(cyl.size[1])
         spec.add_mesh(name="object0_prism", uservert=puck_prism_vertices(radius, half_height).ravel().tolist())
         puck = spec.geom(OBJECT_GEOM)
@@ -247,12 +320,22 @@ def mjx_spec(task: str) -> mujoco.MjSpec:
         sbody.ipos = body.ipos.tolist()
         sbody.iquat = body.iquat.tolist()
         sbody.inertia = body.inertia.tolist()
-        # MJX (JAX) has no margin on mesh pairs: zero it on everything that can touch the puck.
-        for geom in spec.geoms:
-            if geom.contype or geom.conaffinity:
-                geom.margin = 0.0
-        palm.margin = 0.0
-    del spec_task
+        # MJX (JAX) has no margin on mesh pairs. The puck itself has none; the finger and palm boxes (margin
+        # 0.001) touch it through explicit zero-margin pairs instead, so that their table and floor contacts
+        # keep the original margin.
+        compiled = spec.compile()
+        for name in FINGER_GEOMS + (PALM_GEOM,):
+            g_hand = compiled.geom(name).id
+            spec.add_pair(
+                name=f"{name}-puck",
+                geomname1=name,
+                geomname2=OBJECT_GEOM,
+                margin=0.0,
+                gap=0.0,
+                solreffriction=[0.0, 0.0],
+                **_contact_params(compiled, g_hand, compiled.geom(OBJECT_GEOM).id),
+            )
+            spec.add_exclude(bodyname1=compiled.body(compiled.geom_bodyid[g_hand]).name, bodyname2=body.name)
     return spec
 
 
