@@ -227,6 +227,10 @@ class Trainer:
             carry, metrics = self.chunk(carry)
             step = self.env_steps(carry)
             m = {k: float(v) for k, v in jax.device_get(metrics).items()}
+            if m["updates"] == 0:  # still warming up: no update metrics to report
+                m = {k: v for k, v in m.items() if k not in self.agent.metric_shapes()}
+            if m["train_episodes"] == 0:
+                m = {k: v for k, v in m.items() if not (k.startswith("train_") and k not in ("train_episodes", "train_reward"))}
             check_finite(m, step)
             last = step >= self.total_env_steps
             if (next_eval is not None and step >= next_eval) or last:

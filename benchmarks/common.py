@@ -1,0 +1,64 @@
+"""Shared helpers for the benchmark scripts: timing, environment description, result files."""
+
+from __future__ import annotations
+
+import datetime as _dt
+import importlib.metadata as md
+import json
+import platform
+import statistics
+import subprocess
+import time
+from pathlib import Path
+from typing import Callable
+
+import envs  # noqa: F401  - sets the CPU XLA flag where safe, before jax starts
+import jax
+
+
+def versions() -> dict:
+    out = {"python": platform.python_version()}
+    for d in ("jax", "jaxlib", "flax", "optax", "mujoco", "mujoco-mjx", "brax"):
+        try:
+            out[d] = md.version(d)
+        except md.PackageNotFoundError:
+            out[d] = None
+    return out
+
+
+def device_name() -> str:
+    d = jax.devices()[0]
+    if d.platform == "gpu":
+        try:
+            name = subprocess.run(["nvidia-smi", "--query-gpu=name", "--format=csv,noheader"], capture_output=True,
+                                  text=True, timeout=10).stdout.strip().splitlines()[0]
+            return name
+        except Exception:  # noqa: BLE001
+            return d.device_kind
+    import os
+
+    return f"CPU ({os.cpu_count()} cores, {platform.processor() or platform.machine()})"
+
+
+def header() -> dict:
+    return {"date": _dt.datetime.now().isoformat(timespec="seconds"), "device": device_name(),
+            "backend": jax.default_backend(), "versions": versions()}
+
+
+def time_fn(fn: Callable[[], object], repeats: int = 5) -> tuple[float, float, list[float]]:
+    """Compile+first-call time, then the median of `repeats` timed calls (block_until_ready)."""
+    t0 = time.perf_counter()
+    jax.block_until_ready(fn())
+    first = time.perf_counter() - t0
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn())
+        times.append(time.perf_counter() - t0)
+    return first, statistics.median(times), times
+
+
+def write(out: str | None, payload: dict) -> None:
+    if out:
+        Path(out).parent.mkdir(parents=True, exist_ok=True)
+        Path(out).write_text(json.dumps(payload, indent=2))

@@ -1,0 +1,343 @@
+"""Command-line entry points: `tqc-train` / `scripts/train.py` and `tqc-evaluate` / `scripts/evaluate.py`.
+
+`--env NAME` picks the env's preset (tqc_jax/presets.py); every field can be overridden
+(`--agent.n-quantiles 50`, `--loop.batch-size 4096`, ...). Bad input ends with one line on stderr and
+a non-zero exit status, and nothing already written is overwritten.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal, Optional, Sequence
+
+from tqc_jax.config import BufferConfig, HerConfig, LoopConfig, NormalizerConfig, TQCConfig, TrainConfig
+
+EXIT_BAD_INPUT = 2
+EXIT_NON_FINITE = 3
+
+
+@dataclass(frozen=True)
+class CheckpointConfig:
+    """Checkpoints of the full training state."""
+
+    every: int = 0
+    """Environment steps between checkpoints (0: only at the end). Rounded up to whole chunks."""
+    keep: int = 3
+    """How many of the newest checkpoints to keep."""
+    save_buffer: bool = True
+    """Include the replay buffer, so that a resumed run continues exactly as an uninterrupted one."""
+
+    def __post_init__(self):
+        from tqc_jax.config import _nonneg_int, _positive_int
+
+        _nonneg_int(self, "every")
+        _positive_int(self, "keep")
+
+
+@dataclass(frozen=True)
+class LogConfig:
+    """Where metrics go."""
+
+    tensorboard: bool = True
+    wandb_project: Optional[str] = None
+    """Also log to this Weights & Biases project (needs `pip install wandb`)."""
+    progress_bar: bool = True
+    export_policy: bool = True
+    """Write the final actor to RUN_DIR/policy (see `tqc_jax.load_policy`)."""
+
+
+@dataclass(frozen=True)
+class TrainArgs:
+    """Train TQC on an MJX env. Presets per env fill in every field not given on the command line."""
+
+    env: str = "inverted_pendulum"
+    """Env name (see `python -c "import envs; print(envs.list_envs())"`)."""
+    algo: Literal["tqc"] = "tqc"
+    num_envs: Optional[int] = None
+    """Shortcut for --loop.num-envs."""
+    total_steps: Optional[int] = None
+    """Shortcut for --loop.total-steps."""
+    seed: Optional[int] = None
+    """Shortcut for --loop.seed."""
+    run_dir: Optional[Path] = None
+    """Where logs, checkpoints and the exported policy go (default runs/ENV-ALGO-sSEED-TIMESTAMP)."""
+    resume: Optional[Path] = None
+    """Continue the run in this directory from its newest checkpoint (its stored config is used)."""
+    episode_length: Optional[int] = None
+    """Time limit override; None uses the env's own."""
+    agent: TQCConfig = field(default_factory=TQCConfig)
+    buffer: BufferConfig = field(default_factory=BufferConfig)
+    her: HerConfig = field(default_factory=HerConfig)
+    normalizer: NormalizerConfig = field(default_factory=NormalizerConfig)
+    loop: LoopConfig = field(default_factory=LoopConfig)
+    checkpoint: CheckpointConfig = field(default_factory=CheckpointConfig)
+    log: LogConfig = field(default_factory=LogConfig)
+
+    @classmethod
+    def from_config(cls, cfg: TrainConfig, **kw) -> "TrainArgs":
+        return cls(env=cfg.env, episode_length=cfg.episode_length, agent=cfg.agent, buffer=cfg.buffer, her=cfg.her,
+                   normalizer=cfg.normalizer, loop=cfg.loop, **kw)
+
+    @property
+    def config(self) -> TrainConfig:
+        """The resolved TrainConfig, shortcuts (--num-envs, --total-steps, --seed) applied."""
+        changes = {k: v for k, v in (("num_envs", self.num_envs), ("total_steps", self.total_steps), ("seed", self.seed))
+                   if v is not None}
+        loop = dataclasses.replace(self.loop, **changes) if changes else self.loop
+        return TrainConfig(env=self.env, agent=self.agent, buffer=self.buffer, her=self.her, normalizer=self.normalizer,
+                           loop=loop, episode_length=self.episode_length)
+
+
+class CLIError(Exception):
+    """Bad input: printed as one line, exit status 2."""
+
+
+def _peek(argv: Sequence[str]) -> argparse.Namespace:
+    p = argparse.ArgumentParser(add_help=False)
+    p.add_argument("--env", default=None)
+    p.add_argument("--resume", default=None)
+    ns, _ = p.parse_known_args(list(argv))
+    return ns
+
+
+def _stored_config(run_dir: Path):
+    from tqc_jax.config import from_dict
+
+    path = run_dir / "config.json"
+    if not path.is_file():
+        raise CLIError(f"--resume {run_dir}: no config.json there, so it is not a tqc-jax run directory")
+    try:
+        stored = json.loads(path.read_text())
+        return from_dict(stored["train"]), stored
+    except Exception as e:  # noqa: BLE001 - any parse problem is the same user-facing error
+        raise CLIError(f"--resume {run_dir}: config.json is unreadable ({type(e).__name__}: {e})") from e
+
+
+def parse_train_args(argv: Sequence[str]) -> TrainArgs:
+    import tyro
+
+    from tqc_jax import presets
+
+    peek = _peek(argv)
+    if peek.resume:
+        cfg, _ = _stored_config(Path(peek.resume))
+        if peek.env and peek.env != cfg.env:
+            raise CLIError(f"--env {peek.env} does not match the resumed run's env {cfg.env!r}")
+    else:
+        cfg = presets.preset(peek.env or TrainArgs.env)
+    args = tyro.cli(TrainArgs, default=TrainArgs.from_config(cfg), args=list(argv), prog="tqc-train")
+    import envs
+
+    if args.env not in envs.list_envs():
+        envs.make(args.env)  # raises the registry's error, which lists the valid names
+    args.config  # noqa: B018 - validates the shortcuts now
+    return args
+
+
+def _default_run_dir(cfg, algo: str) -> Path:
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    return Path("runs") / f"{cfg.env}-{algo}-s{cfg.loop.seed}-{stamp}"
+
+
+def _versions() -> dict:
+    import importlib.metadata as md
+
+    out = {"python": sys.version.split()[0]}
+    for d in ("jax", "jaxlib", "flax", "optax", "mujoco", "mujoco-mjx", "brax", "tqc-jax"):
+        try:
+            out[d] = md.version(d)
+        except md.PackageNotFoundError:
+            pass
+    return out
+
+
+def _describe_device() -> str:
+    import jax
+
+    d = jax.devices()[0]
+    return f"{jax.default_backend()} x{jax.device_count()} ({d.device_kind})"
+
+
+def _check_run_dir(run_dir: Path, resume: bool) -> None:
+    if resume:
+        return
+    if run_dir.exists() and any(run_dir.iterdir()):
+        what = "a different run" if (run_dir / "config.json").exists() else "other files"
+        raise CLIError(
+            f"--run-dir {run_dir} already holds {what}; pass --resume {run_dir} to continue it or choose another --run-dir"
+        )
+
+
+def _summary_line(m: dict, goal: bool) -> str:
+    parts = []
+    if "eval_success" in m:
+        parts.append(f"eval success {m['eval_success']:.3f}")
+    if "eval_return" in m:
+        parts.append(f"eval return {m['eval_return']:.1f}")
+    if "train_return" in m:
+        parts.append(f"train return {m['train_return']:.1f}")
+    return ", ".join(parts)
+
+
+class _Progress:
+    """tqdm progress bar over env steps with steps/s, updates, the latest eval metric and the ETA."""
+
+    def __init__(self, total: int, start: int, enabled: bool):
+        self.bar = None
+        self.last_eval = ""
+        if enabled:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=total, initial=start, unit="step", unit_scale=True, dynamic_ncols=True,
+                            file=sys.stdout, smoothing=0.3)
+        self.pos = start
+
+    def update(self, step: int, m: dict) -> None:
+        if "eval_success" in m:
+            self.last_eval = f"succ={m['eval_success']:.2f}"
+        elif "eval_return" in m:
+            self.last_eval = f"ret={m['eval_return']:.1f}"
+        if self.bar is None:
+            print(f"step {step:,}  {m.get('sps', 0):,.0f} steps/s  {_summary_line(m, False)}", flush=True)
+        else:
+            self.bar.update(step - self.pos)
+            post = {"sps": f"{m.get('sps', 0):,.0f}", "updates": f"{int(m.get('total_updates', 0)):,}"}
+            if self.last_eval:
+                post["eval"] = self.last_eval
+            self.bar.set_postfix(post, refresh=True)
+        self.pos = step
+
+    def close(self):
+        if self.bar is not None:
+            self.bar.close()
+
+
+def run_training(args: TrainArgs) -> dict:
+    """Runs a parsed `TrainArgs`; returns the summary. Raises CLIError & co. for bad input."""
+    from tqc_jax import buffer as rb
+    from tqc_jax.checkpoint import Checkpointer
+    from tqc_jax.config import to_dict
+    from tqc_jax.logger import RunLogger
+    from tqc_jax.train import Trainer
+
+    cfg = args.config
+    resume = args.resume is not None
+    run_dir = Path(args.resume if resume else (args.run_dir or _default_run_dir(cfg, args.algo)))
+    if resume and args.run_dir is not None and Path(args.run_dir) != run_dir:
+        raise CLIError(f"--run-dir {args.run_dir} and --resume {args.resume} name different directories")
+    _check_run_dir(run_dir, resume)
+
+    trainer = Trainer(cfg)
+    print(f"tqc-jax {args.algo} on {cfg.env} | device: {_describe_device()}", flush=True)
+    print(json.dumps({"train": to_dict(cfg), "checkpoint": dataclasses.asdict(args.checkpoint)}, default=str), flush=True)
+    print(trainer.plan.describe() + f" (planned before allocation; limit {cfg.buffer.max_memory_fraction:.0%} of free memory)")
+    print(
+        f"{trainer.total_env_steps:,} env steps = {trainer.num_chunks} chunks x {cfg.loop.steps_per_chunk} vector steps "
+        f"x {cfg.loop.num_envs} envs; {cfg.loop.grad_updates_per_step} updates of batch {cfg.loop.batch_size} per vector step",
+        flush=True,
+    )
+    rb.check_fits(trainer.plan, cfg.buffer.max_memory_fraction)
+
+    ckpt = Checkpointer(run_dir / "checkpoints", keep=args.checkpoint.keep, save_buffer=args.checkpoint.save_buffer)
+    template = trainer.init(check_memory=False)
+    history: list = []
+    if resume:
+        carry, meta = ckpt.restore(template)
+        history = list(meta.get("history", []))
+        print(f"resumed {run_dir} at env step {trainer.env_steps(carry):,}", flush=True)
+    else:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        stored = {"train": to_dict(cfg), "algo": args.algo, "checkpoint": dataclasses.asdict(args.checkpoint),
+                  "log": dataclasses.asdict(args.log), "versions": _versions(), "device": _describe_device()}
+        (run_dir / "config.json").write_text(json.dumps(stored, indent=2, default=str))
+        carry = template
+
+    logger = RunLogger(run_dir, to_dict(cfg), tensorboard=args.log.tensorboard, wandb_project=args.log.wandb_project)
+    start = trainer.env_steps(carry)
+    progress = _Progress(trainer.total_env_steps, start, args.log.progress_bar)
+    total_updates = [sum(h.get("updates", 0) for h in history)]
+    every = args.checkpoint.every
+    next_ckpt = [((start // every) + 1) * every if every else None]
+    wall_offset = history[-1]["wall_time"] if history else 0.0
+
+    def meta() -> dict:
+        return {"history": history, "config": to_dict(cfg), "versions": _versions()}
+
+    def on_chunk(c, step, m):
+        total_updates[0] += m.get("updates", 0)
+        m["total_updates"] = total_updates[0]
+        m["wall_time"] = m["wall_time"] + wall_offset
+        history.append(dict(m))
+        logger.log(step, m)
+        progress.update(step, m)
+        if next_ckpt[0] is not None and step >= next_ckpt[0] and step < trainer.total_env_steps:
+            ckpt.save(step, c, meta())
+            while next_ckpt[0] <= step:
+                next_ckpt[0] += every
+        return False
+
+    try:
+        carry, _ = trainer.run(carry, on_chunk=on_chunk)
+    finally:
+        progress.close()
+    final_step = trainer.env_steps(carry)
+    if ckpt.latest_step() != final_step:
+        ckpt.save(final_step, carry, meta())
+    last = history[-1] if history else {}
+    summary = {
+        "env": cfg.env,
+        "algo": args.algo,
+        "seed": cfg.loop.seed,
+        "env_steps": final_step,
+        "wall_time_s": last.get("wall_time"),
+        "final": {k: v for k, v in last.items() if k.startswith(("eval_", "train_"))},
+        "best_eval_return": max((h["eval_return"] for h in history if "eval_return" in h), default=None),
+        "best_eval_success": max((h["eval_success"] for h in history if "eval_success" in h), default=None),
+        "device": _describe_device(),
+        "versions": _versions(),
+        "run_dir": str(run_dir),
+    }
+    if args.log.export_policy:
+        from tqc_jax.policy import export_policy
+
+        export_policy(trainer, carry.agent, run_dir / "policy")
+        summary["policy"] = str(run_dir / "policy")
+    logger.close(summary)
+    print(f"done: {final_step:,} env steps; {_summary_line(last, trainer.goal_env)}; run dir {run_dir}", flush=True)
+    return summary
+
+
+def train_main(argv: Optional[Sequence[str]] = None) -> int:
+    from tqc_jax.buffer import BufferTooLargeError
+    from tqc_jax.config import ConfigError
+    from tqc_jax.train import NonFiniteError
+
+    argv = sys.argv[1:] if argv is None else list(argv)
+    try:
+        from tqc_jax.checkpoint import CheckpointError
+    except ImportError:  # pragma: no cover
+        CheckpointError = CLIError  # type: ignore
+    try:
+        args = parse_train_args(argv)
+        run_training(args)
+    except NonFiniteError as e:
+        print(f"error: {e}; training stopped, the last good checkpoint is kept", file=sys.stderr)
+        return EXIT_NON_FINITE
+    except (CLIError, ConfigError, BufferTooLargeError, CheckpointError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    return 0
+
+
+def evaluate_main(argv: Optional[Sequence[str]] = None) -> int:
+    from tqc_jax.evaluate_cli import main
+
+    return main(sys.argv[1:] if argv is None else list(argv))
