@@ -381,10 +381,11 @@ def test_reset_target_redraws_goal_like_the_original():
     env = make_point_maze("Medium", "sparse", reset_target=True)
     n = 256
     keys = jax.random.split(jax.random.PRNGKey(2), n)
-    s = jax.vmap(env.reset)(keys)
     # Put the ball on its goal, at rest: the next (zero-action) step reaches it.
-    s = jax.vmap(lambda st, k: env.init_state(st.data.goal, st.data.goal, key=k))(s, keys)
-    nxt = jax.jit(jax.vmap(env.step))(s, jnp.zeros((n, 2)))
+    on_goal = lambda k: env.init_state(env.reset(k).data.goal, env.reset(k).data.goal, key=k)  # noqa: E731
+    s = jax.jit(jax.vmap(on_goal))(keys)
+    step = jax.jit(jax.vmap(env.step))
+    nxt = step(s, jnp.zeros((n, 2)))
     np.testing.assert_array_equal(nxt.reward, 1.0)
     np.testing.assert_array_equal(nxt.info["is_success"], 1.0)
     np.testing.assert_array_equal(nxt.obs["desired_goal"], s.data.goal)  # old goal still shown this step
@@ -394,7 +395,7 @@ def test_reset_target_redraws_goal_like_the_original():
     off = np.abs(new_goal[:, None] - lay.free_xy[None]).max(-1).min(1)
     assert (off <= 0.25 + 1e-6).all()
     # The next step shows the new goal and is scored against it.
-    nxt2 = jax.jit(jax.vmap(env.step))(nxt, jnp.zeros((n, 2)))
+    nxt2 = step(nxt, jnp.zeros((n, 2)))
     np.testing.assert_array_equal(nxt2.obs["desired_goal"], new_goal)
     np.testing.assert_array_equal(nxt2.info["is_success"], 0.0)
     # The original does the same: old goal in the step's obs, new goal (> 0.45 away) afterwards.
@@ -409,7 +410,7 @@ def test_reset_target_redraws_goal_like_the_original():
     for kw, moved, term in (({}, False, 0.0), ({"continuing_task": False}, False, 1.0)):
         e = make_point_maze("Medium", "sparse", **kw)
         st = e.init_state(s.data.goal[0], s.data.goal[0])
-        st1 = e.step(st, jnp.zeros(2))
+        st1 = jax.jit(e.step)(st, jnp.zeros(2))
         assert bool(jnp.any(st1.data.goal != st.data.goal)) == moved and float(st1.terminated) == term
 
 

@@ -140,7 +140,8 @@ class PointMaze(GoalEnv):
         return self.init_state(qpos, goal, key=k_carry)
 
     def init_state(self, qpos, goal, qvel=None, key=None) -> State:
-        """The state `reset` would return for a given ball position and goal (qvel defaults to 0)."""
+        """The state `reset` would return for a given ball position and goal (qvel defaults to 0; `key`
+        seeds later goal redraws when reset_target=True, default PRNGKey(0))."""
         qpos = jnp.asarray(qpos, jnp.float32)
         goal = jnp.asarray(goal, jnp.float32)
         qvel = jnp.zeros((2,), jnp.float32) if qvel is None else jnp.asarray(qvel, jnp.float32)
