@@ -464,8 +464,8 @@ def _box_distances(p, lay):
 
 @pytest.mark.parametrize("maze", MAZES)
 def test_never_inside_walls_and_broad_phase_is_complete(maze):
-    """Long rollouts with sticky random pushes: the ball never enters a wall (penetration stays a few
-    cm at 5 m/s impacts), never leaves the maze, and the 3-box broad phase finds exactly the contacts a
+    """Long rollouts with sticky random pushes: the ball never enters a wall (penetration stays under
+    one step of travel, ~7 cm), never leaves the maze, and the 3-box broad phase finds exactly the contacts a
     brute-force test against every wall box finds."""
     lay = layout(maze)
     env = make_point_maze(maze, "sparse")
@@ -486,7 +486,11 @@ def test_never_inside_walls_and_broad_phase_is_complete(maze):
     pos = np.asarray(run(jax.random.PRNGKey(MAZES.index(maze)))).reshape(-1, 2).astype(np.float64)
     assert np.isfinite(pos).all()
     dist = _box_distances(pos, lay) - physics.RADIUS  # sphere-box distance, < 0 = penetration
-    assert dist.min() > -0.06, dist.min()
+    # One step moves the ball at most h * sqrt(2) * (5 + h * 100 / m) = 0.074 (qvel is clipped per axis),
+    # and the contact starts within 0.004 of the wall and stops the ball within about a step: the deepest
+    # penetration is about 0.07 (0.063 measured over 512k steps of Large), well short of the 0.1 that
+    # would put the centre inside a wall cell (which the 3-box broad phase relies on).
+    assert dist.min() > -0.08, dist.min()
     i, j = lay.xy_cell(pos[:, 0], pos[:, 1])
     assert (i >= 0).all() and (j >= 0).all() and (i < lay.shape[0]).all() and (j < lay.shape[1]).all()
     assert not lay.walls[i.astype(int), j.astype(int)].any()
