@@ -1,0 +1,353 @@
+"""Checkpoints of the full training state, through orbax.
+
+A checkpoint of step S is the folder ``<directory>/<S>`` with three orbax items:
+
+* ``state``: every array leaf of the `TrainCarry` (agent params, optimizer states, log-alpha,
+  normaliser, agent step, RNG key, vector env state, vector step and, unless ``save_buffer=False``,
+  the replay buffer), saved as a nested dict keyed by each leaf's pytree path;
+* ``manifest``: JSON with the shape, dtype and CRC-32 of every leaf, and whether the buffer is in it,
+  so that a checkpoint from another config or a damaged file is named before any array is used;
+* ``meta``: the caller's JSON (config dict, history so far) plus the package versions.
+
+Writes are atomic: orbax writes ``<S>.orbax-checkpoint-tmp*`` and renames it to ``<S>`` once every
+item is committed, so a process killed mid-write leaves the earlier checkpoints intact, and
+`latest_step` only counts finished ``<S>`` folders. Saving copies the carry to the host first
+(`jax.device_get`) and writes synchronously, so the carry may be donated to the next chunk as soon
+as `save` returns.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import re
+import zlib
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Dict, List, Optional, Tuple
+
+import jax
+import numpy as np
+import orbax.checkpoint as ocp
+
+from tqc_jax.policy import package_versions
+
+if TYPE_CHECKING:  # importing the loop would pull in the env registry
+    from tqc_jax.train import TrainCarry
+
+FORMAT_VERSION = 1
+_STEP_DIR = re.compile(r"^\d+$")
+_ITEMS = ("state", "manifest", "meta")
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint is missing, incomplete, damaged or does not match the template. One line, with the path."""
+
+
+# ------------------------------------------------------------------------------------- pytree layout
+def _key_str(entry) -> str:
+    for attr in ("key", "name", "idx"):
+        if hasattr(entry, attr):
+            return str(getattr(entry, attr))
+    return str(entry)
+
+
+def _flatten(tree) -> Tuple[List[Tuple[str, ...]], List[Any], Any]:
+    """(paths, leaves, treedef) with each path a tuple of strings ('agent', 'actor_params', 'params', ...)."""
+    with_path, treedef = jax.tree_util.tree_flatten_with_path(tree)
+    paths = [tuple(_key_str(e) for e in p) for p, _ in with_path]
+    if len(set(paths)) != len(paths):
+        raise CheckpointError("two leaves of the training state map to the same checkpoint path")
+    return paths, [leaf for _, leaf in with_path], treedef
+
+
+def _is_prng_key(x) -> bool:
+    dtype = getattr(x, "dtype", None)
+    return dtype is not None and jax.dtypes.issubdtype(dtype, jax.dtypes.prng_key)
+
+
+def _leaf_spec(x) -> Tuple[Tuple[int, ...], str]:
+    """(shape, dtype name) as stored: typed PRNG keys are stored as their uint32 key data, dtype 'key<...>'."""
+    if _is_prng_key(x):
+        data = jax.eval_shape(jax.random.key_data, x)
+        return tuple(int(d) for d in data.shape), str(x.dtype)
+    return tuple(int(d) for d in np.shape(x)), np.dtype(x.dtype).name
+
+
+def _nest(paths, values) -> dict:
+    out: dict = {}
+    for path, v in zip(paths, values):
+        node = out
+        for k in path[:-1]:
+            node = node.setdefault(k, {})
+        node[path[-1]] = v
+    return out
+
+
+def _get(nested: dict, path: Tuple[str, ...]):
+    for k in path:
+        nested = nested[k]
+    return nested
+
+
+def _crc(x: np.ndarray) -> int:
+    return zlib.crc32(np.ascontiguousarray(x).view(np.uint8).reshape(-1)) & 0xFFFFFFFF
+
+
+def _path_str(path: Tuple[str, ...]) -> str:
+    return "/".join(path)
+
+
+# ---------------------------------------------------------------------------------------- directory
+def _is_finished_step_dir(p: Path) -> bool:
+    """A finished orbax step folder: named by the bare step (tmp folders carry a suffix) and holding our items."""
+    return p.is_dir() and bool(_STEP_DIR.match(p.name)) and all((p / item).is_dir() for item in _ITEMS)
+
+
+def list_steps(directory) -> List[int]:
+    """Finished checkpoint steps in `directory`, ascending; incomplete (tmp) folders are ignored."""
+    d = Path(directory)
+    if not d.is_dir():
+        return []
+    return sorted(int(p.name) for p in d.iterdir() if _is_finished_step_dir(p))
+
+
+def _manager_options(keep: int, writer: bool) -> "ocp.CheckpointManagerOptions":
+    """Synchronous saves keeping `keep` steps; only a writer creates folders and cleans up tmp folders.
+
+    Options this orbax version does not know are left out (they exist in orbax >= 0.5)."""
+    wanted = dict(max_to_keep=keep, create=writer, enable_async_checkpointing=False, cleanup_tmp_directories=writer)
+    if not writer:
+        wanted["read_only"] = True
+    known = {f.name for f in dataclasses.fields(ocp.CheckpointManagerOptions)}
+    return ocp.CheckpointManagerOptions(**{k: v for k, v in wanted.items() if k in known})
+
+
+def _first_line(e: BaseException) -> str:
+    text = str(e).strip().splitlines()
+    return f"{type(e).__name__}: {text[0] if text else ''}".rstrip(": ")
+
+
+# ---------------------------------------------------------------------------------------- checkpointer
+class Checkpointer:
+    """Saves and restores `TrainCarry` checkpoints under `directory`, keeping the newest `keep`."""
+
+    def __init__(self, directory, keep: int = 3, save_buffer: bool = True):
+        if not isinstance(keep, int) or isinstance(keep, bool) or keep <= 0:
+            raise ValueError(f"keep must be a positive integer, got {keep!r}")
+        self.directory = Path(directory).expanduser().absolute()
+        self.keep = keep
+        self.save_buffer = bool(save_buffer)
+        self._writer: Optional[ocp.CheckpointManager] = None
+        self._reader: Optional[ocp.CheckpointManager] = None
+
+    def __repr__(self) -> str:
+        return f"Checkpointer({str(self.directory)!r}, keep={self.keep}, save_buffer={self.save_buffer})"
+
+    def _write_manager(self) -> ocp.CheckpointManager:
+        """The manager that saves: it creates the folder and removes tmp folders left by killed writes."""
+        if self._writer is None:
+            self.directory.mkdir(parents=True, exist_ok=True)
+            self._writer = ocp.CheckpointManager(self.directory, options=_manager_options(self.keep, writer=True))
+        return self._writer
+
+    def _read_manager(self) -> ocp.CheckpointManager:
+        """A manager that only reads: it never deletes anything (another process may be writing)."""
+        if self._writer is not None:
+            return self._writer
+        if self._reader is None:
+            self._reader = ocp.CheckpointManager(self.directory, options=_manager_options(self.keep, writer=False))
+        return self._reader
+
+    def close(self) -> None:
+        for m in (self._writer, self._reader):
+            if m is not None:
+                m.close()
+        self._writer = self._reader = None
+
+    def __enter__(self) -> "Checkpointer":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # ------------------------------------------------------------------------------------------ query
+    def all_steps(self) -> List[int]:
+        return list_steps(self.directory)
+
+    def latest_step(self) -> Optional[int]:
+        """The newest finished checkpoint's step, or None. Incomplete (killed mid-write) folders don't count."""
+        steps = self.all_steps()
+        return steps[-1] if steps else None
+
+    # ------------------------------------------------------------------------------------------- save
+    def save(self, step: int, carry: "TrainCarry", meta: Optional[Dict[str, Any]] = None) -> Path:
+        """Writes checkpoint `step` (the caller's step count, e.g. env steps) and returns its folder.
+
+        `meta` must be JSON-serialisable; the package versions are added under "versions" unless present.
+        Steps must increase: an existing or older step raises `CheckpointError` (nothing is overwritten)."""
+        if not isinstance(step, (int, np.integer)) or isinstance(step, bool) or step < 0:
+            raise CheckpointError(f"checkpoint step must be a non-negative integer, got {step!r}")
+        step = int(step)
+        latest = self.latest_step()
+        if latest is not None and step <= latest:
+            raise CheckpointError(
+                f"{self.directory}: cannot save step {step}, checkpoint step {latest} already exists "
+                "(steps must increase; use a new directory to branch from an older checkpoint)"
+            )
+        meta = dict(meta or {})
+        meta.setdefault("versions", package_versions())
+        try:
+            json.dumps(meta)
+        except (TypeError, ValueError) as e:
+            raise CheckpointError(f"{self.directory}: meta for step {step} is not JSON-serialisable: {e}") from None
+
+        tree = carry if self.save_buffer else carry.replace(buffer=None)
+        paths, leaves, _ = _flatten(tree)
+        specs = [_leaf_spec(x) for x in leaves]
+        host = jax.device_get([jax.random.key_data(x) if _is_prng_key(x) else x for x in leaves])
+        host = [np.asarray(x) for x in host]
+        manifest = {
+            "format": FORMAT_VERSION,
+            "step": step,
+            "has_buffer": self.save_buffer,
+            "leaves": {
+                _path_str(p): _manifest_entry(s, d, x, leaf)
+                for p, (s, d), x, leaf in zip(paths, specs, host, leaves)
+            },
+        }
+        # orbax refuses zero-size arrays; they carry no data, so the manifest alone describes them.
+        stored = [(p, x) for p, x in zip(paths, host) if x.size > 0]
+        state = _nest([p for p, _ in stored], [x for _, x in stored])
+        manager = self._write_manager()
+        manager.save(
+            step,
+            args=ocp.args.Composite(
+                state=ocp.args.StandardSave(state),
+                manifest=ocp.args.JsonSave(manifest),
+                meta=ocp.args.JsonSave(meta),
+            ),
+        )
+        manager.wait_until_finished()
+        if step not in self.all_steps():
+            raise CheckpointError(f"{self.directory}: orbax did not write checkpoint step {step}")
+        return self.directory / str(step)
+
+    # ---------------------------------------------------------------------------------------- restore
+    def restore(self, template: "TrainCarry", step: Optional[int] = None) -> Tuple["TrainCarry", Dict[str, Any]]:
+        """(carry, meta) of checkpoint `step` (default: the latest), laid out like `template`.
+
+        `template` is a carry of the same config, e.g. `trainer.init()` (its leaves may also be
+        `jax.ShapeDtypeStruct`s from `jax.eval_shape`, unless the checkpoint has no buffer). Arrays go to
+        the template leaves' devices. A checkpoint saved without its buffer keeps the template's buffer."""
+        d = self.directory
+        if not d.is_dir():
+            raise CheckpointError(f"checkpoint directory {d} does not exist")
+        steps = self.all_steps()
+        if not steps:
+            raise CheckpointError(f"no finished checkpoint in {d}")
+        if step is None:
+            step = steps[-1]
+        if step not in steps:
+            raise CheckpointError(f"no checkpoint step {step} in {d} (available: {', '.join(map(str, steps))})")
+        where = d / str(step)
+        others = [s for s in steps if s != step]
+        hint = f" (other checkpoints: {', '.join(map(str, others))})" if others else ""
+        try:
+            return self._restore(template, step, where)
+        except CheckpointError as e:
+            raise CheckpointError(f"{e}{hint}") from None
+        except Exception as e:  # orbax/tensorstore raise many kinds for damaged files
+            raise CheckpointError(f"{where}: cannot read checkpoint: {_first_line(e)}{hint}") from None
+
+    def _restore(self, template, step: int, where: Path):
+        manager = self._read_manager()
+        try:
+            head = manager.restore(
+                step, args=ocp.args.Composite(manifest=ocp.args.JsonRestore(), meta=ocp.args.JsonRestore())
+            )
+        except Exception as e:
+            raise CheckpointError(f"{where}: cannot read the manifest/meta: {_first_line(e)}") from None
+        manifest, meta = head["manifest"], head["meta"]
+        if not isinstance(manifest, dict) or manifest.get("format") != FORMAT_VERSION:
+            raise CheckpointError(f"{where}: unknown checkpoint format {manifest.get('format') if isinstance(manifest, dict) else manifest!r}")
+        has_buffer = bool(manifest["has_buffer"])
+
+        tree = template if has_buffer else template.replace(buffer=None)
+        paths, leaves, treedef = _flatten(tree)
+        stored = manifest["leaves"]
+        _check_layout(where, paths, leaves, stored)
+
+        to_read = [(p, x) for p, x in zip(paths, leaves) if int(np.prod(stored[_path_str(p)]["shape"])) > 0]
+        targets = [np.empty(tuple(stored[_path_str(p)]["shape"]), np.dtype(_storage_dtype(stored[_path_str(p)]["dtype"])))
+                   for p, _ in to_read]
+        restored = {}
+        if to_read:
+            out = manager.restore(
+                step,
+                args=ocp.args.Composite(state=ocp.args.StandardRestore(_nest([p for p, _ in to_read], targets))),
+            )
+            restored = out["state"]
+
+        new_leaves = []
+        for p, x in zip(paths, leaves):
+            spec = stored[_path_str(p)]
+            shape, dtype = tuple(spec["shape"]), np.dtype(_storage_dtype(spec["dtype"]))
+            if int(np.prod(shape)) == 0:
+                value = np.zeros(shape, dtype)
+            else:
+                value = np.asarray(_get(restored, p))
+                if value.shape != shape or value.dtype != dtype:
+                    raise CheckpointError(f"{where}: {_path_str(p)} was read as {value.dtype}{list(value.shape)}, "
+                                          f"the manifest says {dtype}{list(shape)}")
+            if _crc(value) != spec["crc32"]:
+                raise CheckpointError(f"{where}: {_path_str(p)} is damaged (checksum mismatch)")
+            new_leaves.append(_to_device(value, x, spec))
+        carry = jax.tree_util.tree_unflatten(treedef, new_leaves)
+        if not has_buffer:
+            if any(isinstance(x, jax.ShapeDtypeStruct) for x in jax.tree_util.tree_leaves(template.buffer)):
+                raise CheckpointError(f"{where}: the checkpoint has no replay buffer and the template's buffer is abstract; "
+                                      "pass a concrete template such as trainer.init()")
+            carry = carry.replace(buffer=template.buffer)
+        return carry, meta
+
+
+def _storage_dtype(name: str) -> str:
+    return "uint32" if name.startswith("key<") else name
+
+
+def _check_layout(where: Path, paths, leaves, stored: Dict[str, Any]) -> None:
+    """Every template leaf is in the checkpoint with the same shape and dtype, and nothing else is."""
+    names = [_path_str(p) for p in paths]
+    missing = [n for n in names if n not in stored]
+    extra = sorted(set(stored) - set(names))
+    if missing or extra:
+        parts = []
+        if missing:
+            parts.append(f"missing {missing[0]}" + (f" and {len(missing) - 1} more" if len(missing) > 1 else ""))
+        if extra:
+            parts.append(f"unexpected {extra[0]}" + (f" and {len(extra) - 1} more" if len(extra) > 1 else ""))
+        raise CheckpointError(f"{where}: the checkpoint's state tree does not match the template "
+                              f"({'; '.join(parts)}): a different config or env?")
+    for n, x in zip(names, leaves):
+        shape, dtype = _leaf_spec(x)
+        s = stored[n]
+        if tuple(s["shape"]) != shape or s["dtype"] != dtype:
+            raise CheckpointError(f"{where}: {n} is {s['dtype']}{list(s['shape'])} in the checkpoint but "
+                                  f"{dtype}{list(shape)} in the template: a different config or env?")
+
+
+def _manifest_entry(shape, dtype: str, host: np.ndarray, leaf) -> Dict[str, Any]:
+    entry = {"shape": list(shape), "dtype": dtype, "crc32": _crc(host)}
+    if _is_prng_key(leaf):
+        entry["impl"] = str(jax.random.key_impl(leaf))
+    return entry
+
+
+def _to_device(value: np.ndarray, like, spec: Dict[str, Any]):
+    """Puts a restored host array where the template leaf lives (a jax.Array's sharding, or the default device)."""
+    if isinstance(like, np.ndarray):
+        return value
+    sharding = getattr(like, "sharding", None)
+    if "impl" in spec:
+        value = jax.random.wrap_key_data(value, impl=spec["impl"])
+    return jax.device_put(value, sharding) if sharding is not None else jax.device_put(value)
