@@ -130,7 +130,11 @@ def main(argv=None) -> int:
     p.add_argument("--repeats", type=int, default=10, help="timed calls; the median is reported")
     p.add_argument("--no-mjx-step", action="store_true", help="skip the raw mjx.step reference")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", default="bench_point_maze.json", help="JSON results path")
+    p.add_argument(
+        "--time-budget-s", type=float, default=None,
+        help="start no new measurement after this many seconds (the rest are listed as skipped)",
+    )
+    p.add_argument("--out", default="bench_point_maze.json", help="JSON results path (rewritten after every measurement)")
     args = p.parse_args(argv)
     mjx_sizes = args.mjx_num_envs or args.num_envs
     mjx_steps = args.mjx_steps_per_call or args.steps_per_call
@@ -138,19 +142,29 @@ def main(argv=None) -> int:
 
     env_info = _environment()
     print(f"# {env_info['device']} ({env_info['backend']}), jax {env_info['jax']}, python {env_info['python']}", flush=True)
-    results = []
+    results, skipped = [], []
+    # Cheapest and most important first (the analytic env on every map), so that a run cut short by a
+    # time limit still has them; the JSON is rewritten after every measurement.
     jobs = []
-    for maze in args.mazes:
-        for physics in args.physics:
-            sizes = args.num_envs if physics == "analytic" else mjx_sizes
-            steps = args.steps_per_call if physics == "analytic" else mjx_steps
-            jobs += [("env", maze, physics, n, steps) for n in sizes]
-        if not args.no_mjx_step:
-            jobs += [("mjx_step", maze, "mjx", n, mjx_steps) for n in mjx_sizes]
+    if "analytic" in args.physics:
+        jobs += [("env", m, "analytic", n, args.steps_per_call) for m in args.mazes for n in args.num_envs]
+    if "mjx" in args.physics:
+        jobs += [("env", m, "mjx", n, mjx_steps) for m in args.mazes for n in mjx_sizes]
+    if not args.no_mjx_step:
+        jobs += [("mjx_step", m, "mjx", n, mjx_steps) for m in args.mazes for n in mjx_sizes]
+
+    def write():
+        with open(args.out, "w") as f:
+            json.dump({"environment": env_info, "args": vars(args), "results": results, "skipped": skipped}, f, indent=1)
+
+    t_start = time.perf_counter()
     header = f"{'kind':9s} {'maze':7s} {'physics':8s} {'num_envs':>9s} {'steps/call':>10s} {'compile s':>9s} {'median ms':>10s} {'steps/s':>14s}"
     print(header)
     print("-" * len(header), flush=True)
     for kind, maze, physics, n, steps in jobs:
+        if args.time_budget_s is not None and time.perf_counter() - t_start > args.time_budget_s:
+            skipped.append({"kind": kind, "maze": maze, "physics": physics, "num_envs": n, "steps_per_call": steps})
+            continue
         if kind == "env":
             rec = bench_env(maze, physics, n, steps, args.repeats, args.seed)
         else:
@@ -161,8 +175,10 @@ def main(argv=None) -> int:
             f"{rec['median_s'] * 1e3:10.2f} {rec['steps_per_s']:14,.0f}",
             flush=True,
         )
-    with open(args.out, "w") as f:
-        json.dump({"environment": env_info, "args": vars(args), "results": results}, f, indent=1)
+        write()
+    write()
+    if skipped:
+        print(f"# time budget reached: skipped {len(skipped)} measurements (listed in the JSON)")
     print(f"# wrote {args.out}")
     return 0
 
