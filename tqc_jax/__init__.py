@@ -28,3 +28,4 @@ __all__ = [
     "TrainConfig",
     "ConfigError",
 ]
+from tqc_jax.policy import export_policy, load_policy  # noqa: E402

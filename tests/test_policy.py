@@ -1,0 +1,291 @@
+"""Exported policies: NumPy actions equal the agent's deterministic actions; no JAX needed; clear errors; Gymnasium."""
+
+import dataclasses
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import gymnasium as gym
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import toy_envs
+import tqc_jax
+from tqc_jax import export_policy, load_policy
+from tqc_jax.config import LoopConfig, NormalizerConfig, TQCConfig, TrainConfig
+from tqc_jax.obs import flat_obs
+from tqc_jax.policy import PolicyError, _activation, check_spaces, rescale_action, run_episode
+from tqc_jax.train import Trainer
+
+AGENT = TQCConfig(n_quantiles=5, n_critics=2, drop_per_critic=0, actor_hidden=(32, 16), critic_hidden=(8,))
+
+
+def make(env, activation="relu", normalizer=True):
+    cfg = TrainConfig(env=env.name, agent=dataclasses.replace(AGENT, activation=activation),
+                      normalizer=NormalizerConfig(enabled=normalizer, clip=2.0),
+                      loop=LoopConfig(num_envs=2, total_steps=100, learning_starts=10, batch_size=8))
+    trainer = Trainer(cfg, env=env)  # builds nothing until used: no compile here
+    state = trainer.agent.init(jax.random.PRNGKey(1), _norm(trainer))
+    rng = np.random.default_rng(0)
+    # Non-trivial normaliser statistics, and larger weights so that the tanh is not near-linear.
+    state = state.replace(
+        obs_norm=state.obs_norm.update(jnp.asarray(rng.normal(1.0, 3.0, (64, trainer.obs_size)), jnp.float32)),
+        actor_params=jax.tree_util.tree_map(lambda x: x * 3.0, state.actor_params),
+    )
+    return trainer, state
+
+
+def _norm(trainer):
+    from tqc_jax.normalizer import RunningNorm
+
+    n = trainer.cfg.normalizer
+    return RunningNorm.create(trainer.obs_size, n.clip, n.eps, n.enabled)
+
+
+def random_obs(trainer, batch, seed=0):
+    rng = np.random.default_rng(seed)
+    shape = () if batch is None else (batch,)
+
+    def leaf(x):
+        return rng.normal(0.0, 4.0, shape + tuple(x.shape)).astype(np.float32)
+
+    return jax.tree_util.tree_map(leaf, trainer.obs_example)
+
+
+def agent_action(trainer, state, obs):
+    return np.asarray(trainer.agent.act(state, flat_obs(jax.tree_util.tree_map(jnp.asarray, obs)), deterministic=True))
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory):
+    root = tmp_path_factory.mktemp("policies")
+    out = {}
+    for kind, env, normalizer in (("flat", toy_envs.CountingEnv(), True), ("goal", toy_envs.PointGoalEnv(), False),
+                                  ("goal_norm", toy_envs.PointGoalEnv(), True)):
+        trainer, state = make(env, normalizer=normalizer)
+        path = export_policy(trainer, state, root / kind)
+        out[kind] = (trainer, state, path)
+    return out
+
+
+@pytest.mark.parametrize("kind", ["flat", "goal", "goal_norm"])
+@pytest.mark.parametrize("batch", [None, 1, 37])
+def test_numpy_policy_matches_the_agent(exported, kind, batch):
+    trainer, state, path = exported[kind]
+    policy = load_policy(path)
+    obs = random_obs(trainer, batch, seed=batch or 0)
+    expected = agent_action(trainer, state, obs)
+    got = policy(obs)
+    assert got.dtype == np.float32 and got.shape == expected.shape
+    assert got.shape == ((1,) if batch is None else (batch, 1))
+    np.testing.assert_allclose(got, expected, atol=1e-5, rtol=0)
+    assert np.all(np.abs(got) <= 1.0)
+    assert np.abs(expected).max() > 0.3, "the test needs actions away from 0"
+    if isinstance(obs, dict):  # the pre-concatenated [observation, desired_goal] works too
+        np.testing.assert_allclose(policy(np.asarray(flat_obs(obs))), expected, atol=1e-5, rtol=0)
+
+
+@pytest.mark.parametrize("activation", ["elu", "gelu", "silu", "tanh"])
+def test_every_activation_matches(tmp_path, activation):
+    trainer, state = make(toy_envs.CountingEnv(), activation=activation)
+    policy = load_policy(export_policy(trainer, state, tmp_path / activation))
+    obs = random_obs(trainer, 50)
+    np.testing.assert_allclose(policy(obs), agent_action(trainer, state, obs), atol=1e-5, rtol=0)
+    x = np.linspace(-30, 30, 2001, dtype=np.float32)
+    from tqc_jax.networks import activation as jax_activation
+
+    np.testing.assert_allclose(_activation(activation, x), np.asarray(jax_activation(activation)(x)), atol=2e-6, rtol=1e-5)
+
+
+def test_export_files_and_config(exported):
+    trainer, state, path = exported["goal_norm"]
+    assert sorted(p.name for p in Path(path).iterdir()) == ["actor.npz", "config.json", "normalizer.npz"]
+    cfg = json.loads((path / "config.json").read_text())
+    assert cfg["obs_layout"] == {"kind": "goal", "keys": ["observation", "desired_goal"], "sizes": [2, 1], "size": 3,
+                                 "achieved_goal_size": 1}
+    assert cfg["action_size"] == 1 and cfg["env"] == "point_goal"
+    assert cfg["actor"]["hidden"] == [32, 16] and cfg["actor"]["activation"] == "relu"
+    assert (cfg["actor"]["log_std_min"], cfg["actor"]["log_std_max"]) == (-20.0, 2.0)
+    assert cfg["train_config"]["agent"]["actor_hidden"] == [32, 16]
+    assert cfg["versions"]["jax"] == jax.__version__ and cfg["versions"]["tqc-jax"] == tqc_jax.__version__
+    with np.load(path / "actor.npz") as z:
+        assert sorted(z.files) == sorted(f"params/MLP_0/Dense_{i}/{p}" for i in range(3) for p in ("kernel", "bias"))
+        np.testing.assert_array_equal(z["params/MLP_0/Dense_0/kernel"],
+                                      state.actor_params["params"]["MLP_0"]["Dense_0"]["kernel"])
+    with np.load(path / "normalizer.npz") as z:
+        np.testing.assert_allclose(z["mean"], state.obs_norm.mean)
+        np.testing.assert_allclose(z["std"], state.obs_norm.std)
+        assert float(z["clip"]) == 2.0 and bool(z["enabled"])
+    assert load_policy(exported["flat"][2]).layout == {"kind": "flat", "size": 2}
+
+
+def test_runs_without_jax_or_this_package(exported, tmp_path):
+    """policy.py loaded as a lone file with jax, flax and tqc_jax made unimportable."""
+    trainer, state, path = exported["goal_norm"]
+    obs = random_obs(trainer, 5)
+    np.savez(tmp_path / "obs.npz", **obs)
+    code = f"""
+import sys, importlib.util, json
+import numpy as np
+for name in ("jax", "jaxlib", "flax", "optax", "orbax", "tqc_jax", "envs"):
+    sys.modules[name] = None  # any import of them raises ImportError
+spec = importlib.util.spec_from_file_location("standalone_policy", {str(Path(tqc_jax.__file__).parent / "policy.py")!r})
+mod = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(mod)
+policy = mod.load_policy({str(path)!r})
+obs = dict(np.load({str(tmp_path / "obs.npz")!r}))
+print(json.dumps(policy(obs).tolist()))
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr[-2000:]
+    np.testing.assert_allclose(np.array(json.loads(out.stdout)), agent_action(trainer, state, obs), atol=1e-5, rtol=0)
+
+
+def test_bad_observations_are_named(exported):
+    flat, goal = load_policy(exported["flat"][2]), load_policy(exported["goal"][2])
+    with pytest.raises(PolicyError, match=r"observation has shape \(3,\), expected \(\.\.\., 2\)"):
+        flat(np.zeros(3))
+    with pytest.raises(PolicyError, match=r"observation has shape \(\), expected"):
+        flat(np.float32(1.0))
+    with pytest.raises(PolicyError, match="takes a flat observation of size 2, got a dict"):
+        flat({"observation": np.zeros(2)})
+    with pytest.raises(PolicyError, match=r"observation dict lacks key 'desired_goal'"):
+        goal({"observation": np.zeros(2), "achieved_goal": np.zeros(1)})
+    with pytest.raises(PolicyError, match=r"obs\['desired_goal'\] has shape \(4, 2\), expected \(\.\.\., 1\)"):
+        goal({"observation": np.zeros((4, 2)), "desired_goal": np.zeros((4, 2))})
+    with pytest.raises(PolicyError, match="different batch shapes"):
+        goal({"observation": np.zeros((4, 2)), "desired_goal": np.zeros((3, 1))})
+    with pytest.raises(PolicyError, match=r"\[observation, desired_goal\] has shape \(2,\), expected \(\.\.\., 3\)"):
+        goal(np.zeros(2))
+
+
+def test_bad_exports_are_named(exported, tmp_path):
+    import shutil
+
+    trainer, state, path = exported["flat"]
+    with pytest.raises(PolicyError, match=f"policy export {tmp_path / 'nope'} does not exist"):
+        load_policy(tmp_path / "nope")
+
+    def broken(name, edit):
+        d = tmp_path / name
+        shutil.copytree(path, d)
+        edit(d)
+        return d
+
+    d = broken("no_actor", lambda d: (d / "actor.npz").unlink())
+    with pytest.raises(PolicyError, match=f"incomplete: {d / 'actor.npz'} is missing"):
+        load_policy(d)
+    d = broken("bad_npz", lambda d: (d / "actor.npz").write_bytes(b"garbage"))
+    with pytest.raises(PolicyError, match=f"{d / 'actor.npz'} is damaged"):
+        load_policy(d)
+    d = broken("bad_json", lambda d: (d / "config.json").write_text("{"))
+    with pytest.raises(PolicyError, match=f"{d / 'config.json'} is damaged"):
+        load_policy(d)
+    d = broken("no_config", lambda d: (d / "config.json").unlink())
+    with pytest.raises(PolicyError, match="config.json is missing"):
+        load_policy(d)
+
+    def wrong_kernel(d):
+        with np.load(d / "actor.npz") as z:
+            arrays = dict(z)
+        arrays["params/MLP_0/Dense_1/kernel"] = np.zeros((31, 16), np.float32)
+        np.savez(d / "actor.npz", **arrays)
+
+    d = broken("wrong_shape", wrong_kernel)
+    with pytest.raises(PolicyError, match=r"params/MLP_0/Dense_1 has kernel \(31, 16\) and bias \(16,\), expected a kernel \(32, n\)"):
+        load_policy(d)
+    # Never overwritten by accident.
+    with pytest.raises(FileExistsError, match="already exists"):
+        export_policy(trainer, state, path)
+    export_policy(trainer, state, path, overwrite=True)
+    assert load_policy(path).action_size == 1
+
+
+# ------------------------------------------------------------------------------------- gymnasium
+class FlatGymEnv(gym.Env):
+    """CountingEnv's spaces with an action Box of [-2, 4]; records the actions it receives."""
+
+    observation_space = gym.spaces.Box(-np.inf, np.inf, (2,), np.float32)
+    action_space = gym.spaces.Box(np.array([-2.0], np.float32), np.array([4.0], np.float32))
+
+    def __init__(self):
+        self.actions, self.t = [], 0
+
+    def reset(self, seed=None, options=None):
+        super().reset(seed=seed)
+        self.t = 0
+        return np.array([0.0, 0.0], np.float32), {}
+
+    def step(self, action):
+        self.actions.append(np.array(action))
+        self.t += 1
+        return np.array([self.t / 5, 0.0], np.float32), 1.0, False, self.t >= 3, {}
+
+
+class GoalGymEnv(gym.Env):
+    observation_space = gym.spaces.Dict({
+        "observation": gym.spaces.Box(-np.inf, np.inf, (2,), np.float32),
+        "achieved_goal": gym.spaces.Box(-np.inf, np.inf, (1,), np.float32),
+        "desired_goal": gym.spaces.Box(-np.inf, np.inf, (1,), np.float32),
+    })
+    action_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
+
+    def reset(self, seed=None, options=None):
+        super().reset(seed=seed)
+        self.x = 0.0
+        return self._obs(), {}
+
+    def _obs(self):
+        return {"observation": np.array([self.x, 0.0], np.float32), "achieved_goal": np.array([self.x], np.float32),
+                "desired_goal": np.array([0.5], np.float32)}
+
+    def step(self, action):
+        self.x += 0.1 * float(action[0])
+        success = float(abs(self.x - 0.5) <= 0.1)
+        return self._obs(), -(1.0 - success), bool(success), False, {"is_success": success}
+
+
+def test_rescale_action():
+    np.testing.assert_allclose(rescale_action(np.array([-1.0, 0.0, 1.0, 3.0]), -2.0, 4.0), [-2.0, 1.0, 4.0, 4.0])
+
+
+def test_gymnasium_wrapper_runs_the_policy(exported):
+    from tqc_jax.policy import PolicyActionWrapper
+
+    policy = load_policy(exported["flat"][2])
+    env = FlatGymEnv()
+    result = run_episode(env, policy, seed=0)
+    assert result == {"return": 3.0, "length": 3.0}
+    first = policy(np.zeros(2, np.float32))
+    np.testing.assert_allclose(env.actions[0], rescale_action(first, -2.0, 4.0), rtol=1e-6)
+    wrapped = PolicyActionWrapper(FlatGymEnv(), policy)
+    assert wrapped.action_space.shape == (1,) and float(wrapped.action_space.low[0]) == -1.0
+    np.testing.assert_allclose(wrapped.action(np.array([0.5], np.float32)), [2.5])
+
+    goal = load_policy(exported["goal"][2])
+    out = run_episode(GoalGymEnv(), goal, seed=0, max_steps=20)
+    assert 1 <= out["length"] <= 20 and "success" in out
+
+
+def test_spaces_that_do_not_match_are_named(exported):
+    flat, goal = load_policy(exported["flat"][2]), load_policy(exported["goal"][2])
+    box = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
+    with pytest.raises(PolicyError, match=r"observation space has shape \(3,\), the policy expects \(2,\)"):
+        check_spaces(flat, gym.spaces.Box(-1, 1, (3,)), box)
+    with pytest.raises(PolicyError, match=r"action space has shape \(2,\), the policy expects \(1,\)"):
+        check_spaces(flat, gym.spaces.Box(-1, 1, (2,)), gym.spaces.Box(-1, 1, (2,)))
+    with pytest.raises(PolicyError, match="action space must be a gymnasium Box"):
+        check_spaces(flat, gym.spaces.Box(-1, 1, (2,)), gym.spaces.Discrete(3))
+    with pytest.raises(PolicyError, match="bounds must be finite"):
+        check_spaces(flat, gym.spaces.Box(-1, 1, (2,)), gym.spaces.Box(-np.inf, np.inf, (1,)))
+    with pytest.raises(PolicyError, match="needs a Dict observation space"):
+        check_spaces(goal, gym.spaces.Box(-1, 1, (3,)), box)
+    no_goal = gym.spaces.Dict({"observation": gym.spaces.Box(-1, 1, (2,))})
+    with pytest.raises(PolicyError, match="observation space lacks key 'desired_goal'"):
+        check_spaces(goal, no_goal, box)
+    wrong = gym.spaces.Dict({"observation": gym.spaces.Box(-1, 1, (2,)), "desired_goal": gym.spaces.Box(-1, 1, (3,))})
+    with pytest.raises(PolicyError, match=r"observation space \['desired_goal'\] has shape \(3,\), the policy expects \(1,\)"):
+        check_spaces(goal, wrong, box)
