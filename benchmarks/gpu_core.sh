@@ -22,5 +22,5 @@ T0=$(date +%s)
 echo "phase 1 (parallel compile) took $(( $(date +%s) - T0 )) s"; tail -n 2 /tmp/warm_*.log | grep -v "^$" | tail -n 30
 timeout 200 python3 bench_core.py --out "$OUT/core.json" 2>&1 | grep -v -i warp | tee "$OUT/core.log"
 echo "after core: $(( $(date +%s) - T0 )) s"
-timeout 90 python3 bench_point_maze.py --out "$OUT/point_maze.json" 2>&1 | grep -v -i warp | tail -n 40 | tee "$OUT/point_maze.log"
+timeout 130 python3 bench_point_maze.py --mjx-num-envs 4096 --time-budget-s 110 --out "$OUT/point_maze.json" 2>&1 | grep -v -i warp | tail -n 40 | tee "$OUT/point_maze.log"
 echo "total: $(( $(date +%s) - T0 )) s"

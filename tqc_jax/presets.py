@@ -18,6 +18,34 @@ _LOCOMOTION = TrainConfig(
                     grad_updates_per_step=8, steps_per_chunk=100, eval_every=1_000_000, num_eval_envs=128),
 )
 
+# Goal-conditioned tasks. Starting point: RL Zoo's TQC+HER (shared/anchors.md: batch 2048, gamma 0.95,
+# lr 1e-3, tau 0.05, [512, 512, 512], 2 critics, HER future k=4, normalised inputs). Changed for thousands of
+# envs: the batch is sampled G times per vector step instead of once per env step (RL Zoo's 1 update per
+# transition is impossible at 2048 transitions per step); each transition is still reused about
+# B * G / num_envs = 16 times, as in RL Zoo's 1M-step runs; targets move faster (tau 0.05 as RL Zoo).
+_HER = HerConfig(strategy="future", n_sampled_goal=4)
+_NORM = NormalizerConfig(enabled=True, clip=5.0, eps=1e-2)
+_FETCH = TrainConfig(
+    agent=TQCConfig(n_critics=2, drop_per_critic=2, actor_hidden=(512, 512, 512), critic_hidden=(512, 512, 512),
+                    gamma=0.95, tau=0.05, actor_lr=1e-3, critic_lr=1e-3, alpha_lr=1e-3),
+    her=_HER,
+    normalizer=_NORM,
+    buffer=dataclasses.replace(TrainConfig().buffer, capacity=2_000_000),
+    loop=LoopConfig(num_envs=2048, total_steps=20_000_000, learning_starts=100_000, batch_size=4096,
+                    grad_updates_per_step=8, steps_per_chunk=50, eval_every=500_000, num_eval_envs=1000),
+)
+# PointMaze: measured on the 2-core CPU (32 envs, batch 256, G 4, 128x128): UMaze success 0.9 after ~80k env
+# steps. Scaled to the GPU with the same reuse per transition (B * G / num_envs = 32).
+_MAZE = TrainConfig(
+    agent=TQCConfig(actor_hidden=(256, 256), critic_hidden=(256, 256), gamma=0.98, tau=0.02, actor_lr=1e-3,
+                    critic_lr=1e-3, alpha_lr=1e-3),
+    her=_HER,
+    normalizer=_NORM,
+    buffer=dataclasses.replace(TrainConfig().buffer, capacity=2_000_000),
+    loop=LoopConfig(num_envs=1024, total_steps=10_000_000, learning_starts=50_000, batch_size=4096,
+                    grad_updates_per_step=8, steps_per_chunk=50, eval_every=500_000, num_eval_envs=1000),
+)
+
 PRESETS: dict[str, TrainConfig] = {
     # Runs on a 2-core CPU in a few minutes (measured: eval return 1000 after ~10k env steps).
     # 64x64 networks are enough for a 4-dim state and 3x cheaper on a CPU; tau 0.02 and lr 1e-3 let the
@@ -39,7 +67,24 @@ PRESETS: dict[str, TrainConfig] = {
     "humanoid": dataclasses.replace(_LOCOMOTION, env="humanoid"),
     "pusher": dataclasses.replace(_LOCOMOTION, env="pusher"),
     "swimmer": dataclasses.replace(_LOCOMOTION, env="swimmer"),
+    # FetchReach: RL Zoo uses [64, 64], one critic, batch 256 and 20k steps; it is easy, so fewer envs.
+    "FetchReach": dataclasses.replace(
+        _FETCH, env="FetchReach",
+        agent=dataclasses.replace(_FETCH.agent, n_critics=2, actor_hidden=(256, 256), critic_hidden=(256, 256)),
+        loop=dataclasses.replace(_FETCH.loop, num_envs=256, batch_size=1024, total_steps=1_000_000,
+                                 learning_starts=10_000, eval_every=50_000),
+    ),
+    "FetchPush": dataclasses.replace(_FETCH, env="FetchPush"),
+    "FetchPickAndPlace": dataclasses.replace(_FETCH, env="FetchPickAndPlace"),
+    "FetchSlide": dataclasses.replace(_FETCH, env="FetchSlide", loop=dataclasses.replace(_FETCH.loop, total_steps=40_000_000)),
+    "PointMaze_UMaze": dataclasses.replace(_MAZE, env="PointMaze_UMaze"),
+    "PointMaze_Open": dataclasses.replace(_MAZE, env="PointMaze_Open"),
+    "PointMaze_Medium": dataclasses.replace(_MAZE, env="PointMaze_Medium", loop=dataclasses.replace(_MAZE.loop, total_steps=20_000_000)),
+    "PointMaze_Large": dataclasses.replace(_MAZE, env="PointMaze_Large", loop=dataclasses.replace(_MAZE.loop, total_steps=30_000_000)),
 }
+# Dense variants share the sparse preset; HER recomputes their dense rewards with the env's compute_reward.
+for _name in [n for n in PRESETS if n.startswith(("Fetch", "PointMaze"))]:
+    PRESETS[_name + "Dense"] = dataclasses.replace(PRESETS[_name], env=_name + "Dense")
 
 
 def preset(env: str) -> TrainConfig:
