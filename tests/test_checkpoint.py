@@ -160,6 +160,30 @@ def test_incompatible_template_is_named(run_a):
         ckpt.restore(flat_env)
 
 
+def test_changed_static_settings_are_refused(run_a):
+    template = run_a["trainer"].init()
+    other = template.replace(agent=template.agent.replace(obs_norm=template.agent.obs_norm.replace(clip=9.0)))
+    with pytest.raises(CheckpointError, match="the agent's static settings differ"):
+        Checkpointer(run_a["directory"]).restore(other)
+
+
+def test_zero_size_and_numpy_leaves_round_trip(tmp_path):
+    carry = TrainCarry(agent={"w": np.arange(6, dtype=np.float32).reshape(2, 3)},
+                       env={"contacts": np.zeros((4, 0, 3), np.float32), "flag": np.array(True), "n": np.int64(7)},
+                       buffer={"x": np.arange(10, dtype=np.int16)}, key=jax.random.PRNGKey(5),
+                       vec_step=np.asarray(3, np.int32))
+    ckpt = Checkpointer(tmp_path / "z")
+    ckpt.save(0, carry, {"a": [1, None, "x"]})
+    template = jax.tree_util.tree_map(np.zeros_like, carry)
+    restored, meta = ckpt.restore(template)
+    assert meta["a"] == [1, None, "x"]
+    assert_trees_equal(restored, jax.tree_util.tree_map(np.asarray, carry))
+    with pytest.raises(CheckpointError, match="not JSON-serialisable"):
+        ckpt.save(1, carry, {"bad": object()})
+    with pytest.raises(CheckpointError, match="non-negative integer, got -1"):
+        ckpt.save(-1, carry, {})
+
+
 def test_missing_and_empty_directories(tmp_path):
     template = {"buffer": None}
     with pytest.raises(CheckpointError, match=f"checkpoint directory {tmp_path / 'nope'} does not exist"):

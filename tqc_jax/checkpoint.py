@@ -90,7 +90,7 @@ def _get(nested: dict, path: Tuple[str, ...]):
 
 
 def _crc(x: np.ndarray) -> int:
-    return zlib.crc32(np.ascontiguousarray(x).view(np.uint8).reshape(-1)) & 0xFFFFFFFF
+    return zlib.crc32(np.ascontiguousarray(x).reshape(-1).view(np.uint8)) & 0xFFFFFFFF
 
 
 def _path_str(path: Tuple[str, ...]) -> str:
@@ -112,12 +112,14 @@ def list_steps(directory) -> List[int]:
 
 
 def _manager_options(keep: int, writer: bool) -> "ocp.CheckpointManagerOptions":
-    """Synchronous saves keeping `keep` steps; only a writer creates folders and cleans up tmp folders.
+    """Synchronous saves keeping `keep` steps. Only the writer creates the folder, deletes old steps and
+    removes tmp folders left by killed writes; a reader touches nothing (another process may be writing).
 
-    Options this orbax version does not know are left out (they exist in orbax >= 0.5)."""
-    wanted = dict(max_to_keep=keep, create=writer, enable_async_checkpointing=False, cleanup_tmp_directories=writer)
-    if not writer:
-        wanted["read_only"] = True
+    Options this orbax version does not know are left out (all of them exist in orbax >= 0.5)."""
+    if writer:
+        wanted = dict(max_to_keep=keep, create=True, enable_async_checkpointing=False, cleanup_tmp_directories=True)
+    else:
+        wanted = dict(max_to_keep=None, create=False, enable_async_checkpointing=False, cleanup_tmp_directories=False)
     known = {f.name for f in dataclasses.fields(ocp.CheckpointManagerOptions)}
     return ocp.CheckpointManagerOptions(**{k: v for k, v in wanted.items() if k in known})
 
@@ -210,6 +212,7 @@ class Checkpointer:
             "format": FORMAT_VERSION,
             "step": step,
             "has_buffer": self.save_buffer,
+            "agent_treedef": _static_layout(carry.agent),
             "leaves": {
                 _path_str(p): _manifest_entry(s, d, x, leaf)
                 for p, (s, d), x, leaf in zip(paths, specs, host, leaves)
@@ -276,6 +279,9 @@ class Checkpointer:
         paths, leaves, treedef = _flatten(tree)
         stored = manifest["leaves"]
         _check_layout(where, paths, leaves, stored)
+        if manifest.get("agent_treedef") != _static_layout(template.agent):
+            raise CheckpointError(f"{where}: the agent's static settings differ from the template's "
+                                  f"(checkpoint {manifest.get('agent_treedef')!r}): a different config?")
 
         to_read = [(p, x) for p, x in zip(paths, leaves) if int(np.prod(stored[_path_str(p)]["shape"])) > 0]
         targets = [np.empty(tuple(stored[_path_str(p)]["shape"]), np.dtype(_storage_dtype(stored[_path_str(p)]["dtype"])))
@@ -309,6 +315,11 @@ class Checkpointer:
                                       "pass a concrete template such as trainer.init()")
             carry = carry.replace(buffer=template.buffer)
         return carry, meta
+
+
+def _static_layout(agent) -> str:
+    """The agent state's tree structure with its static fields (e.g. the normaliser's clip, eps, enabled)."""
+    return str(jax.tree_util.tree_structure(agent))
 
 
 def _storage_dtype(name: str) -> str:
