@@ -308,7 +308,7 @@ def run_training(args: TrainArgs) -> dict:
     if args.log.export_policy:
         from tqc_jax.policy import export_policy
 
-        export_policy(trainer, carry.agent, run_dir / "policy")
+        export_policy(trainer, carry.agent, run_dir / "policy", overwrite=True)  # the newest policy of this run
         summary["policy"] = str(run_dir / "policy")
     logger.close(summary)
     print(f"done: {final_step:,} env steps; {_summary_line(last, trainer.goal_env)}; run dir {run_dir}", flush=True)

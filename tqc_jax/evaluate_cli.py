@@ -1,0 +1,256 @@
+"""`scripts/evaluate.py` / `tqc-evaluate`: evaluate an exported policy (or a run's) and render a video.
+
+    python scripts/evaluate.py --policy policies/FetchPush --episodes 1000            # MJX, batched on device
+    python scripts/evaluate.py --run runs/FetchPush-... --backend gym --episodes 100   # original Gymnasium env
+    python scripts/evaluate.py --policy policies/FetchReach --backend gym --video reach.mp4
+
+Videos are rendered headless with MuJoCo's renderer: set MUJOCO_GL=egl on a GPU machine or MUJOCO_GL=osmesa
+on a CPU one (needs libOSMesa). Without a working GL context the evaluation still runs and the video is
+skipped with a message saying why.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal, Optional
+
+import numpy as np
+
+# Our env name -> the original Gymnasium(-Robotics) id used by --backend gym.
+GYM_IDS = {f"Fetch{t}{d}": f"Fetch{t}{d}-v4" for t in ("Reach", "Push", "Slide", "PickAndPlace") for d in ("", "Dense")}
+GYM_IDS.update({f"PointMaze_{m}{d}": f"PointMaze_{m}{d}-v3" for m in ("UMaze", "Open", "Medium", "Large") for d in ("", "Dense")})
+GYM_IDS.update({"inverted_pendulum": "InvertedPendulum-v5", "inverted_double_pendulum": "InvertedDoublePendulum-v5",
+                "halfcheetah": "HalfCheetah-v5", "hopper": "Hopper-v5", "walker2d": "Walker2d-v5", "ant": "Ant-v5",
+                "humanoid": "Humanoid-v5", "reacher": "Reacher-v5", "pusher": "Pusher-v5", "swimmer": "Swimmer-v5"})
+
+
+@dataclass(frozen=True)
+class EvalArgs:
+    """Evaluate a trained policy."""
+
+    policy: Optional[Path] = None
+    """An exported policy folder (from `export_policy`, e.g. policies/FetchPush or RUN_DIR/policy)."""
+    run: Optional[Path] = None
+    """A run directory; its exported policy (RUN_DIR/policy) is used."""
+    env: Optional[str] = None
+    """Env to evaluate in (default: the one the policy was trained on)."""
+    backend: Literal["mjx", "gym"] = "mjx"
+    """mjx: our env, all episodes in parallel on the device; gym: the original Gymnasium env (C MuJoCo)."""
+    episodes: int = 100
+    seed: int = 0
+    video: Optional[Path] = None
+    """Write a video of the first episode(s) here (.mp4 needs imageio-ffmpeg; .gif always works)."""
+    video_episodes: int = 1
+    width: int = 480
+    height: int = 360
+    out: Optional[Path] = None
+    """Also write the results as JSON here."""
+
+
+class EvalError(Exception):
+    pass
+
+
+def _resolve_policy(args: EvalArgs):
+    from tqc_jax.policy import load_policy
+
+    if (args.policy is None) == (args.run is None):
+        raise EvalError("give exactly one of --policy PATH or --run RUN_DIR")
+    path = args.policy if args.policy is not None else Path(args.run) / "policy"
+    if args.run is not None and not path.is_dir():
+        raise EvalError(f"--run {args.run}: no exported policy at {path} (the run has not finished, or was trained with "
+                        "--log.no-export-policy)")
+    return load_policy(path)
+
+
+# ------------------------------------------------------------------------------------------ mjx
+def _jax_policy(policy):
+    """The exported actor as a jnp function of flat observations (same weights as the NumPy forward)."""
+    import jax.numpy as jnp
+
+    from tqc_jax.networks import activation
+
+    act = activation(policy.activation)
+    weights = [(jnp.asarray(w), jnp.asarray(b)) for w, b in policy._weights]
+    mean, std, clip, enabled = jnp.asarray(policy._mean), jnp.asarray(policy._std), float(policy._clip), policy._enabled
+
+    def fn(x):
+        if enabled:
+            x = jnp.clip((x - mean) / std, -clip, clip)
+        for i, (w, b) in enumerate(weights):
+            x = x @ w + b
+            if i < len(weights) - 1:
+                x = act(x)
+        return jnp.tanh(x[..., : policy.action_size])
+
+    return fn
+
+
+def evaluate_mjx(policy, env_name: str, episodes: int, seed: int) -> dict:
+    import jax
+    import jax.numpy as jnp
+
+    import envs
+    from tqc_jax.obs import flat_obs
+
+    env = envs.TimeLimit(envs.make(env_name))
+    fn = _jax_policy(policy)
+
+    @jax.jit
+    def run(key):
+        s = jax.vmap(env.reset)(jax.random.split(key, episodes))
+        zeros = jnp.zeros((episodes,), jnp.float32)
+
+        def body(c, _):
+            s, alive, ret, length, success = c
+            s = jax.vmap(env.step)(s, fn(flat_obs(s.obs)))
+            done = jnp.maximum(s.terminated, s.truncated)
+            ret, length = ret + alive * s.reward, length + alive
+            success = jnp.where((alive > 0) & (done > 0), s.info.get("is_success", zeros), success)
+            return (s, alive * (1 - done), ret, length, success), None
+
+        (_, _, ret, length, success), _ = jax.lax.scan(body, (s, zeros + 1, zeros, zeros, zeros), None,
+                                                        length=env.episode_length)
+        return ret, length, success
+
+    ret, length, success = (np.asarray(x) for x in run(jax.random.PRNGKey(seed)))
+    out = _stats(ret, length, success if env.is_goal_env else None)
+    out.update(backend="mjx", env=env_name, episodes=episodes)
+    return out
+
+
+# ------------------------------------------------------------------------------------------ gym
+def _make_gym(env_name: str, render: bool, width: int = 480, height: int = 360):
+    import gymnasium as gym
+
+    import envs._gymrobotics_compat  # noqa: F401  (gymnasium-robotics + newer mujoco)
+    import gymnasium_robotics
+
+    gym.register_envs(gymnasium_robotics)
+    if env_name not in GYM_IDS:
+        raise EvalError(f"--backend gym: no original Gymnasium env is known for {env_name!r}; known: {', '.join(sorted(GYM_IDS))}")
+    if render:
+        return gym.make(GYM_IDS[env_name], render_mode="rgb_array", width=width, height=height)
+    return gym.make(GYM_IDS[env_name])
+
+
+def evaluate_gym(policy, env_name: str, episodes: int, seed: int, video: Optional[Path], video_episodes: int,
+                 width: int, height: int) -> dict:
+    from tqc_jax.policy import check_spaces, rescale_action
+
+    frames = []
+    render_ok = video is not None
+    if render_ok:
+        try:
+            env = _make_gym(env_name, render=True, width=width, height=height)
+            env.reset(seed=seed)
+            frames.append(env.render())
+        except EvalError:
+            raise
+        except Exception as e:  # noqa: BLE001 - no GL: evaluate without the video
+            print(f"warning: cannot render ({type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}); set "
+                  "MUJOCO_GL=egl (GPU) or MUJOCO_GL=osmesa (CPU with libOSMesa). Evaluating without a video.",
+                  file=sys.stderr)
+            render_ok, frames = False, []
+            env = _make_gym(env_name, render=False)
+    else:
+        env = _make_gym(env_name, render=False)
+    check_spaces(policy, env.observation_space, env.action_space)
+    low, high = env.action_space.low, env.action_space.high
+    rets, lens, succ = [], [], []
+    for ep in range(episodes):
+        obs, info = env.reset(seed=seed + ep)
+        total, steps, s = 0.0, 0, 0.0
+        record = render_ok and ep < video_episodes
+        if record and ep > 0:
+            frames.append(env.render())
+        while True:
+            obs, r, term, trunc, info = env.step(rescale_action(policy(obs), low, high))
+            total += float(r)
+            steps += 1
+            s = float(info.get("is_success", info.get("success", 0.0)))
+            if record:
+                frames.append(env.render())
+            if term or trunc:
+                break
+        rets.append(total)
+        lens.append(steps)
+        succ.append(s)
+    env.close()
+    goal = policy.is_goal
+    out = _stats(np.array(rets), np.array(lens), np.array(succ) if goal else None)
+    out.update(backend="gym", env=GYM_IDS[env_name], episodes=episodes)
+    if video is not None and frames:
+        out["video"] = str(write_video(frames, video))
+    return out
+
+
+# ------------------------------------------------------------------------------------------ shared
+def _stats(ret, length, success) -> dict:
+    n = len(ret)
+    out = {"return_mean": float(np.mean(ret)), "return_std": float(np.std(ret)), "length_mean": float(np.mean(length))}
+    if success is not None:
+        p = float(np.mean(success))
+        out.update(success_rate=p, success_stderr=math.sqrt(max(p * (1 - p), 0.0) / max(n, 1)))
+    return out
+
+
+def write_video(frames, path: Path, fps: int = 25) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    frames = [np.asarray(f, np.uint8) for f in frames]
+    if path.suffix.lower() == ".gif":
+        from PIL import Image
+
+        imgs = [Image.fromarray(f) for f in frames]
+        imgs[0].save(path, save_all=True, append_images=imgs[1:], duration=int(1000 / fps), loop=0)
+        return path
+    try:
+        import imageio.v2 as imageio
+    except ImportError as e:
+        raise EvalError(f"writing {path.suffix} needs `pip install imageio imageio-ffmpeg` (or ask for a .gif)") from e
+    try:
+        imageio.mimwrite(path, frames, fps=fps)
+    except Exception as e:  # noqa: BLE001
+        raise EvalError(f"could not write {path}: {e}; `pip install imageio-ffmpeg` or ask for a .gif") from e
+    return path
+
+
+def main(argv) -> int:
+    import tyro
+
+    args = tyro.cli(EvalArgs, args=list(argv), prog="tqc-evaluate")
+    try:
+        if args.episodes <= 0:
+            raise EvalError(f"--episodes must be positive, got {args.episodes}")
+        policy = _resolve_policy(args)
+        env_name = args.env or policy.config.get("env")
+        if not env_name:
+            raise EvalError("the policy does not name its env; pass --env")
+        if args.backend == "mjx":
+            if args.video is not None:
+                print("note: videos are rendered with the original env (--backend gym); evaluating in MJX without one",
+                      file=sys.stderr)
+            res = evaluate_mjx(policy, env_name, args.episodes, args.seed)
+        else:
+            res = evaluate_gym(policy, env_name, args.episodes, args.seed, args.video, args.video_episodes,
+                               args.width, args.height)
+    except Exception as e:  # noqa: BLE001 - every failure is one line for the user
+        from tqc_jax.policy import PolicyError
+
+        if isinstance(e, (EvalError, PolicyError, ValueError)):
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+        raise
+    res["policy"] = str(policy.path)
+    line = f"{res['env']} ({res['backend']}), {res['episodes']} episodes: return {res['return_mean']:.2f} ± {res['return_std']:.2f}"
+    if "success_rate" in res:
+        line += f", success {res['success_rate']:.3f} ± {res['success_stderr']:.3f}"
+    print(line)
+    if args.out:
+        Path(args.out).write_text(json.dumps(res, indent=2))
+    return 0
