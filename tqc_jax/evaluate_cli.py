@@ -92,32 +92,15 @@ def _jax_policy(policy):
 
 def evaluate_mjx(policy, env_name: str, episodes: int, seed: int) -> dict:
     import jax
-    import jax.numpy as jnp
 
     import envs
-    from tqc_jax.obs import flat_obs
+    from tqc_jax.evaluation import rollout_episodes
 
     env = envs.TimeLimit(envs.make(env_name))
     fn = _jax_policy(policy)
 
-    @jax.jit
-    def run(key):
-        s = jax.vmap(env.reset)(jax.random.split(key, episodes))
-        zeros = jnp.zeros((episodes,), jnp.float32)
-
-        def body(c, _):
-            s, alive, ret, length, success = c
-            s = jax.vmap(env.step)(s, fn(flat_obs(s.obs)))
-            done = jnp.maximum(s.terminated, s.truncated)
-            ret, length = ret + alive * s.reward, length + alive
-            success = jnp.where((alive > 0) & (done > 0), s.info.get("is_success", zeros), success)
-            return (s, alive * (1 - done), ret, length, success), None
-
-        (_, _, ret, length, success), _ = jax.lax.scan(body, (s, zeros + 1, zeros, zeros, zeros), None,
-                                                        length=env.episode_length)
-        return ret, length, success
-
-    ret, length, success = (np.asarray(x) for x in run(jax.random.PRNGKey(seed)))
+    ep = jax.jit(lambda key: rollout_episodes(env, fn, key, episodes))(jax.random.PRNGKey(seed))
+    ret, length, success = (np.asarray(ep[k]) for k in ("return", "length", "success"))
     out = _stats(ret, length, success if env.is_goal_env else None)
     out.update(backend="mjx", env=env_name, episodes=episodes)
     return out

@@ -23,6 +23,7 @@ from envs import TimeLimit, VectorEnv, VecState
 from tqc_jax import buffer as rb
 from tqc_jax import her
 from tqc_jax.config import TrainConfig
+from tqc_jax.evaluation import rollout_episodes
 from tqc_jax.normalizer import RunningNorm
 from tqc_jax.obs import flat_obs, flat_size
 from tqc_jax.tqc import TQC, Batch, TQCState
@@ -117,23 +118,27 @@ class Trainer:
         return jax.tree_util.tree_map(lambda x: x.reshape((n_batches, b) + x.shape[1:]), batch)
 
     # ---------------------------------------------------------------------------------- chunk
-    def _iteration(self, carry: TrainCarry, _):
-        loop = self.cfg.loop
-        key, k_rand, k_pi, k_sample, k_update = jax.random.split(carry.key, 5)
-        obs = flat_obs(carry.env.env.obs)
-        random_action = jax.random.uniform(k_rand, (loop.num_envs, self.action_size), minval=-1.0, maxval=1.0)
+    def _act(self, carry: TrainCarry, obs, key: jax.Array) -> jax.Array:
+        """Uniform random actions during warm-up, the stochastic policy afterwards. obs: flat (num_envs, D)."""
+        k_rand, k_pi = jax.random.split(key)
+        random_action = jax.random.uniform(k_rand, (obs.shape[0], self.action_size), minval=-1.0, maxval=1.0)
         policy_action = self.agent.act(carry.agent, obs, k_pi)
-        warmup = carry.vec_step < self.learning_starts_vec
-        action = jnp.where(warmup, random_action, policy_action)
+        return jnp.where(carry.vec_step < self.learning_starts_vec, random_action, policy_action)
 
-        env_state, tr = self.vec_env.step(carry.env, action)
+    def _learn(self, carry: TrainCarry, tr, key: jax.Array) -> tuple[TrainCarry, dict]:
+        """Insert one vector step's transitions, update the normaliser, then G gradient updates (after warm-up).
+
+        `tr` is an `envs.Transition` (or anything with its fields). Returns the carry with the agent, buffer
+        and step advanced (env and key untouched) and the per-step outputs the chunk summarises."""
+        loop = self.cfg.loop
+        k_sample, k_update = jax.random.split(key)
         buffer = rb.add(
             carry.buffer,
             {"obs": tr.obs, "action": tr.action, "reward": tr.reward, "terminated": tr.terminated,
              "truncated": tr.truncated, "next_obs": tr.next_obs},
             tr.done,
         )
-        agent = carry.agent.replace(obs_norm=carry.agent.obs_norm.update(obs))
+        agent = carry.agent.replace(obs_norm=carry.agent.obs_norm.update(flat_obs(tr.obs)))
 
         def do_update(a):
             batches = self.sample_batches(buffer, k_sample, loop.grad_updates_per_step)
@@ -150,18 +155,28 @@ class Trainer:
             "metrics": metrics,
             "done": tr.done,
             "episode_return": tr.episode_return,
-            "episode_length": tr.episode_length.astype(jnp.float32),
+            "episode_length": jnp.asarray(tr.episode_length, jnp.float32),
             "is_success": tr.is_success,
             "reward": tr.reward,
         }
-        new = TrainCarry(agent=agent, env=env_state, buffer=buffer, key=key, vec_step=carry.vec_step + 1)
-        return new, out
+        return carry.replace(agent=agent, buffer=buffer, vec_step=carry.vec_step + 1), out
+
+    def _iteration(self, carry: TrainCarry, _):
+        key, k_act, k_learn = jax.random.split(carry.key, 3)
+        action = self._act(carry, flat_obs(carry.env.env.obs), k_act)
+        env_state, tr = self.vec_env.step(carry.env, action)
+        carry, out = self._learn(carry, tr, k_learn)
+        return carry.replace(env=env_state, key=key), out
 
     def _metric_shapes(self):
         return self.agent.metric_shapes()
 
     def _chunk(self, carry: TrainCarry):
         carry, out = jax.lax.scan(self._iteration, carry, None, length=self.cfg.loop.steps_per_chunk)
+        return carry, self.summarize(out)
+
+    def summarize(self, out: dict) -> Dict[str, jax.Array]:
+        """Chunk metrics from the stacked per-step outputs of `_learn`."""
         upd = out["updated"]
         metrics = {k: _masked_mean(v, upd) for k, v in out["metrics"].items()}
         done = out["done"]
@@ -174,32 +189,16 @@ class Trainer:
         )
         if self.goal_env:
             metrics["train_success"] = _masked_mean(out["is_success"], done)
-        return carry, metrics
+        return metrics
 
     # ------------------------------------------------------------------------------------ eval
     def _evaluate(self, agent: TQCState, key: jax.Array) -> Dict[str, jax.Array]:
-        n = self.cfg.loop.num_eval_envs
-        state = jax.vmap(self.eval_env.reset)(jax.random.split(key, n))
-        alive = jnp.ones((n,), jnp.float32)
-        zeros = jnp.zeros((n,), jnp.float32)
-
-        def body(c, _):
-            s, alive, ret, length, success = c
-            a = self.agent.act(agent, flat_obs(s.obs), deterministic=True)
-            s = jax.vmap(self.eval_env.step)(s, a)
-            done = jnp.maximum(s.terminated, s.truncated)
-            ret = ret + alive * s.reward
-            length = length + alive
-            succ_now = s.info.get("is_success", zeros)
-            success = jnp.where((alive > 0) & (done > 0), succ_now, success)
-            return (s, alive * (1.0 - done), ret, length, success), None
-
-        (s, alive, ret, length, success), _ = jax.lax.scan(
-            body, (state, alive, zeros, zeros, zeros), None, length=self.episode_length
-        )
-        out = {"eval_return": jnp.mean(ret), "eval_return_std": jnp.std(ret), "eval_length": jnp.mean(length)}
+        ep = rollout_episodes(self.eval_env, lambda o: self.agent.act(agent, o, deterministic=True), key,
+                              self.cfg.loop.num_eval_envs)
+        out = {"eval_return": jnp.mean(ep["return"]), "eval_return_std": jnp.std(ep["return"]),
+               "eval_length": jnp.mean(ep["length"])}
         if self.goal_env:
-            out["eval_success"] = jnp.mean(success)
+            out["eval_success"] = jnp.mean(ep["success"])
         return out
 
     # ---------------------------------------------------------------------------------- host loop
