@@ -18,7 +18,7 @@ import pytest
 
 import toy_envs
 from tqc_jax.checkpoint import Checkpointer, CheckpointError
-from tqc_jax.config import LoopConfig, NormalizerConfig, TQCConfig, TrainConfig, to_dict
+from tqc_jax.config import LoopConfig, NormalizerConfig, TQCConfig, TrainConfig, from_dict, to_dict
 from tqc_jax.tqc import TQC
 from tqc_jax.train import TrainCarry, Trainer
 
@@ -95,6 +95,10 @@ def test_round_trip_is_bit_exact(run_a):
         assert meta["versions"]["jax"] == jax.__version__
     latest, _ = ckpt.restore(template)  # step=None: the latest
     assert_trees_equal(jax.device_get(latest), run_a["saved"][ckpt.latest_step()][0])
+    # The meta alone (to rebuild the config and the Trainer before restoring) needs no template.
+    meta = ckpt.read_meta()
+    assert from_dict(meta["config"]) == trainer.cfg and len(meta["history"]) == N_CHUNKS
+    assert ckpt.read_meta(CHUNK * 2)["history"] == run_a["saved"][CHUNK * 2][1]["history"]
     # An abstract template (no second buffer allocated) restores the same arrays.
     abstract = jax.eval_shape(trainer.init)
     carry, _ = ckpt.restore(abstract, ckpt.latest_step())
@@ -193,6 +197,8 @@ def test_missing_and_empty_directories(tmp_path):
     assert Checkpointer(tmp_path / "empty").latest_step() is None
     with pytest.raises(CheckpointError, match=f"no finished checkpoint in {tmp_path / 'empty'}"):
         Checkpointer(tmp_path / "empty").restore(template)
+    with pytest.raises(CheckpointError, match="no finished checkpoint"):
+        Checkpointer(tmp_path / "empty").read_meta()
 
 
 def test_steps_must_increase(run_a, tmp_path):
@@ -227,6 +233,11 @@ def _damaged_copy(src: Path, dst: Path, how: str) -> Path:
             for i in range(0, len(raw), 64):
                 raw[i] ^= 0xFF
             f.write_bytes(bytes(raw))
+    elif how == "checksum":  # data that decodes but is not what was saved (e.g. a silent bit flip)
+        meta_file = step_dir / "manifest" / "metadata"
+        manifest = json.loads(meta_file.read_text())
+        manifest["leaves"]["agent/log_alpha"]["crc32"] ^= 1
+        meta_file.write_text(json.dumps(manifest))
     elif how == "manifest":
         for f in (step_dir / "manifest").iterdir():
             if f.name != "commit_success.txt":
@@ -235,13 +246,15 @@ def _damaged_copy(src: Path, dst: Path, how: str) -> Path:
 
 
 @pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")  # orbax's event loop, after the error
-@pytest.mark.parametrize("how", ["truncate", "delete", "flip", "manifest"])
+@pytest.mark.parametrize("how", ["truncate", "delete", "flip", "checksum", "manifest"])
 def test_damaged_checkpoint_raises_checkpoint_error(run_a, tmp_path, how):
     step_dir = _damaged_copy(run_a["directory"], tmp_path / how, how)
     with pytest.raises(CheckpointError) as e:
         Checkpointer(tmp_path / how).restore(run_a["trainer"].init())
     msg = str(e.value)
     assert str(step_dir) in msg and "\n" not in msg and "other checkpoints:" in msg, msg
+    if how == "checksum":
+        assert "agent/log_alpha is damaged (checksum mismatch)" in msg
 
 
 KILL_SCRIPT = textwrap.dedent("""

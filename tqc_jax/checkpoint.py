@@ -19,7 +19,9 @@ as `save` returns.
 from __future__ import annotations
 
 import dataclasses
+import gc
 import json
+import logging
 import re
 import zlib
 from pathlib import Path
@@ -124,9 +126,25 @@ def _manager_options(keep: int, writer: bool) -> "ocp.CheckpointManagerOptions":
     return ocp.CheckpointManagerOptions(**{k: v for k, v in wanted.items() if k in known})
 
 
-def _first_line(e: BaseException) -> str:
-    text = str(e).strip().splitlines()
-    return f"{type(e).__name__}: {text[0] if text else ''}".rstrip(": ")
+def _collect_quietly() -> None:
+    """After a failed read, orbax leaves asyncio futures holding the same error; collect them now without
+    asyncio logging each one ("Future exception was never retrieved"), so the CheckpointError stands alone."""
+    log = logging.getLogger("asyncio")
+    level = log.level
+    log.setLevel(logging.CRITICAL)
+    try:
+        gc.collect()
+    finally:
+        log.setLevel(level)
+
+
+def _first_line(e: BaseException, limit: int = 300) -> str:
+    """'Type: first line of the message', without tensorstore's spec dump, at most `limit` characters."""
+    lines = str(e).strip().splitlines()
+    text = lines[0].split(" [tensorstore_spec")[0] if lines else ""
+    if len(text) > limit:
+        text = text[: limit - 3] + "..."
+    return f"{type(e).__name__}: {text}" if text else type(e).__name__
 
 
 # ---------------------------------------------------------------------------------------- checkpointer
@@ -236,12 +254,8 @@ class Checkpointer:
         return self.directory / str(step)
 
     # ---------------------------------------------------------------------------------------- restore
-    def restore(self, template: "TrainCarry", step: Optional[int] = None) -> Tuple["TrainCarry", Dict[str, Any]]:
-        """(carry, meta) of checkpoint `step` (default: the latest), laid out like `template`.
-
-        `template` is a carry of the same config, e.g. `trainer.init()` (its leaves may also be
-        `jax.ShapeDtypeStruct`s from `jax.eval_shape`, unless the checkpoint has no buffer). Arrays go to
-        the template leaves' devices. A checkpoint saved without its buffer keeps the template's buffer."""
+    def _resolve(self, step: Optional[int]) -> Tuple[int, Path, str]:
+        """(step, its folder, a hint naming the other steps) for `step` or the latest; CheckpointError if none."""
         d = self.directory
         if not d.is_dir():
             raise CheckpointError(f"checkpoint directory {d} does not exist")
@@ -252,15 +266,34 @@ class Checkpointer:
             step = steps[-1]
         if step not in steps:
             raise CheckpointError(f"no checkpoint step {step} in {d} (available: {', '.join(map(str, steps))})")
-        where = d / str(step)
         others = [s for s in steps if s != step]
         hint = f" (other checkpoints: {', '.join(map(str, others))})" if others else ""
+        return step, d / str(step), hint
+
+    def read_meta(self, step: Optional[int] = None) -> Dict[str, Any]:
+        """The JSON meta of checkpoint `step` (default: the latest) without reading any array, e.g. to
+        rebuild the config (`config.from_dict(meta["config"])`) and the Trainer before `restore`."""
+        step, where, hint = self._resolve(step)
+        try:
+            return self._read_manager().restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))["meta"]
+        except Exception as e:
+            raise CheckpointError(f"{where}: cannot read the meta: {_first_line(e)}{hint}") from None
+
+    def restore(self, template: "TrainCarry", step: Optional[int] = None) -> Tuple["TrainCarry", Dict[str, Any]]:
+        """(carry, meta) of checkpoint `step` (default: the latest), laid out like `template`.
+
+        `template` is a carry of the same config, e.g. `trainer.init()` (its leaves may also be
+        `jax.ShapeDtypeStruct`s from `jax.eval_shape`, unless the checkpoint has no buffer). Arrays go to
+        the template leaves' devices. A checkpoint saved without its buffer keeps the template's buffer."""
+        step, where, hint = self._resolve(step)
         try:
             return self._restore(template, step, where)
         except CheckpointError as e:
-            raise CheckpointError(f"{e}{hint}") from None
+            message = f"{e}{hint}"
         except Exception as e:  # orbax/tensorstore raise many kinds for damaged files
-            raise CheckpointError(f"{where}: cannot read checkpoint: {_first_line(e)}{hint}") from None
+            message = f"{where}: cannot read checkpoint: {_first_line(e)}{hint}"
+        _collect_quietly()
+        raise CheckpointError(message)
 
     def _restore(self, template, step: int, where: Path):
         manager = self._read_manager()
