@@ -178,6 +178,14 @@ def test_close_writes_summary_and_curve(tmp_path, keys, expected):
         log.log(40, {"loss": 1.0})
 
 
+def test_tensorboard_missing_is_a_clear_error(tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "tensorboardX", None)
+    monkeypatch.setitem(sys.modules, "torch", None)
+    with pytest.raises(LoggerError, match="tensorboard=True needs tensorboardX"):
+        RunLogger(tmp_path, CONFIG)
+    RunLogger(tmp_path, CONFIG, tensorboard=False).log(1, {"x": 1.0})
+
+
 def test_wandb_missing_is_a_clear_error(tmp_path, monkeypatch):
     monkeypatch.setitem(sys.modules, "wandb", None)  # import wandb -> ImportError
     with pytest.raises(LoggerError, match="wandb_project='proj' was given but wandb is not installed"):

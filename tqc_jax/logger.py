@@ -114,7 +114,8 @@ def _csv_text(rows: List[Mapping[str, Any]], cols: List[str]) -> str:
     return buf.getvalue()
 
 
-def _tensorboard_writer(logdir: Path, purge_step: Optional[int]):
+def _summary_writer_class():
+    """tensorboardX's SummaryWriter, else torch's (same API); LoggerError when neither is installed."""
     try:
         from tensorboardX import SummaryWriter
     except ImportError:
@@ -122,10 +123,14 @@ def _tensorboard_writer(logdir: Path, purge_step: Optional[int]):
             from torch.utils.tensorboard import SummaryWriter  # type: ignore[no-redef]
         except ImportError:
             raise LoggerError("tensorboard=True needs tensorboardX (pip install tensorboardX) "
-                              "or torch with tensorboard") from None
+                              "or torch with tensorboard; pass tensorboard=False to log without it") from None
+    return SummaryWriter
+
+
+def _tensorboard_writer(writer_class, logdir: Path, purge_step: Optional[int]):
     # The default file name has a 1 s timestamp: a second writer in the same second would truncate the first
     # one's file. The nanosecond suffix keeps names unique and in order (TensorBoard reads them sorted).
-    return SummaryWriter(logdir=str(logdir), purge_step=purge_step, filename_suffix=f".{time.time_ns()}")
+    return writer_class(logdir=str(logdir), purge_step=purge_step, filename_suffix=f".{time.time_ns()}")
 
 
 # ------------------------------------------------------------------------------------------ logger
@@ -165,6 +170,7 @@ class RunLogger:
         self._closed = False
 
         self._tb_enabled = bool(tensorboard)
+        self._tb_class = _summary_writer_class() if self._tb_enabled else None  # fail now, not at the first log
         self._tb = None  # opened at the first `log`, when the purge step is known
         self._wandb = None
         if wandb_project is not None:
@@ -266,7 +272,7 @@ class RunLogger:
                 purge_step = purge if purge is not None else self._pending_purge
                 if purge_step is None and self._tb_has_events():
                     purge_step = step
-                self._tb = _tensorboard_writer(self.run_dir / "tb", purge_step)
+                self._tb = _tensorboard_writer(self._tb_class, self.run_dir / "tb", purge_step)
                 self._pending_purge = None
             for k, v in row.items():
                 if k not in ("step", "time") and v is not None:
