@@ -71,6 +71,9 @@ class TrainArgs:
     """Where logs, checkpoints and the exported policy go (default runs/ENV-ALGO-sSEED-TIMESTAMP)."""
     resume: Optional[Path] = None
     """Continue the run in this directory from its newest checkpoint (its stored config is used)."""
+    host_env: Optional[str] = None
+    """Train on this Gymnasium env id instead (e.g. FetchReach-v4, HalfCheetah-v5), stepped on the host
+    (CPU simulator) with the same device-side update, buffer and HER. --env is then ignored."""
     episode_length: Optional[int] = None
     """Time limit override; None uses the env's own."""
     agent: TQCConfig = field(default_factory=TQCConfig)
@@ -104,6 +107,7 @@ def _peek(argv: Sequence[str]) -> argparse.Namespace:
     p = argparse.ArgumentParser(add_help=False)
     p.add_argument("--env", default=None)
     p.add_argument("--resume", default=None)
+    p.add_argument("--host-env", default=None)
     ns, _ = p.parse_known_args(list(argv))
     return ns
 
@@ -131,12 +135,16 @@ def parse_train_args(argv: Sequence[str]) -> TrainArgs:
         cfg, _ = _stored_config(Path(peek.resume))
         if peek.env and peek.env != cfg.env:
             raise CLIError(f"--env {peek.env} does not match the resumed run's env {cfg.env!r}")
+    elif peek.host_env:
+        cfg = presets.host_preset(peek.host_env)
     else:
         cfg = presets.preset(peek.env or TrainArgs.env)
     args = tyro.cli(TrainArgs, default=TrainArgs.from_config(cfg), args=list(argv), prog="tqc-train")
     import envs
 
-    if args.env not in envs.list_envs():
+    if args.host_env:
+        args = dataclasses.replace(args, env=args.host_env)
+    elif args.env not in envs.list_envs() and not (peek.resume and "-v" in args.env):
         envs.make(args.env)  # raises the registry's error, which lists the valid names
     args.config  # noqa: B018 - validates the shortcuts now
     return args
@@ -235,19 +243,25 @@ def run_training(args: TrainArgs) -> dict:
         raise CLIError(f"--run-dir {args.run_dir} and --resume {args.resume} name different directories")
     _check_run_dir(run_dir, resume)
 
-    trainer = Trainer(cfg)
+    if args.host_env or (resume and "-v" in cfg.env):  # a Gymnasium id: the host-env path
+        from tqc_jax.host_loop import HostTrainer
+
+        runner = HostTrainer(cfg, args.host_env or cfg.env)
+        trainer = runner.trainer
+    else:
+        runner = trainer = Trainer(cfg)
     print(f"tqc-jax {args.algo} on {cfg.env} | device: {_describe_device()}", flush=True)
     print(json.dumps({"train": to_dict(cfg), "checkpoint": dataclasses.asdict(args.checkpoint)}, default=str), flush=True)
     print(trainer.plan.describe() + f" (planned before allocation; limit {cfg.buffer.max_memory_fraction:.0%} of free memory)")
     print(
-        f"{trainer.total_env_steps:,} env steps = {trainer.num_chunks} chunks x {cfg.loop.steps_per_chunk} vector steps "
+        f"{runner.total_env_steps:,} env steps in chunks of {cfg.loop.steps_per_chunk} vector steps "
         f"x {cfg.loop.num_envs} envs; {cfg.loop.grad_updates_per_step} updates of batch {cfg.loop.batch_size} per vector step",
         flush=True,
     )
     rb.check_fits(trainer.plan, cfg.buffer.max_memory_fraction)
 
     ckpt = Checkpointer(run_dir / "checkpoints", keep=args.checkpoint.keep, save_buffer=args.checkpoint.save_buffer)
-    template = trainer.init(check_memory=False)
+    template = runner.init()
     history: list = []
     if resume:
         carry, meta = ckpt.restore(template)
@@ -262,7 +276,7 @@ def run_training(args: TrainArgs) -> dict:
 
     logger = RunLogger(run_dir, to_dict(cfg), tensorboard=args.log.tensorboard, wandb_project=args.log.wandb_project)
     start = trainer.env_steps(carry)
-    progress = _Progress(trainer.total_env_steps, start, args.log.progress_bar)
+    progress = _Progress(runner.total_env_steps, start, args.log.progress_bar)
     total_updates = [sum(h.get("updates", 0) for h in history)]
     every = args.checkpoint.every
     next_ckpt = [((start // every) + 1) * every if every else None]
@@ -278,14 +292,14 @@ def run_training(args: TrainArgs) -> dict:
         history.append(dict(m))
         logger.log(step, m)
         progress.update(step, m)
-        if next_ckpt[0] is not None and step >= next_ckpt[0] and step < trainer.total_env_steps:
+        if next_ckpt[0] is not None and step >= next_ckpt[0] and step < runner.total_env_steps:
             ckpt.save(step, c, meta())
             while next_ckpt[0] <= step:
                 next_ckpt[0] += every
         return False
 
     try:
-        carry, _ = trainer.run(carry, on_chunk=on_chunk)
+        carry, _ = runner.run(carry, on_chunk=on_chunk)
     finally:
         progress.close()
     final_step = trainer.env_steps(carry)

@@ -212,6 +212,8 @@ def main(argv) -> int:
             raise EvalError(f"--episodes must be positive, got {args.episodes}")
         policy = _resolve_policy(args)
         env_name = args.env or policy.config.get("env")
+        if args.backend == "gym" and env_name in GYM_IDS.values():  # a policy trained on the host-env path
+            env_name = next(k for k, v in GYM_IDS.items() if v == env_name)
         if not env_name:
             raise EvalError("the policy does not name its env; pass --env")
         if args.backend == "mjx":

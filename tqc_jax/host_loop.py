@@ -94,6 +94,11 @@ class HostTrainer:
         key, k_act, k_learn = jax.random.split(carry.key, 3)
         return carry.replace(key=key), self.trainer._act(carry, flat_obs(obs), k_act), k_learn
 
+    @property
+    def total_env_steps(self) -> int:
+        n = self.cfg.loop.num_envs
+        return math.ceil(self.cfg.loop.total_steps / n) * n
+
     def init(self, seed: Optional[int] = None) -> TrainCarry:
         return self.trainer.init(seed).replace(env=None)
 
@@ -128,11 +133,12 @@ class HostTrainer:
         obs, _ = self.vec.reset(seed=loop.seed)
         obs = _f32(obs)
         ep_ret, ep_len = np.zeros(n, np.float32), np.zeros(n, np.float32)
-        total_vec = math.ceil(loop.total_steps / n)
+        total_vec = self.total_env_steps // n
+        start = int(carry.vec_step)
         chunk_outs, history = [], []
         t0 = time.perf_counter()
-        next_eval = loop.eval_every
-        for _ in range(total_vec):
+        next_eval = (start * n // loop.eval_every + 1) * loop.eval_every if loop.eval_every else 0
+        for _ in range(start, total_vec):
             carry, action, k_learn = self._act(carry, obs)
             action = np.asarray(action)
             next_obs, r, term, trunc, info = self.vec.step(self.spec.to_env_action(action))

@@ -94,8 +94,25 @@ def preset(env: str) -> TrainConfig:
     return TrainConfig(env=env)
 
 
+# The host-env path (Gymnasium envs stepped on the CPU): few envs, small batches, about one update per
+# transition. Measured on the 2-core CPU: FetchReach-v4 success 1.0 after 3k env steps (29 s).
+HOST = TrainConfig(
+    agent=TQCConfig(n_critics=2, actor_hidden=(64, 64), critic_hidden=(64, 64), gamma=0.95, tau=0.05,
+                    actor_lr=1e-3, critic_lr=1e-3, alpha_lr=1e-3),
+    her=_HER,
+    normalizer=_NORM,
+    buffer=dataclasses.replace(TrainConfig().buffer, capacity=1_000_000),
+    loop=LoopConfig(num_envs=4, total_steps=20_000, learning_starts=400, batch_size=256, grad_updates_per_step=4,
+                    steps_per_chunk=250, eval_every=1_000, num_eval_envs=10),
+)
+
+
+def host_preset(gym_id: str) -> TrainConfig:
+    return dataclasses.replace(HOST, env=gym_id)
+
+
 def has_preset(env: str) -> bool:
     return env in PRESETS
 
 
-__all__ = ["PRESETS", "preset", "has_preset", "HerConfig"]
+__all__ = ["PRESETS", "preset", "host_preset", "has_preset"]

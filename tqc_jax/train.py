@@ -76,7 +76,7 @@ class Trainer:
         self.evaluate = jax.jit(self._evaluate)
 
     # ------------------------------------------------------------------------------------ init
-    def init(self, seed: Optional[int] = None, check_memory: bool = True) -> TrainCarry:
+    def init(self, seed: Optional[int] = None, check_memory: bool = False) -> TrainCarry:
         seed = self.cfg.loop.seed if seed is None else seed
         if check_memory:
             rb.check_fits(self.plan, self.cfg.buffer.max_memory_fraction)
