@@ -183,6 +183,7 @@ def test_tensorboard_missing_is_a_clear_error(tmp_path, monkeypatch):
     monkeypatch.setitem(sys.modules, "torch", None)
     with pytest.raises(LoggerError, match="tensorboard=True needs tensorboardX"):
         RunLogger(tmp_path, CONFIG)
+    assert list(tmp_path.iterdir()) == [], "a logger that cannot start touches no file"
     RunLogger(tmp_path, CONFIG, tensorboard=False).log(1, {"x": 1.0})
 
 

@@ -127,6 +127,15 @@ def _summary_writer_class():
     return SummaryWriter
 
 
+def _import_wandb(project: str):
+    try:
+        import wandb
+    except ImportError:
+        raise LoggerError(f"wandb_project={project!r} was given but wandb is not installed "
+                          "(pip install 'tqc-jax[wandb]')") from None
+    return wandb
+
+
 def _tensorboard_writer(writer_class, logdir: Path, purge_step: Optional[int]):
     # The default file name has a 1 s timestamp: a second writer in the same second would truncate the first
     # one's file. The nanosecond suffix keeps names unique and in order (TensorBoard reads them sorted).
@@ -142,6 +151,12 @@ class RunLogger:
         """`resume_step`: the step of the checkpoint a resumed run restarts from; rows logged after it
         (by the run that was interrupted) are moved to metrics.discarded.jsonl at once. Without it, they
         go when the resumed run first logs a step at or below them."""
+        # Everything that can fail is checked before any file is touched.
+        if resume_step is not None and (not isinstance(resume_step, int) or isinstance(resume_step, bool) or resume_step < 0):
+            raise ValueError(f"resume_step must be a non-negative integer, got {resume_step!r}")
+        self._tb_enabled = bool(tensorboard)
+        self._tb_class = _summary_writer_class() if self._tb_enabled else None
+        wandb = _import_wandb(wandb_project) if wandb_project is not None else None
         self.run_dir = Path(run_dir).expanduser().absolute()
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self.config = dict(config)
@@ -159,8 +174,6 @@ class RunLogger:
         self._pending_purge: Optional[int] = None
         had_rows = bool(self._rows)
         if resume_step is not None:
-            if not isinstance(resume_step, int) or isinstance(resume_step, bool) or resume_step < 0:
-                raise ValueError(f"resume_step must be a non-negative integer, got {resume_step!r}")
             self._drop_from(resume_step + 1)
             self._pending_purge = resume_step + 1
         elif had_rows:
@@ -169,12 +182,8 @@ class RunLogger:
         self._t0 = time.monotonic()
         self._closed = False
 
-        self._tb_enabled = bool(tensorboard)
-        self._tb_class = _summary_writer_class() if self._tb_enabled else None  # fail now, not at the first log
         self._tb = None  # opened at the first `log`, when the purge step is known
-        self._wandb = None
-        if wandb_project is not None:
-            self._wandb = self._init_wandb(wandb_project)
+        self._wandb = self._init_wandb(wandb, wandb_project) if wandb is not None else None
 
     # -------------------------------------------------------------------------------------- setup
     def _write_config(self) -> None:
@@ -192,12 +201,7 @@ class RunLogger:
             n += 1
         _atomic_write_text(self.run_dir / f"config.{n}.json", text)
 
-    def _init_wandb(self, project: str):
-        try:
-            import wandb
-        except ImportError:
-            raise LoggerError(f"wandb_project={project!r} was given but wandb is not installed "
-                              "(pip install 'tqc-jax[wandb]')") from None
+    def _init_wandb(self, wandb, project: str):
         id_file = self.run_dir / _WANDB_ID_FILE
         run_id = id_file.read_text().strip() if id_file.exists() else None
         run = wandb.init(project=project, config=self.config, dir=str(self.run_dir), id=run_id, resume="allow")
