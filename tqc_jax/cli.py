@@ -266,15 +266,17 @@ def run_training(args: TrainArgs) -> dict:
     if resume:
         carry, meta = ckpt.restore(template)
         history = list(meta.get("history", []))
+        stored = json.loads((run_dir / "config.json").read_text())
         print(f"resumed {run_dir} at env step {trainer.env_steps(carry):,}", flush=True)
     else:
         run_dir.mkdir(parents=True, exist_ok=True)
-        stored = {"train": to_dict(cfg), "algo": args.algo, "checkpoint": dataclasses.asdict(args.checkpoint),
-                  "log": dataclasses.asdict(args.log), "versions": _versions(), "device": _describe_device()}
-        (run_dir / "config.json").write_text(json.dumps(stored, indent=2, default=str))
+        stored = {"train": to_dict(cfg), "algo": args.algo, "host_env": args.host_env,
+                  "checkpoint": dataclasses.asdict(args.checkpoint), "log": dataclasses.asdict(args.log),
+                  "versions": _versions(), "device": _describe_device()}
         carry = template
 
-    logger = RunLogger(run_dir, to_dict(cfg), tensorboard=args.log.tensorboard, wandb_project=args.log.wandb_project)
+    # The logger writes config.json (once; a resumed run with changed settings adds config.<n>.json).
+    logger = RunLogger(run_dir, stored, tensorboard=args.log.tensorboard, wandb_project=args.log.wandb_project)
     start = trainer.env_steps(carry)
     progress = _Progress(runner.total_env_steps, start, args.log.progress_bar)
     total_updates = [sum(h.get("updates", 0) for h in history)]

@@ -11,8 +11,11 @@ from dataclasses import dataclass, field
 from typing import Literal, Optional, Tuple
 
 
-class ConfigError(ValueError):
-    """An invalid configuration value. The message names the field and the value."""
+class ConfigError(Exception):
+    """An invalid configuration value. The message names the field and the value.
+
+    Deliberately not a ValueError: the CLI reports it as one line itself (tyro would turn a ValueError
+    raised while it builds the config into a multi-line box)."""
 
 
 def _positive_int(obj, *names: str) -> None:

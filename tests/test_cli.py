@@ -1,0 +1,150 @@
+"""The training CLI end to end on a tiny run, resume, kill-and-resume, and every bad input."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tqc_jax.cli import EXIT_BAD_INPUT, train_main
+
+TINY = [
+    "--env", "toy_point_goal",
+    "--agent.n-quantiles", "5", "--agent.n-critics", "2", "--agent.drop-per-critic", "1",
+    "--agent.actor-hidden", "16", "--agent.critic-hidden", "16",
+    "--buffer.capacity", "4000",
+    "--loop.num-envs", "4", "--loop.batch-size", "32", "--loop.grad-updates-per-step", "2",
+    "--loop.steps-per-chunk", "25", "--loop.learning-starts", "40", "--loop.eval-every", "200",
+    "--loop.num-eval-envs", "4", "--log.no-progress-bar",
+]
+
+
+def run_cli(*args):
+    return train_main(list(TINY) + list(args))
+
+
+def _snapshot(d: Path):
+    return {str(p.relative_to(d)): (p.stat().st_mtime_ns, p.stat().st_size) for p in d.rglob("*") if p.is_file()}
+
+
+@pytest.fixture(scope="module")
+def finished_run(tmp_path_factory):
+    d = tmp_path_factory.mktemp("runs") / "run"
+    assert run_cli("--total-steps", "400", "--run-dir", str(d), "--checkpoint.every", "200") == 0
+    return d
+
+
+def test_tiny_run_writes_everything(finished_run):
+    d = finished_run
+    for f in ("config.json", "metrics.csv", "metrics.jsonl", "summary.json", "curve.png",
+              "policy/actor.npz", "policy/normalizer.npz", "policy/config.json"):
+        assert (d / f).is_file(), f
+    assert list((d / "tb").glob("events.out.tfevents.*"))
+    assert sorted(int(p.name) for p in (d / "checkpoints").iterdir() if p.name.isdigit()) == [200, 400]
+    summary = json.loads((d / "summary.json").read_text())["summary"]
+    assert summary["env_steps"] == 400 and "eval_success" in summary["final"]
+    assert not (d / "config.1.json").exists()
+    rows = [json.loads(line) for line in (d / "metrics.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in rows] == [100, 200, 300, 400]
+    header = (d / "metrics.csv").read_text().splitlines()[0].split(",")
+    assert "eval_success" in header and "critic_loss" in header
+
+
+def test_resume_continues_to_the_same_result(finished_run, tmp_path):
+    a = tmp_path / "a"
+    assert run_cli("--total-steps", "200", "--run-dir", str(a)) == 0
+    assert run_cli("--resume", str(a), "--total-steps", "400") == 0
+    ref = [json.loads(line) for line in (finished_run / "metrics.jsonl").read_text().splitlines()]
+    got = [json.loads(line) for line in (a / "metrics.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in got] == [100, 200, 300, 400]
+    for k in ("critic_loss", "actor_loss", "alpha", "eval_return", "train_reward"):
+        np.testing.assert_allclose([r.get(k, np.nan) for r in got], [r.get(k, np.nan) for r in ref], rtol=1e-5,
+                                   err_msg=k)
+    pa = np.load(a / "policy" / "actor.npz")
+    pb = np.load(finished_run / "policy" / "actor.npz")
+    for k in pa.files:
+        np.testing.assert_allclose(pa[k], pb[k], rtol=1e-6, atol=1e-7)
+
+
+def test_kill_and_resume(tmp_path):
+    d = tmp_path / "killed"
+    code = ("import sys; sys.path.insert(0, %r); import conftest; from tqc_jax.cli import train_main; "
+            "sys.exit(train_main(sys.argv[1:]))") % str(Path(__file__).parent)
+    cmd = [sys.executable, "-c", code] + TINY + ["--total-steps", "100000", "--run-dir", str(d), "--checkpoint.every", "100"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.time() + 240
+        while time.time() < deadline:
+            ck = d / "checkpoints"
+            if ck.is_dir() and len([p for p in ck.iterdir() if p.name.isdigit()]) >= 2:
+                break
+            time.sleep(0.2)
+        else:
+            pytest.fail("no checkpoint appeared")
+        time.sleep(0.3)  # likely in the middle of the next chunk or write
+        proc.send_signal(signal.SIGKILL)
+    finally:
+        proc.wait()
+    assert proc.returncode == -signal.SIGKILL
+    assert run_cli("--resume", str(d), "--total-steps", "800") == 0
+    rows = [json.loads(line) for line in (d / "metrics.jsonl").read_text().splitlines()]
+    assert rows[-1]["step"] == 800
+    steps = [r["step"] for r in rows]
+    assert steps == sorted(set(steps)), "metrics stay monotone after a resume"
+
+
+@pytest.mark.parametrize(
+    "extra,message",
+    [
+        (["--env", "hopr"], "unknown env 'hopr'. Did you mean hopper?"),
+        (["--agent.drop-per-critic", "5"], "drop_per_critic must be smaller than n_quantiles=5, got 5"),
+        (["--loop.batch-size", "0"], "LoopConfig.batch_size must be a positive integer, got 0"),
+        (["--buffer.capacity", "100000000000000"], "buffer.capacity="),
+        (["--resume", "/nonexistent/run"], "no config.json there"),
+    ],
+)
+def test_bad_input_is_one_line_and_nonzero(extra, message, capsys, tmp_path):
+    args = list(extra)
+    if "--resume" not in args:
+        args += ["--run-dir", str(tmp_path / "r")]
+    rc = run_cli(*args)
+    err = capsys.readouterr().err.strip()
+    assert rc == EXIT_BAD_INPUT
+    assert message in err
+    if "--resume" not in args:
+        assert not (tmp_path / "r").exists() or not any((tmp_path / "r").iterdir())
+
+
+def test_unknown_algo_is_rejected(capsys, tmp_path):
+    with pytest.raises(SystemExit) as e:
+        run_cli("--algo", "ppo", "--run-dir", str(tmp_path / "r"))
+    assert e.value.code != 0
+    assert "ppo" in capsys.readouterr().err
+
+
+def test_run_dir_with_a_different_run_is_not_touched(finished_run, capsys):
+    before = _snapshot(finished_run)
+    rc = run_cli("--total-steps", "200", "--run-dir", str(finished_run))
+    assert rc == EXIT_BAD_INPUT
+    assert "already holds a different run" in capsys.readouterr().err
+    assert _snapshot(finished_run) == before
+
+
+def test_corrupt_checkpoint_is_reported(tmp_path, capsys):
+    d = tmp_path / "c"
+    assert run_cli("--total-steps", "100", "--run-dir", str(d)) == 0
+    ck = d / "checkpoints"
+    for f in ck.rglob("*"):
+        if f.is_file() and f.stat().st_size > 1000:
+            f.write_bytes(b"garbage")
+    before = _snapshot(d)
+    rc = run_cli("--resume", str(d), "--total-steps", "200")
+    assert rc == EXIT_BAD_INPUT
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error:") and "checkpoint" in err.lower()
+    assert _snapshot(d) == before
