@@ -137,3 +137,22 @@ def test_unknown_strategy_is_rejected():
 
     with pytest.raises(ConfigError, match="strategy must be one of"):
         HerConfig(strategy="futur")
+
+
+def test_relabeled_terminations_use_compute_terminated():
+    # An env that terminates on success: a relabeled goal equal to the next achieved goal (t' = t) is
+    # reached, so the entry must become terminated = 1 with reward 0; the others keep their stored flags.
+    from toy_envs import PointGoalEnv
+
+    env = PointGoalEnv(terminate_on_success=True)
+    state, _ = _fill(8, 3, 30, 0.2, 7)
+    t, e = rb.sample_indices(state, jax.random.PRNGKey(0), 512)
+    data = rb.gather(state, t, e)
+    out, mask = her.relabel(state, data, t, e, jax.random.PRNGKey(3), HerConfig("future", 4), env)
+    mask = np.asarray(mask)
+    ag = out["next_obs"]["achieved_goal"]
+    dg = out["obs"]["desired_goal"]
+    expect = np.asarray(env.compute_terminated(ag, dg))
+    np.testing.assert_array_equal(np.asarray(out["terminated"])[mask], expect[mask])
+    np.testing.assert_array_equal(np.asarray(out["terminated"])[~mask], 0.0)
+    assert expect[mask].sum() > 0
