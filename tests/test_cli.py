@@ -148,3 +148,13 @@ def test_corrupt_checkpoint_is_reported(tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert err.startswith("error:") and "checkpoint" in err.lower()
     assert _snapshot(d) == before
+
+
+def test_max_minutes_stops_cleanly_with_a_final_evaluation(tmp_path):
+    d = tmp_path / "m"
+    assert run_cli("--total-steps", "10000000", "--max-minutes", "0.02", "--loop.eval-every", "0", "--run-dir", str(d)) == 0
+    summary = json.loads((d / "summary.json").read_text())["summary"]
+    assert summary["env_steps"] < 10_000_000
+    assert "eval_success" in summary["final"]
+    assert (d / "policy" / "actor.npz").is_file()
+    assert (d / "checkpoints" / str(summary["env_steps"])).is_dir()

@@ -71,6 +71,8 @@ class TrainArgs:
     """Where logs, checkpoints and the exported policy go (default runs/ENV-ALGO-sSEED-TIMESTAMP)."""
     resume: Optional[Path] = None
     """Continue the run in this directory from its newest checkpoint (its stored config is used)."""
+    max_minutes: Optional[float] = None
+    """Stop (with a final checkpoint, summary and exported policy) after this much wall-clock time."""
     host_env: Optional[str] = None
     """Train on this Gymnasium env id instead (e.g. FetchReach-v4, HalfCheetah-v5), stepped on the host
     (CPU simulator) with the same device-side update, buffer and HER. --env is then ignored."""
@@ -147,6 +149,8 @@ def parse_train_args(argv: Sequence[str]) -> TrainArgs:
     elif args.env not in envs.list_envs() and not (peek.resume and "-v" in args.env):
         envs.make(args.env)  # raises the registry's error, which lists the valid names
     args.config  # noqa: B018 - validates the shortcuts now
+    if args.max_minutes is not None and not args.max_minutes > 0:
+        raise CLIError(f"--max-minutes must be positive, got {args.max_minutes}")
     return args
 
 
@@ -287,6 +291,8 @@ def run_training(args: TrainArgs) -> dict:
     def meta() -> dict:
         return {"history": history, "config": to_dict(cfg), "versions": _versions()}
 
+    t_start = time.monotonic()
+
     def on_chunk(c, step, m):
         total_updates[0] += m.get("updates", 0)
         m["total_updates"] = total_updates[0]
@@ -298,6 +304,9 @@ def run_training(args: TrainArgs) -> dict:
             ckpt.save(step, c, meta())
             while next_ckpt[0] <= step:
                 next_ckpt[0] += every
+        if args.max_minutes is not None and time.monotonic() - t_start > 60 * args.max_minutes:
+            print(f"stopping at env step {step:,}: --max-minutes {args.max_minutes} reached", flush=True)
+            return True
         return False
 
     try:
@@ -305,6 +314,16 @@ def run_training(args: TrainArgs) -> dict:
     finally:
         progress.close()
     final_step = trainer.env_steps(carry)
+    if history and not any(k in history[-1] for k in ("eval_return", "eval_success")):
+        # Stopped early (--max-minutes): evaluate the final policy too, so the summary reports it.
+        import jax
+
+        if runner is trainer:
+            ev = jax.device_get(trainer.evaluate(carry.agent, jax.random.fold_in(jax.random.PRNGKey(cfg.loop.seed + 1_000_003), final_step)))
+        else:
+            ev = runner.evaluate(carry, seed=cfg.loop.seed + 1_000_003 + final_step)
+        history[-1].update({k: float(v) for k, v in ev.items()})
+        logger.log(final_step, {k: float(v) for k, v in ev.items()})
     if ckpt.latest_step() != final_step:
         ckpt.save(final_step, carry, meta())
     last = history[-1] if history else {}
