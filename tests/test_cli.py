@@ -158,3 +158,12 @@ def test_max_minutes_stops_cleanly_with_a_final_evaluation(tmp_path):
     assert "eval_success" in summary["final"]
     assert (d / "policy" / "actor.npz").is_file()
     assert (d / "checkpoints" / str(summary["env_steps"])).is_dir()
+
+
+def test_exported_policy_loads_without_jax(finished_run):
+    code = ("import sys, numpy as np, tqc_jax; p = tqc_jax.load_policy(sys.argv[1]); "
+            "a = p({'observation': np.zeros(2), 'desired_goal': np.zeros(1), 'achieved_goal': np.zeros(1)}); "
+            "assert 'jax' not in sys.modules, 'jax was imported'; print(a.shape)")
+    out = subprocess.run([sys.executable, "-c", code, str(finished_run / "policy")], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "(1,)"

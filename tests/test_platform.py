@@ -6,7 +6,7 @@ import sys
 
 import pytest
 
-from envs._platform import CPU_FUSION_FLAG, configure_cpu_xla_flags, should_set_cpu_flag
+from tqc_jax._platform import CPU_FUSION_FLAG, configure_cpu_xla_flags, should_set_cpu_flag
 
 
 @pytest.mark.parametrize(

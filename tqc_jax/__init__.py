@@ -1,6 +1,10 @@
-"""tqc-jax: Truncated Quantile Critics + HER in JAX for massively parallel MJX environments."""
+"""tqc-jax: Truncated Quantile Critics + HER in JAX for massively parallel MJX environments.
 
-from envs._platform import configure_cpu_xla_flags as _configure
+Importing the package is cheap and JAX-free: `tqc_jax.load_policy` runs an exported policy with NumPy
+alone. The JAX parts (`TQC`, `TQCState`, `Batch`) are imported on first use.
+"""
+
+from tqc_jax._platform import configure_cpu_xla_flags as _configure
 
 _configure()
 
@@ -13,9 +17,10 @@ from tqc_jax.config import (  # noqa: E402
     TQCConfig,
     TrainConfig,
 )
-from tqc_jax.tqc import TQC, Batch, TQCState  # noqa: E402
+from tqc_jax.policy import export_policy, load_policy  # noqa: E402
 
 __version__ = "0.1.0"
+_LAZY = {"TQC": "tqc_jax.tqc", "TQCState": "tqc_jax.tqc", "Batch": "tqc_jax.tqc"}
 __all__ = [
     "TQC",
     "TQCState",
@@ -27,5 +32,14 @@ __all__ = [
     "LoopConfig",
     "TrainConfig",
     "ConfigError",
+    "export_policy",
+    "load_policy",
 ]
-from tqc_jax.policy import export_policy, load_policy  # noqa: E402
+
+
+def __getattr__(name):
+    if name in _LAZY:
+        import importlib
+
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module 'tqc_jax' has no attribute {name!r}")

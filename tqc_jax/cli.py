@@ -265,10 +265,11 @@ def run_training(args: TrainArgs) -> dict:
     rb.check_fits(trainer.plan, cfg.buffer.max_memory_fraction)
 
     ckpt = Checkpointer(run_dir / "checkpoints", keep=args.checkpoint.keep, save_buffer=args.checkpoint.save_buffer)
-    template = runner.init()
     history: list = []
     if resume:
-        carry, meta = ckpt.restore(template)
+        import jax
+
+        carry, meta = ckpt.restore(jax.eval_shape(runner.init))  # abstract template: no second buffer
         history = list(meta.get("history", []))
         stored = json.loads((run_dir / "config.json").read_text())
         print(f"resumed {run_dir} at env step {trainer.env_steps(carry):,}", flush=True)
@@ -277,10 +278,11 @@ def run_training(args: TrainArgs) -> dict:
         stored = {"train": to_dict(cfg), "algo": args.algo, "host_env": args.host_env,
                   "checkpoint": dataclasses.asdict(args.checkpoint), "log": dataclasses.asdict(args.log),
                   "versions": _versions(), "device": _describe_device()}
-        carry = template
+        carry = runner.init()
 
     # The logger writes config.json (once; a resumed run with changed settings adds config.<n>.json).
-    logger = RunLogger(run_dir, stored, tensorboard=args.log.tensorboard, wandb_project=args.log.wandb_project)
+    logger = RunLogger(run_dir, stored, tensorboard=args.log.tensorboard, wandb_project=args.log.wandb_project,
+                       resume_step=trainer.env_steps(carry) if resume else None)
     start = trainer.env_steps(carry)
     progress = _Progress(runner.total_env_steps, start, args.log.progress_bar)
     total_updates = [sum(h.get("updates", 0) for h in history)]

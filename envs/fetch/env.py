@@ -106,7 +106,8 @@ class FetchEnv(GoalEnv):
         m = self.mj_model
         self.mjx_model = mjx.put_model(m)
         # mjx.step plus C MuJoCo's weld Jdot*v term (envs.fetch.physics).
-        self._substep = make_step(m, self.mjx_model)
+        gate = fm.table_top_gate(m)
+        self._substep = make_step(m, self.mjx_model, gates=() if gate is None else (gate,))
         self.n_substeps = fm.N_SUBSTEPS
         self.dt = float(m.opt.timestep) * self.n_substeps
 

@@ -54,6 +54,11 @@ PALM_GEOM = "robot0:palm_collision"
 BASE_GEOM = "robot0:base_floor_collision"
 BASE_BODY = "robot0:base_link"
 FLOOR_GEOM = "floor0"
+TABLE_GEOM = "table0"
+TABLE_BODY = "table0"
+TABLE_TOP_GEOM = "table0_top_for_puck"
+PUCK_FOOT_GEOM = "object0_foot"
+PUCK_FOOT_HALF_HEIGHT = 0.002
 
 # Slide's puck as a convex prism (MJX has no cylinder-box or cylinder-mesh collision).
 PUCK_SIDES = 16
@@ -211,6 +216,31 @@ def _base_footprint_box(model: mujoco.MjModel, half_height: float = 0.01) -> Tup
     return centre, half
 
 
+def _table_top(model: mujoco.MjModel) -> Tuple[np.ndarray, np.ndarray]:
+    """World centre of the table box's top face and the face's half extents (the table is axis-aligned)."""
+    body = model.body(TABLE_BODY)
+    geom = model.geom(body.geomadr[0])
+    if geom.type[0] != mujoco.mjtGeom.mjGEOM_BOX or not np.allclose(body.quat, [1, 0, 0, 0]):
+        raise RuntimeError("the table is expected to be an axis-aligned box")
+    centre = body.pos + geom.pos + np.array([0.0, 0.0, geom.size[2]])
+    return centre, geom.size[:2].copy()
+
+
+def table_top_gate(model: mujoco.MjModel):
+    """The `physics.FootprintGate` that keeps Slide's table-top plane inside the table's footprint, or None."""
+    from envs.fetch.physics import FootprintGate
+
+    if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, TABLE_TOP_GEOM) < 0:
+        return None
+    plane = model.geom(TABLE_TOP_GEOM)
+    return FootprintGate(
+        geom_a=int(plane.id),
+        geom_b=int(model.geom(PUCK_FOOT_GEOM).id),
+        centre_xy=tuple(float(x) for x in plane.pos[:2]),
+        half_xy=tuple(float(x) for x in plane.size[:2]),
+    )
+
+
 def _contact_params(model: mujoco.MjModel, g1: int, g2: int) -> dict:
     """The parameters MuJoCo gives a dynamic contact between two geoms of equal priority (for an explicit pair)."""
     mix1, mix2 = float(model.geom_solmix[g1]), float(model.geom_solmix[g2])
@@ -304,39 +334,101 @@ def mjx_spec(task: str) -> mujoco.MjSpec:
     )
 
     if task == "Slide":
-        cyl = original.geom(OBJECT_GEOM)
-        if cyl.type[0] != mujoco.mjtGeom.mjGEOM_CYLINDER:
-            raise RuntimeError("Slide's object0 is expected to be a cylinder")
-        radius, half_height = float(cyl.size[0]), float(cyl.size[1])
-        spec.add_mesh(name="object0_prism", uservert=puck_prism_vertices(radius, half_height).ravel().tolist())
-        puck = spec.geom(OBJECT_GEOM)
-        puck.type = mujoco.mjtGeom.mjGEOM_MESH
-        puck.meshname = "object0_prism"
-        # Keep the cylinder's mass properties exactly (a prism's inertia differs slightly).
-        body = original.body(original.geom_bodyid[cyl.id])
-        sbody = spec.body(body.name)
-        sbody.explicitinertial = True
-        sbody.mass = float(body.mass[0])
-        sbody.ipos = body.ipos.tolist()
-        sbody.iquat = body.iquat.tolist()
-        sbody.inertia = body.inertia.tolist()
-        # MJX (JAX) has no margin on mesh pairs. The puck itself has none; the finger and palm boxes (margin
-        # 0.001) touch it through explicit zero-margin pairs instead, so that their table and floor contacts
-        # keep the original margin.
-        compiled = spec.compile()
-        for name in FINGER_GEOMS + (PALM_GEOM,):
-            g_hand = compiled.geom(name).id
-            spec.add_pair(
-                name=f"{name}-puck",
-                geomname1=name,
-                geomname2=OBJECT_GEOM,
-                margin=0.0,
-                gap=0.0,
-                solreffriction=[0.0, 0.0],
-                **_contact_params(compiled, g_hand, compiled.geom(OBJECT_GEOM).id),
-            )
-            spec.add_exclude(bodyname1=compiled.body(compiled.geom_bodyid[g_hand]).name, bodyname2=body.name)
+        _edit_slide_puck(spec, original)
     return spec
+
+
+def _edit_slide_puck(spec: mujoco.MjSpec, original: mujoco.MjModel) -> None:
+    """Slide's puck for MJX: a prism for the hand, a square foot on a table-top plane for the table.
+
+    MJX (JAX) has no cylinder-box or cylinder-mesh collision, so the cylinder becomes a prism mesh. A flat
+    prism face resting on a box or plane is fragile in MJX: box-mesh picks a single edge contact, and
+    plane-mesh re-picks 4 of the 16 rim vertices every substep, which in float32 makes the puck rock and
+    bounce. So the puck's weight is carried by a thin box "foot" whose bottom face is the square inscribed in
+    the cylinder's bottom disc (4 fixed contacts on the rim, like C MuJoCo's cylinder-box contacts), standing
+    on a plane at the table top that exists only over the table (`table_top_gate`). The prism only touches the
+    fingers and the palm, through explicit pairs with margin 0 (MJX has no margin on mesh pairs).
+    """
+    cyl = original.geom(OBJECT_GEOM)
+    if cyl.type[0] != mujoco.mjtGeom.mjGEOM_CYLINDER:
+        raise RuntimeError("Slide's object0 is expected to be a cylinder")
+    radius, half_height = float(cyl.size[0]), float(cyl.size[1])
+    body = original.body(original.geom_bodyid[cyl.id])
+    sbody = spec.body(body.name)
+    contact = dict(
+        condim=int(cyl.condim[0]),
+        friction=cyl.friction.tolist(),
+        solref=cyl.solref.tolist(),
+        solimp=cyl.solimp.tolist(),
+        margin=float(cyl.margin[0]),
+        gap=float(cyl.gap[0]),
+    )
+
+    # Keep the cylinder's mass properties exactly.
+    sbody.explicitinertial = True
+    sbody.mass = float(body.mass[0])
+    sbody.ipos = body.ipos.tolist()
+    sbody.iquat = body.iquat.tolist()
+    sbody.inertia = body.inertia.tolist()
+
+    # Sides: the prism, colliding through explicit pairs only.
+    spec.add_mesh(name="object0_prism", uservert=puck_prism_vertices(radius, half_height).ravel().tolist())
+    puck = spec.geom(OBJECT_GEOM)
+    puck.type = mujoco.mjtGeom.mjGEOM_MESH
+    puck.meshname = "object0_prism"
+    puck.contype = 0
+    puck.conaffinity = 0
+
+    # Bottom: the foot, on contype bit 1 (floor) and conaffinity bit 4 (the table-top plane).
+    half_side = radius / math.sqrt(2.0)
+    foot_pos = np.asarray(cyl.pos) + np.array([0.0, 0.0, -half_height + PUCK_FOOT_HALF_HEIGHT])
+    sbody.add_geom(
+        name=PUCK_FOOT_GEOM,
+        type=mujoco.mjtGeom.mjGEOM_BOX,
+        pos=foot_pos.tolist(),
+        quat=cyl.quat.tolist(),
+        size=[half_side, half_side, PUCK_FOOT_HALF_HEIGHT],
+        contype=1,
+        conaffinity=1 | 4,
+        rgba=[0.0, 0.0, 0.0, 0.0],
+        group=3,
+        **contact,
+    )
+    table = original.geom(original.body(TABLE_BODY).geomadr[0])
+    top_centre, top_half = _table_top(original)
+    spec.worldbody.add_geom(
+        name=TABLE_TOP_GEOM,
+        type=mujoco.mjtGeom.mjGEOM_PLANE,
+        pos=top_centre.tolist(),
+        size=[float(top_half[0]), float(top_half[1]), 0.01],
+        contype=4,
+        conaffinity=0,
+        condim=int(table.condim[0]),
+        friction=table.friction.tolist(),
+        solref=table.solref.tolist(),
+        solimp=table.solimp.tolist(),
+        margin=float(table.margin[0]),
+        gap=float(table.gap[0]),
+        rgba=[0.0, 0.0, 0.0, 0.0],
+        group=3,
+    )
+    spec.add_exclude(bodyname1=TABLE_BODY, bodyname2=body.name)
+
+    # Hand-puck contacts: explicit zero-margin pairs with the prism; no dynamic hand-puck pairs.
+    compiled = spec.compile()
+    prism = compiled.geom(OBJECT_GEOM).id
+    for name in FINGER_GEOMS + (PALM_GEOM,):
+        g_hand = compiled.geom(name).id
+        spec.add_pair(
+            name=f"{name}-puck",
+            geomname1=name,
+            geomname2=OBJECT_GEOM,
+            margin=0.0,
+            gap=0.0,
+            solreffriction=[0.0, 0.0],
+            **_contact_params(compiled, g_hand, prism),
+        )
+        spec.add_exclude(bodyname1=compiled.body(compiled.geom_bodyid[g_hand]).name, bodyname2=body.name)
 
 
 def reset_mocap_welds(model: mujoco.MjModel) -> None:

@@ -16,6 +16,9 @@ MJX orders equality rows first (connect, then weld), 6 rows per weld.
 
 from __future__ import annotations
 
+import dataclasses
+from typing import Sequence
+
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -81,16 +84,57 @@ class WeldJdotv:
         return d.tree_replace({"_impl.efc_aref": aref.at[: corr.shape[0]].add(-corr.astype(aref.dtype))})
 
 
-def make_step(model: mujoco.MjModel, mjx_model: mjx.Model):
-    """``mjx.step`` (Euler) with C MuJoCo's weld J̇v term: returns ``step(data) -> data`` for `mjx_model`."""
+@dataclasses.dataclass(frozen=True)
+class FootprintGate:
+    """Contacts of `geom_a` with `geom_b` count only where the contact point's xy lies in a world rectangle.
+
+    Used for Slide's table top, which is a plane for the puck (MJX's box-mesh test is unreliable for a flat
+    puck resting on a box, see docs/ENV_FETCH.md): outside the table's footprint the plane does not exist.
+    """
+
+    geom_a: int
+    geom_b: int
+    centre_xy: Sequence[float]
+    half_xy: Sequence[float]
+
+    def apply(self, d: mjx.Data) -> mjx.Data:
+        c = d._impl.contact
+        pair = ((c.geom1 == self.geom_a) & (c.geom2 == self.geom_b)) | (
+            (c.geom1 == self.geom_b) & (c.geom2 == self.geom_a)
+        )
+        centre = jnp.asarray(self.centre_xy, c.pos.dtype)
+        half = jnp.asarray(self.half_xy, c.pos.dtype)
+        inside = jnp.all(jnp.abs(c.pos[:, :2] - centre) <= half, axis=-1)
+        dist = jnp.where(pair & ~inside, jnp.ones_like(c.dist), c.dist)
+        return d.tree_replace({"_impl.contact.dist": dist})
+
+
+def make_step(model: mujoco.MjModel, mjx_model: mjx.Model, gates: Sequence[FootprintGate] = ()):
+    """``mjx.step`` (Euler) with C MuJoCo's weld J̇v term and optional contact `gates`: ``step(data) -> data``."""
     if model.opt.integrator != mujoco.mjtIntegrator.mjINT_EULER:
         raise NotImplementedError("the Fetch models use the Euler integrator")
     jdotv = WeldJdotv(model)
     m = mjx_model
+    gates = tuple(gates)
+
+    def fwd_position(d: mjx.Data) -> mjx.Data:
+        # mjx.fwd_position, with the contact gates between collision and constraint construction.
+        d = mjx.kinematics(m, d)
+        d = mjx.com_pos(m, d)
+        d = mjx.camlight(m, d)
+        d = mjx.tendon(m, d)
+        d = mjx.crb(m, d)
+        d = mjx.tendon_armature(m, d)
+        d = mjx.factor_m(m, d)
+        d = mjx.collision(m, d)
+        for gate in gates:
+            d = gate.apply(d)
+        d = mjx.make_constraint(m, d)
+        return mjx.transmission(m, d)
 
     def forward(d: mjx.Data) -> mjx.Data:
-        # mjx.forward, with the correction between the velocity stage (cvel, cdof_dot) and the solver.
-        d = mjx.fwd_position(m, d)
+        # mjx.forward, with the J̇v correction between the velocity stage (cvel, cdof_dot) and the solver.
+        d = fwd_position(d)
         d = mjx.sensor_pos(m, d)
         d = mjx.fwd_velocity(m, d)
         d = mjx.sensor_vel(m, d)
