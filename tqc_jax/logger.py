@@ -302,7 +302,8 @@ class RunLogger:
             "run_time": self._run_time0 + (time.monotonic() - self._t0),
         }
         _atomic_write_text(self.run_dir / "summary.json", json.dumps(out, indent=2, sort_keys=True, default=str))
-        plot_curve(self._rows, self.run_dir / "curve.png", title=str(self.config.get("env", "")))
+        env = self.config.get("env") or (self.config.get("train") or {}).get("env", "")
+        plot_curve(self._rows, self.run_dir / "curve.png", title=str(env))
         if self._tb is not None:
             self._tb.close()
             self._tb = None
@@ -349,6 +350,7 @@ def plot_curve(rows: List[Mapping[str, Any]], path: Path, title: str = "") -> Pa
             ax.text(0.5, 0.5, "no data", ha="center", va="center", transform=ax.transAxes)
         ax.set_xlabel(label)
         ax.grid(alpha=0.3)
+    axes[0].ticklabel_format(axis="x", style="sci", scilimits=(0, 4))
     axes[0].set_ylabel(key or "")
     if title:
         fig.suptitle(title)
