@@ -167,3 +167,21 @@ def test_exported_policy_loads_without_jax(finished_run):
     out = subprocess.run([sys.executable, "-c", code, str(finished_run / "policy")], capture_output=True, text=True)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "(1,)"
+
+
+def test_ctrl_c_stops_after_the_chunk_and_saves(tmp_path):
+    d = tmp_path / "int"
+    code = ("import sys; sys.path.insert(0, %r); import conftest; from tqc_jax.cli import train_main; "
+            "sys.exit(train_main(sys.argv[1:]))") % str(Path(__file__).parent)
+    cmd = [sys.executable, "-c", code] + TINY + ["--total-steps", "10000000", "--run-dir", str(d)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 240
+    while time.time() < deadline and not (d / "metrics.jsonl").is_file():
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=240)
+    assert proc.returncode == 0, err
+    assert "stopping after this chunk" in err
+    summary = json.loads((d / "summary.json").read_text())["summary"]
+    assert (d / "checkpoints" / str(summary["env_steps"])).is_dir()
+    assert (d / "policy" / "actor.npz").is_file()

@@ -294,6 +294,13 @@ def run_training(args: TrainArgs) -> dict:
         return {"history": history, "config": to_dict(cfg), "versions": _versions()}
 
     t_start = time.monotonic()
+    stop_requested = [False]
+
+    def on_sigint(signum, frame):  # first Ctrl-C: finish the chunk, checkpoint, export; second: abort
+        if stop_requested[0]:
+            raise KeyboardInterrupt
+        stop_requested[0] = True
+        print("\nstopping after this chunk (Ctrl-C again to abort without saving)", file=sys.stderr, flush=True)
 
     def on_chunk(c, step, m):
         total_updates[0] += m.get("updates", 0)
@@ -309,11 +316,15 @@ def run_training(args: TrainArgs) -> dict:
         if args.max_minutes is not None and time.monotonic() - t_start > 60 * args.max_minutes:
             print(f"stopping at env step {step:,}: --max-minutes {args.max_minutes} reached", flush=True)
             return True
-        return False
+        return stop_requested[0]
 
+    import signal
+
+    previous = signal.signal(signal.SIGINT, on_sigint)
     try:
         carry, _ = runner.run(carry, on_chunk=on_chunk)
     finally:
+        signal.signal(signal.SIGINT, previous)
         progress.close()
     final_step = trainer.env_steps(carry)
     if history and not any(k in history[-1] for k in ("eval_return", "eval_success")):
