@@ -109,7 +109,104 @@ class FootprintGate:
         return d.tree_replace({"_impl.contact.dist": dist})
 
 
-def make_step(model: mujoco.MjModel, mjx_model: mjx.Model, gates: Sequence[FootprintGate] = ()):
+class ObjectIsland:
+    """Solves a free object's contacts as their own constraint island when nothing else touches it.
+
+    C MuJoCo (3.11) splits the constraint problem into islands and solves each with its own Newton iterations
+    and line search. MJX (JAX) solves one global problem with one line search per iteration. For Slide's puck
+    (friction 0.1 on a pyramidal cone, whose 4 rows per contact are then nearly parallel) that shared line
+    search, in float32 and dominated by the arm's weld and finger-table contacts, leaves the puck's forces
+    unconverged (e.g. 34 N of support for 19.6 N of weight right after a reset): the puck rocks, bounces and
+    wanders by itself, by up to 15 cm in 50 steps. After the global solve, this re-solves the object's island
+    (the rows that act on the object's 6 dofs only) with a small exact Newton method of its own and uses
+    that solution for the object's dofs and rows; if a row coupling the object to another body (the hand)
+    is active, the global solution stands for that substep.
+    """
+
+    def __init__(self, model: mujoco.MjModel, joint: str, newton_iterations: int = 6, bisections: int = 24):
+        jnt = model.joint(joint)
+        if jnt.type[0] != mujoco.mjtJoint.mjJNT_FREE:
+            raise NotImplementedError("the object island is defined by a free joint")
+        if model.opt.cone != mujoco.mjtCone.mjCONE_PYRAMIDAL:
+            raise NotImplementedError("the object island solver handles pyramidal cones only")
+        adr = int(jnt.dofadr[0])
+        self.dof_idx = np.arange(adr, adr + 6)
+        self.dofs = np.zeros(model.nv, bool)
+        self.dofs[self.dof_idx] = True
+        self.newton_iterations = int(newton_iterations)
+        self.bisections = int(bisections)
+
+    def _solve(self, mass, jac, aref, dfac, a_smooth, a0):
+        """min_a 1/2 (a - a_s)' M (a - a_s) + sum_i 1/2 D_i min(J_i a - aref_i, 0)^2 (the pyramidal cost)."""
+
+        def cost_grad_hess(a):
+            jar = jac @ a - aref
+            active = (jar < 0).astype(a.dtype)
+            grad = mass @ (a - a_smooth) + jac.T @ (dfac * active * jar)
+            hess = mass + (jac.T * (dfac * active)) @ jac
+            return grad, hess
+
+        def dphi(a, p, alpha):
+            x = a + alpha * p
+            jar = jac @ x - aref
+            return p @ (mass @ (x - a_smooth)) + jnp.sum(dfac * jnp.minimum(jar, 0.0) * (jac @ p))
+
+        def newton(a, _):
+            grad, hess = cost_grad_hess(a)
+            p = -jnp.linalg.solve(hess, grad)
+            # Exact line search: phi is convex and piecewise quadratic, so bisect on phi' over [0, 2].
+            def bisect(bounds, _):
+                lo, hi = bounds
+                mid = 0.5 * (lo + hi)
+                neg = dphi(a, p, mid) < 0
+                return (jnp.where(neg, mid, lo), jnp.where(neg, hi, mid)), None
+
+            hi0 = jnp.asarray(2.0, a.dtype)
+            (lo, hi), _ = jax.lax.scan(bisect, (jnp.zeros((), a.dtype), hi0), None, length=self.bisections)
+            return a + 0.5 * (lo + hi) * p, None
+
+        a, _ = jax.lax.scan(newton, a0, None, length=self.newton_iterations)
+        jar = jac @ a - aref
+        return a, -dfac * jnp.minimum(jar, 0.0)
+
+    def apply(self, m: mjx.Model, d_pre: mjx.Data, d_global: mjx.Data) -> mjx.Data:
+        """`d_pre`: data before the solve; `d_global`: after the global solve. Returns the combined data."""
+        jac = d_pre._impl.efc_J
+        nefc = jac.shape[0]
+        if nefc == 0:
+            return d_global
+        dofs = jnp.asarray(self.dofs)
+        row = jnp.arange(nefc)
+        inequality = row >= (d_pre._impl.ne + d_pre._impl.nf)
+        touches_obj = jnp.any((jac != 0) & dofs, axis=1)
+        touches_other = jnp.any((jac != 0) & ~dofs, axis=1)
+        island = touches_obj & ~touches_other & inequality
+        coupling = touches_obj & touches_other
+        jaref = jac @ d_global.qacc - d_pre._impl.efc_aref
+        coupled = jnp.any(coupling & (jaref < 0) & (d_pre._impl.efc_D > 0))
+
+        idx = jnp.asarray(self.dof_idx)
+        mass = mjx.full_m(m, d_pre)[idx][:, idx]
+        dfac = jnp.where(island, d_pre._impl.efc_D, 0.0)
+        a_obj, f_obj = self._solve(
+            mass, jac[:, idx], d_pre._impl.efc_aref, dfac, d_pre.qacc_smooth[idx], d_global.qacc[idx]
+        )
+
+        use = ~coupled
+        qacc = d_global.qacc.at[idx].set(jnp.where(use, a_obj, d_global.qacc[idx]))
+        qfrc = d_global.qfrc_constraint.at[idx].set(
+            jnp.where(use, jac[:, idx].T @ f_obj, d_global.qfrc_constraint[idx])
+        )
+        force = jnp.where(island & use, f_obj, d_global._impl.efc_force)
+        return d_global.tree_replace({"qacc": qacc, "qfrc_constraint": qfrc, "_impl.efc_force": force})
+
+
+def make_step(
+    model: mujoco.MjModel,
+    mjx_model: mjx.Model,
+    gates: Sequence[FootprintGate] = (),
+    island: "ObjectIsland | None" = None,
+):
     """``mjx.step`` (Euler) with C MuJoCo's weld J̇v term and optional contact `gates`: ``step(data) -> data``."""
     if model.opt.integrator != mujoco.mjtIntegrator.mjINT_EULER:
         raise NotImplementedError("the Fetch models use the Euler integrator")
@@ -143,8 +240,10 @@ def make_step(model: mujoco.MjModel, mjx_model: mjx.Model, gates: Sequence[Footp
         d = mjx.fwd_acceleration(m, d)
         if d._impl.efc_J.size == 0:
             return d.replace(qacc=d.qacc_smooth)
-        d = mjx.solve(m, d)
-        return mjx.sensor_acc(m, d)
+        solved = mjx.solve(m, d)
+        if island is not None:
+            solved = island.apply(m, d, solved)
+        return mjx.sensor_acc(m, solved)
 
     def step(d: mjx.Data) -> mjx.Data:
         return mjx.euler(m, forward(d))
