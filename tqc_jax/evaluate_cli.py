@@ -41,6 +41,8 @@ class EvalArgs:
     backend: Literal["mjx", "gym"] = "mjx"
     """mjx: our env, all episodes in parallel on the device; gym: the original Gymnasium env (C MuJoCo)."""
     episodes: int = 100
+    batch: int = 250
+    """--backend mjx: episodes run in parallel batches of at most this many envs (one compiled function)."""
     seed: int = 0
     video: Optional[Path] = None
     """Write a video of the first episode(s) here (.mp4 needs imageio-ffmpeg; .gif always works)."""
@@ -90,7 +92,7 @@ def _jax_policy(policy):
     return fn
 
 
-def evaluate_mjx(policy, env_name: str, episodes: int, seed: int) -> dict:
+def evaluate_mjx(policy, env_name: str, episodes: int, seed: int, batch: int = 250) -> dict:
     import jax
 
     import envs
@@ -99,8 +101,11 @@ def evaluate_mjx(policy, env_name: str, episodes: int, seed: int) -> dict:
     env = envs.TimeLimit(envs.make(env_name))
     fn = _jax_policy(policy)
 
-    ep = jax.jit(lambda key: rollout_episodes(env, fn, key, episodes))(jax.random.PRNGKey(seed))
-    ret, length, success = (np.asarray(ep[k]) for k in ("return", "length", "success"))
+    size = min(batch, episodes)
+    run = jax.jit(lambda key: rollout_episodes(env, fn, key, size))
+    parts = [jax.device_get(run(jax.random.fold_in(jax.random.PRNGKey(seed), i)))
+             for i in range(math.ceil(episodes / size))]
+    ret, length, success = (np.concatenate([p[k] for p in parts])[:episodes] for k in ("return", "length", "success"))
     out = _stats(ret, length, success if env.is_goal_env else None)
     out.update(backend="mjx", env=env_name, episodes=episodes)
     return out
@@ -220,7 +225,9 @@ def main(argv) -> int:
             if args.video is not None:
                 print("note: videos are rendered with the original env (--backend gym); evaluating in MJX without one",
                       file=sys.stderr)
-            res = evaluate_mjx(policy, env_name, args.episodes, args.seed)
+            if args.batch <= 0:
+                raise EvalError(f"--batch must be positive, got {args.batch}")
+            res = evaluate_mjx(policy, env_name, args.episodes, args.seed, args.batch)
         else:
             res = evaluate_gym(policy, env_name, args.episodes, args.seed, args.video, args.video_episodes,
                                args.width, args.height)
