@@ -121,10 +121,25 @@ def test_bad_input_is_one_line_and_nonzero(extra, message, capsys, tmp_path):
 
 
 def test_unknown_algo_is_rejected(capsys, tmp_path):
-    with pytest.raises(SystemExit) as e:
-        run_cli("--algo", "ppo", "--run-dir", str(tmp_path / "r"))
-    assert e.value.code != 0
-    assert "ppo" in capsys.readouterr().err
+    assert run_cli("--algo", "ppo", "--run-dir", str(tmp_path / "r")) == EXIT_BAD_INPUT
+    assert capsys.readouterr().err.strip() == "error: --algo 'ppo' is not one of tqc, sac, td3, ddpg"
+    assert not (tmp_path / "r").exists()
+
+
+@pytest.mark.parametrize("algo", ["sac", "td3", "ddpg"])
+def test_baselines_train_through_the_cli(algo, tmp_path):
+    d = tmp_path / algo
+    args = ["--env", "toy_point_goal", "--algo", algo, "--agent.actor-hidden", "16", "--agent.critic-hidden", "16",
+            "--buffer.capacity", "4000", "--loop.num-envs", "4", "--loop.batch-size", "32",
+            "--loop.steps-per-chunk", "25", "--loop.learning-starts", "40", "--loop.num-eval-envs", "4",
+            "--log.no-progress-bar"]
+    assert train_main(args + ["--total-steps", "200", "--run-dir", str(d)]) == 0
+    stored = json.loads((d / "config.json").read_text())
+    assert stored["train"]["algo"] == algo
+    assert (d / "policy" / "actor.npz").is_file()
+    assert train_main(["--resume", str(d), "--total-steps", "300", "--log.no-progress-bar"]) == 0
+    summary = json.loads((d / "summary.json").read_text())["summary"]
+    assert summary["env_steps"] == 300 and summary["algo"] == algo
 
 
 def test_run_dir_with_a_different_run_is_not_touched(finished_run, capsys):

@@ -16,9 +16,18 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal, Optional, Sequence
+from typing import Generic, Literal, Optional, Sequence, TypeVar
 
-from tqc_jax.config import BufferConfig, HerConfig, LoopConfig, NormalizerConfig, TQCConfig, TrainConfig
+from tqc_jax.config import (
+    ALGO_CONFIGS,
+    BufferConfig,
+    HerConfig,
+    LoopConfig,
+    NormalizerConfig,
+    TQCConfig,
+    TrainConfig,
+    agent_config_for,
+)
 
 EXIT_BAD_INPUT = 2
 EXIT_NON_FINITE = 3
@@ -54,13 +63,17 @@ class LogConfig:
     """Write the final actor to RUN_DIR/policy (see `tqc_jax.load_policy`)."""
 
 
+A = TypeVar("A")
+
+
 @dataclass(frozen=True)
-class TrainArgs:
-    """Train TQC on an MJX env. Presets per env fill in every field not given on the command line."""
+class TrainArgs(Generic[A]):
+    """Train TQC (or a SAC/TD3/DDPG baseline) on an MJX env. Presets per env fill in every field not given."""
 
     env: str = "inverted_pendulum"
     """Env name (see `python -c "import envs; print(envs.list_envs())"`)."""
-    algo: Literal["tqc"] = "tqc"
+    algo: Literal["tqc", "sac", "td3", "ddpg"] = "tqc"
+    """tqc, or a baseline on the same machinery; --agent.* then holds that algorithm's settings."""
     num_envs: Optional[int] = None
     """Shortcut for --loop.num-envs."""
     total_steps: Optional[int] = None
@@ -78,7 +91,8 @@ class TrainArgs:
     (CPU simulator) with the same device-side update, buffer and HER. --env is then ignored."""
     episode_length: Optional[int] = None
     """Time limit override; None uses the env's own."""
-    agent: TQCConfig = field(default_factory=TQCConfig)
+    agent: A = field(default_factory=TQCConfig)
+    """The algorithm's settings: TQCConfig, SACConfig, TD3Config or DDPGConfig, chosen by --algo."""
     buffer: BufferConfig = field(default_factory=BufferConfig)
     her: HerConfig = field(default_factory=HerConfig)
     normalizer: NormalizerConfig = field(default_factory=NormalizerConfig)
@@ -88,7 +102,7 @@ class TrainArgs:
 
     @classmethod
     def from_config(cls, cfg: TrainConfig, **kw) -> "TrainArgs":
-        return cls(env=cfg.env, episode_length=cfg.episode_length, agent=cfg.agent, buffer=cfg.buffer, her=cfg.her,
+        return cls(env=cfg.env, algo=cfg.algo, episode_length=cfg.episode_length, agent=cfg.agent, buffer=cfg.buffer, her=cfg.her,
                    normalizer=cfg.normalizer, loop=cfg.loop, **kw)
 
     @property
@@ -97,7 +111,7 @@ class TrainArgs:
         changes = {k: v for k, v in (("num_envs", self.num_envs), ("total_steps", self.total_steps), ("seed", self.seed))
                    if v is not None}
         loop = dataclasses.replace(self.loop, **changes) if changes else self.loop
-        return TrainConfig(env=self.env, agent=self.agent, buffer=self.buffer, her=self.her, normalizer=self.normalizer,
+        return TrainConfig(env=self.env, algo=self.algo, agent=self.agent, buffer=self.buffer, her=self.her, normalizer=self.normalizer,
                            loop=loop, episode_length=self.episode_length)
 
 
@@ -110,6 +124,7 @@ def _peek(argv: Sequence[str]) -> argparse.Namespace:
     p.add_argument("--env", default=None)
     p.add_argument("--resume", default=None)
     p.add_argument("--host-env", default=None)
+    p.add_argument("--algo", default=None)
     ns, _ = p.parse_known_args(list(argv))
     return ns
 
@@ -141,7 +156,15 @@ def parse_train_args(argv: Sequence[str]) -> TrainArgs:
         cfg = presets.host_preset(peek.host_env)
     else:
         cfg = presets.preset(peek.env or TrainArgs.env)
-    args = tyro.cli(TrainArgs, default=TrainArgs.from_config(cfg), args=list(argv), prog="tqc-train")
+    if peek.algo and not peek.resume:
+        if peek.algo not in ALGO_CONFIGS:
+            raise CLIError(f"--algo {peek.algo!r} is not one of {', '.join(ALGO_CONFIGS)}")
+        # A baseline takes the preset's loop/buffer/HER/normaliser and the agent fields it shares with TQC.
+        cfg = dataclasses.replace(cfg, algo=peek.algo, agent=agent_config_for(peek.algo, cfg.agent))
+    elif peek.resume and peek.algo and peek.algo != cfg.algo:
+        raise CLIError(f"--algo {peek.algo} does not match the resumed run's algo {cfg.algo!r}")
+    agent_type = ALGO_CONFIGS[cfg.algo]
+    args = tyro.cli(TrainArgs[agent_type], default=TrainArgs.from_config(cfg), args=list(argv), prog="tqc-train")
     import envs
 
     if args.host_env:

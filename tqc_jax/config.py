@@ -8,7 +8,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
-from typing import Literal, Optional, Tuple
+from typing import Literal, Optional, Tuple, Union
 
 
 class ConfigError(Exception):
@@ -108,6 +108,117 @@ class TQCConfig:
             )
 
 
+def _check_common(cfg) -> None:
+    _hidden(cfg, "actor_hidden")
+    _hidden(cfg, "critic_hidden")
+    if cfg.activation not in ("relu", "elu", "gelu", "silu", "tanh"):
+        raise ConfigError(f"{type(cfg).__name__}.activation must be one of relu, elu, gelu, silu, tanh; got {cfg.activation!r}")
+    _positive_float(cfg, "actor_lr", "critic_lr")
+    _in_range(cfg, "gamma", 0.0, 1.0)
+    _in_range(cfg, "tau", 0.0, 1.0, lo_open=True)
+
+
+@dataclass(frozen=True)
+class SACConfig:
+    """SAC: twin (or N) scalar critics, clipped double-Q (min) target, automatic temperature."""
+
+    n_critics: int = 2
+    actor_hidden: Tuple[int, ...] = (256, 256)
+    critic_hidden: Tuple[int, ...] = (256, 256)
+    activation: Literal["relu", "elu", "gelu", "silu", "tanh"] = "relu"
+    critic_layer_norm: bool = False
+    actor_lr: float = 3e-4
+    critic_lr: float = 3e-4
+    alpha_lr: float = 3e-4
+    gamma: float = 0.99
+    tau: float = 0.005
+    init_alpha: float = 1.0
+    target_entropy: Optional[float] = None
+    """None means -dim(A)."""
+    log_std_min: float = -20.0
+    log_std_max: float = 2.0
+
+    def __post_init__(self):
+        _positive_int(self, "n_critics")
+        _check_common(self)
+        _positive_float(self, "alpha_lr", "init_alpha")
+        if self.target_entropy is not None and not math.isfinite(self.target_entropy):
+            raise ConfigError(f"SACConfig.target_entropy must be finite or None, got {self.target_entropy!r}")
+        if not self.log_std_min < self.log_std_max:
+            raise ConfigError(f"SACConfig.log_std_min ({self.log_std_min}) must be smaller than log_std_max ({self.log_std_max})")
+
+
+@dataclass(frozen=True)
+class TD3Config:
+    """TD3: deterministic actor, twin critics with a min target, target policy smoothing, delayed actor."""
+
+    n_critics: int = 2
+    actor_hidden: Tuple[int, ...] = (256, 256)
+    critic_hidden: Tuple[int, ...] = (256, 256)
+    activation: Literal["relu", "elu", "gelu", "silu", "tanh"] = "relu"
+    critic_layer_norm: bool = False
+    actor_lr: float = 3e-4
+    critic_lr: float = 3e-4
+    gamma: float = 0.99
+    tau: float = 0.005
+    exploration_noise: float = 0.1
+    """Std of the Gaussian noise added to actions while collecting data."""
+    target_noise: float = 0.2
+    """Std of the target policy smoothing noise."""
+    target_noise_clip: float = 0.5
+    policy_delay: int = 2
+    """The actor and the targets are updated every policy_delay critic updates."""
+    log_std_min = -20.0  # not fields: the exported actor's unused log-std head is bounded like TQC's
+    log_std_max = 2.0
+
+    def __post_init__(self):
+        _positive_int(self, "n_critics", "policy_delay")
+        _check_common(self)
+        for name in ("exploration_noise", "target_noise", "target_noise_clip"):
+            _in_range(self, name, 0.0, 10.0)
+
+
+@dataclass(frozen=True)
+class DDPGConfig:
+    """DDPG: deterministic actor, one scalar critic, Gaussian exploration noise, Polyak targets."""
+
+    actor_hidden: Tuple[int, ...] = (256, 256)
+    critic_hidden: Tuple[int, ...] = (256, 256)
+    activation: Literal["relu", "elu", "gelu", "silu", "tanh"] = "relu"
+    critic_layer_norm: bool = False
+    actor_lr: float = 3e-4
+    critic_lr: float = 3e-4
+    gamma: float = 0.99
+    tau: float = 0.005
+    exploration_noise: float = 0.1
+    log_std_min = -20.0
+    log_std_max = 2.0
+
+    def __post_init__(self):
+        _check_common(self)
+        _in_range(self, "exploration_noise", 0.0, 10.0)
+
+
+AgentConfig = Union[TQCConfig, SACConfig, TD3Config, DDPGConfig]
+ALGO_CONFIGS = {"tqc": TQCConfig, "sac": SACConfig, "td3": TD3Config, "ddpg": DDPGConfig}
+Algo = Literal["tqc", "sac", "td3", "ddpg"]
+
+
+def agent_config_for(algo: str, like: Optional[AgentConfig] = None) -> AgentConfig:
+    """The default config of `algo`, taking the fields it shares with `like` (network sizes, activation,
+    learning rates, gamma, tau, ...) so that a preset tuned for TQC gives comparable baselines."""
+    if algo not in ALGO_CONFIGS:
+        raise ConfigError(f"unknown algo {algo!r}; valid: {', '.join(ALGO_CONFIGS)}")
+    cls = ALGO_CONFIGS[algo]
+    if like is None:
+        return cls()
+    if isinstance(like, cls):
+        return like
+    names = {f.name for f in dataclasses.fields(cls)} & {f.name for f in dataclasses.fields(like)}
+    names.discard("n_critics")  # the baselines' critic counts are part of their definition
+    return cls(**{n: getattr(like, n) for n in names})
+
+
 @dataclass(frozen=True)
 class BufferConfig:
     """The replay buffer."""
@@ -186,7 +297,8 @@ class TrainConfig:
     """Everything one training run needs."""
 
     env: str = "inverted_pendulum"
-    agent: TQCConfig = field(default_factory=TQCConfig)
+    algo: Algo = "tqc"
+    agent: AgentConfig = field(default_factory=TQCConfig)
     buffer: BufferConfig = field(default_factory=BufferConfig)
     her: HerConfig = field(default_factory=HerConfig)
     normalizer: NormalizerConfig = field(default_factory=NormalizerConfig)
@@ -197,6 +309,13 @@ class TrainConfig:
     def __post_init__(self):
         if self.episode_length is not None:
             _positive_int(self, "episode_length")
+        if self.algo not in ALGO_CONFIGS:
+            raise ConfigError(f"TrainConfig.algo must be one of {', '.join(ALGO_CONFIGS)}, got {self.algo!r}")
+        if not isinstance(self.agent, ALGO_CONFIGS[self.algo]):
+            raise ConfigError(
+                f"TrainConfig.agent is a {type(self.agent).__name__} but algo={self.algo!r} needs a "
+                f"{ALGO_CONFIGS[self.algo].__name__}"
+            )
 
     def replace(self, **changes) -> "TrainConfig":
         return dataclasses.replace(self, **changes)
@@ -209,7 +328,7 @@ def to_dict(cfg) -> dict:
 def from_dict(d: dict) -> TrainConfig:
     """Inverse of `to_dict` (for checkpoints and exported policies)."""
     sub = {
-        "agent": TQCConfig,
+        "agent": ALGO_CONFIGS.get(d.get("algo", "tqc"), TQCConfig),
         "buffer": BufferConfig,
         "her": HerConfig,
         "normalizer": NormalizerConfig,

@@ -84,3 +84,36 @@ def actor_loss(alpha: jax.Array, log_prob: jax.Array, atoms: jax.Array, drop_per
 def temperature_loss(log_alpha: jax.Array, log_prob: jax.Array, target_entropy: float) -> jax.Array:
     """-log(alpha) * mean(log pi + target_entropy): alpha grows while the entropy is below target."""
     return -log_alpha * jnp.mean(jax.lax.stop_gradient(log_prob + target_entropy))
+
+
+# --------------------------------------------------------------------------------------------------
+# Baselines (SAC, TD3, DDPG): scalar critics. q has shape (B, C) for C critics.
+
+
+def min_q_target(
+    reward: jax.Array,
+    terminated: jax.Array,
+    next_q: jax.Array,
+    next_log_prob: jax.Array | None,
+    alpha: jax.Array | float,
+    gamma: float,
+) -> jax.Array:
+    """Clipped double-Q target y = r + gamma (1 - terminated) (min_i Q_i(s', a') - alpha log pi(a'|s')): (B,).
+
+    SAC passes the sampled a' and its log-density; TD3 passes the smoothed target action and
+    `next_log_prob=None`; DDPG passes its single critic (C = 1, the min is the identity)."""
+    soft = jnp.min(next_q, axis=-1)
+    if next_log_prob is not None:
+        soft = soft - alpha * next_log_prob
+    return jax.lax.stop_gradient(reward + gamma * (1.0 - terminated) * soft)
+
+
+def mse_critic_loss(q: jax.Array, target: jax.Array) -> jax.Array:
+    """Sum over critics of 0.5 * mean over the batch of (Q_i - y)^2 (the sb3 / authors' SAC convention). q (B, C)."""
+    target = jax.lax.stop_gradient(target)
+    return 0.5 * jnp.sum(jnp.mean((q - target[:, None]) ** 2, axis=0))
+
+
+def smoothed_target_action(target_action: jax.Array, noise: jax.Array, noise_clip: float) -> jax.Array:
+    """TD3's target policy smoothing: clip(a' + clip(noise, -c, c), -1, 1)."""
+    return jnp.clip(target_action + jnp.clip(noise, -noise_clip, noise_clip), -1.0, 1.0)

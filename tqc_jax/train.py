@@ -26,7 +26,7 @@ from tqc_jax.config import TrainConfig
 from tqc_jax.evaluation import rollout_episodes
 from tqc_jax.normalizer import RunningNorm
 from tqc_jax.obs import flat_obs, flat_size
-from tqc_jax.tqc import TQC, Batch, TQCState
+from tqc_jax.tqc import Batch, TQCState
 
 
 class TrainCarry(struct.PyTreeNode):
@@ -64,8 +64,11 @@ class Trainer:
         self.use_her = self.goal_env and cfg.her.strategy != "none" and cfg.her.n_sampled_goal > 0
         self.obs_example = jax.eval_shape(self.env.reset, jax.random.PRNGKey(0)).obs
         self.obs_size = flat_size(self.obs_example)
-        factory = agent_factory or TQC
-        self.agent = factory(cfg.agent, self.obs_size, self.action_size)
+        if agent_factory is None:
+            from tqc_jax.baselines import agent_class
+
+            agent_factory = agent_class(cfg.algo)
+        self.agent = agent_factory(cfg.agent, self.obs_size, self.action_size)
         self.plan = rb.plan(cfg.buffer.capacity, loop.num_envs, self.obs_example, self.action_size)
         self.learning_starts_vec = math.ceil(loop.learning_starts / loop.num_envs)
         self.env_steps_per_chunk = loop.steps_per_chunk * loop.num_envs
@@ -248,7 +251,7 @@ class Trainer:
         return carry, history
 
 
-_GUARDED = ("critic_loss", "actor_loss", "alpha_loss", "alpha", "q_mean")
+_GUARDED = ("critic_loss", "actor_loss", "alpha_loss", "alpha", "q_mean", "target_mean")
 
 
 def check_finite(metrics: Dict[str, float], step: int) -> None:
