@@ -14,13 +14,13 @@ T0=$(date +%s)
 (
   export XLA_PYTHON_CLIENT_MEM_FRACTION=0.09
   for env in halfcheetah ant; do for n in 256 1024 4096 16384; do
-    timeout 330 python3 bench_core.py --skip-updates --envs $env --num-envs $n --repeats 1 > /tmp/warm_${env}_$n.log 2>&1 &
+    timeout 280 python3 bench_core.py --skip-updates --envs $env --num-envs $n --repeats 1 > /tmp/warm_${env}_$n.log 2>&1 &
   done; done
-  timeout 330 python3 bench_core.py --skip-loop --envs halfcheetah --repeats 1 > /tmp/warm_upd.log 2>&1 &
+  timeout 280 python3 bench_core.py --skip-loop --envs halfcheetah --repeats 1 > /tmp/warm_upd.log 2>&1 &
   wait
 )
 echo "phase 1 (parallel compile) took $(( $(date +%s) - T0 )) s"; tail -n 2 /tmp/warm_*.log | grep -v "^$" | tail -n 30
-timeout 200 python3 bench_core.py --out "$OUT/core.json" 2>&1 | grep -v -i warp | tee "$OUT/core.log"
+timeout 180 python3 bench_core.py --repeats 3 --out "$OUT/core.json" 2>&1 | grep -v -i warp | tee "$OUT/core.log"
 echo "after core: $(( $(date +%s) - T0 )) s"
-timeout 130 python3 bench_point_maze.py --mjx-num-envs 4096 --time-budget-s 110 --out "$OUT/point_maze.json" 2>&1 | grep -v -i warp | tail -n 40 | tee "$OUT/point_maze.log"
+timeout 100 python3 bench_point_maze.py --mjx-num-envs 4096 --time-budget-s 80 --out "$OUT/point_maze.json" 2>&1 | grep -v -i warp | tail -n 40 | tee "$OUT/point_maze.log"
 echo "total: $(( $(date +%s) - T0 )) s"
