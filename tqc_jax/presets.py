@@ -35,7 +35,9 @@ _FETCH = TrainConfig(
                     grad_updates_per_step=8, steps_per_chunk=50, eval_every=500_000, num_eval_envs=1000),
 )
 # PointMaze: measured on the 2-core CPU (32 envs, batch 256, G 4, 128x128): UMaze success 0.9 after ~80k env
-# steps. Scaled to the GPU with the same reuse per transition (B * G / num_envs = 32).
+# steps. Scaled to the GPU with the same reuse per transition (B * G / num_envs = 32). Measured on an H100
+# (docs/RESULTS.md): UMaze 1.000 after 3.0M env steps (40 s); Medium 0.93 after 19.5M (139 s) and still
+# rising at the end of a 20M run, hence 40M for Medium and 60M for Large.
 _MAZE = TrainConfig(
     agent=TQCConfig(actor_hidden=(256, 256), critic_hidden=(256, 256), gamma=0.98, tau=0.02, actor_lr=1e-3,
                     critic_lr=1e-3, alpha_lr=1e-3),
@@ -79,8 +81,8 @@ PRESETS: dict[str, TrainConfig] = {
     "FetchSlide": dataclasses.replace(_FETCH, env="FetchSlide", loop=dataclasses.replace(_FETCH.loop, total_steps=40_000_000)),
     "PointMaze_UMaze": dataclasses.replace(_MAZE, env="PointMaze_UMaze"),
     "PointMaze_Open": dataclasses.replace(_MAZE, env="PointMaze_Open"),
-    "PointMaze_Medium": dataclasses.replace(_MAZE, env="PointMaze_Medium", loop=dataclasses.replace(_MAZE.loop, total_steps=20_000_000)),
-    "PointMaze_Large": dataclasses.replace(_MAZE, env="PointMaze_Large", loop=dataclasses.replace(_MAZE.loop, total_steps=30_000_000)),
+    "PointMaze_Medium": dataclasses.replace(_MAZE, env="PointMaze_Medium", loop=dataclasses.replace(_MAZE.loop, total_steps=40_000_000)),
+    "PointMaze_Large": dataclasses.replace(_MAZE, env="PointMaze_Large", loop=dataclasses.replace(_MAZE.loop, total_steps=60_000_000)),
 }
 # Dense variants share the sparse preset; HER recomputes their dense rewards with the env's compute_reward.
 for _name in [n for n in PRESETS if n.startswith(("Fetch", "PointMaze"))]:
