@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # One device call: short TQC+HER training runs with the presets, for docs/RESULTS.md. Run from the repo root
-# with .whl carried (gymnasium-robotics included: the Fetch models are built from its MJCF files).
+# with .whl carried: bash ../shared/gpu/fetch-wheels.sh gymnasium-robotics==1.4.2 pettingzoo==1.28.0
+# (the Fetch models are built from gymnasium-robotics's MJCF files; its __init__ imports pettingzoo).
 # Usage: bash benchmarks/gpu_train.sh "ENV:MINUTES[:EXTRA ARGS]" ...
 set -uo pipefail
 OUT=${OUT:-/tmp/out}; mkdir -p "$OUT" /tmp/runs
