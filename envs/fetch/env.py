@@ -32,7 +32,7 @@ from mujoco import mjx
 
 from envs.core import GoalEnv, State, make_state
 from envs.fetch import model as fm
-from envs.fetch.physics import ObjectIsland, make_step
+from envs.fetch.physics import BoxBoxContacts, ObjectIsland, make_step
 
 # rotations.mat2euler's threshold (4 x float64 eps), kept as in the original.
 _EPS4 = float(np.finfo(np.float64).eps * 4.0)
@@ -106,9 +106,12 @@ class FetchEnv(GoalEnv):
         m = self.mj_model
         self.mjx_model = mjx.put_model(m)
         # mjx.step plus C MuJoCo's weld Jdot*v term (envs.fetch.physics).
+        fixes = [BoxBoxContacts(m)]
         gate = fm.table_top_gate(m)
+        if gate is not None:
+            fixes.append(gate)
         island = ObjectIsland(m, fm.OBJECT_JOINT) if task == "Slide" else None
-        self._substep = make_step(m, self.mjx_model, gates=() if gate is None else (gate,), island=island)
+        self._substep = make_step(m, self.mjx_model, contact_fixes=fixes, island=island)
         self.n_substeps = fm.N_SUBSTEPS
         self.dt = float(m.opt.timestep) * self.n_substeps
 

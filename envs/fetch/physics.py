@@ -201,21 +201,94 @@ class ObjectIsland:
         return d_global.tree_replace({"qacc": qacc, "qfrc_constraint": qfrc, "_impl.efc_force": force})
 
 
+class BoxBoxContacts:
+    """Makes MJX's box-box contacts what C MuJoCo reports: margin honoured, no duplicates, mid-depth points.
+
+    MJX's box-box test (SAT + face clipping, 4 contact slots per pair) differs from C MuJoCo's in three
+    ways that matter for the Fetch finger and palm boxes (margin 0.001) against the table and the block:
+
+    * it finds contacts only between overlapping boxes, so the geoms' margin is ignored: C MuJoCo starts the
+      contact 1 mm before touch. Here the margin-carrying boxes are inflated by their margin for collision
+      detection only (`collision_model`), and the margin is added back to the reported distance.
+    * when the clipped polygon has fewer than 4 distinct points, it fills the slots with copies of the same
+      point, each an active contact; copies are extra constraint rows, i.e. a stiffer contact (at the first
+      touch of a finger on the block, enough to kick the block away). Copies are switched off.
+    * it reports each point on the reference face; C MuJoCo (and the other MJX colliders) report the point
+      halfway between the two surfaces. The reference face is found per point (the box whose surface it
+      lies on) and the point is moved to mid-depth.
+    """
+
+    def __init__(self, model: mujoco.MjModel):
+        self.is_box = np.asarray(model.geom_type == mujoco.mjtGeom.mjGEOM_BOX)
+        self.size = np.asarray(model.geom_size, np.float64)
+        margin = np.asarray(model.geom_margin, np.float64)
+        if np.any(np.asarray(model.geom_gap) != 0):
+            raise NotImplementedError("geom gap is not handled")
+        self.inflate = np.where(self.is_box, margin, 0.0)
+
+    def collision_model(self, mx: mjx.Model) -> mjx.Model:
+        """`mx` with the margin-carrying boxes grown by their margin (used by collision detection only)."""
+        grow = jnp.asarray(self.inflate, mx.geom_size.dtype)[:, None] * jnp.asarray(self.is_box)[:, None]
+        return mx.replace(geom_size=mx.geom_size + grow)
+
+    def apply(self, d: mjx.Data) -> mjx.Data:
+        c = d._impl.contact
+        ncon = c.dist.shape[0]
+        if ncon == 0:
+            return d
+        is_box = jnp.asarray(self.is_box)
+        infl = jnp.asarray(self.inflate, c.dist.dtype)
+        m1, m2 = infl[c.geom1], infl[c.geom2]
+        both = is_box[c.geom1] & is_box[c.geom2]
+        raw = c.dist  # distance between the grown boxes
+        dist = raw + m1 + m2  # distance between the true surfaces
+        active = dist < c.includemargin
+
+        # copies: same pair, same point, an earlier active slot
+        same_pair = (c.geom1[:, None] == c.geom1[None, :]) & (c.geom2[:, None] == c.geom2[None, :])
+        same_point = jnp.all(jnp.abs(c.pos[:, None, :] - c.pos[None, :, :]) <= 1e-7, axis=-1)
+        earlier = jnp.tril(jnp.ones((ncon, ncon), bool), k=-1)
+        copy = jnp.any(same_pair & same_point & earlier & active[None, :], axis=1) & both
+        dist = jnp.where(copy, jnp.maximum(c.includemargin, 0.0) + 1.0, dist)
+
+        # mid-depth points between the true surfaces
+        n = c.frame[:, 0, :]
+        size = jnp.asarray(self.size, c.pos.dtype) + infl[:, None]
+
+        def box_sdf(g):
+            local = jnp.einsum("cji,cj->ci", d.geom_xmat[g], c.pos - d.geom_xpos[g])
+            q = jnp.abs(local) - size[g]
+            return jnp.linalg.norm(jnp.maximum(q, 0.0), axis=-1) + jnp.minimum(jnp.max(q, axis=-1), 0.0)
+
+        on_geom1 = jnp.abs(box_sdf(c.geom1)) <= jnp.abs(box_sdf(c.geom2))
+        shift = jnp.where(on_geom1, 0.5, -0.5) * raw + 0.5 * (m2 - m1)
+        pos = jnp.where((both & active)[:, None], c.pos + shift[:, None] * n, c.pos)
+        return d.tree_replace({"_impl.contact.pos": pos, "_impl.contact.dist": dist})
+
+
 def make_step(
     model: mujoco.MjModel,
     mjx_model: mjx.Model,
-    gates: Sequence[FootprintGate] = (),
+    contact_fixes: Sequence = (),
     island: "ObjectIsland | None" = None,
 ):
-    """``mjx.step`` (Euler) with C MuJoCo's weld J̇v term and optional contact `gates`: ``step(data) -> data``."""
+    """``mjx.step`` (Euler) with C MuJoCo's weld J̇v term: ``step(data) -> data``.
+
+    `contact_fixes`: objects with ``apply(data) -> data`` run between collision detection and constraint
+    construction (`BoxBoxContacts`, `FootprintGate`); `island`: an `ObjectIsland` re-solved after the solver.
+    """
     if model.opt.integrator != mujoco.mjtIntegrator.mjINT_EULER:
         raise NotImplementedError("the Fetch models use the Euler integrator")
     jdotv = WeldJdotv(model)
     m = mjx_model
-    gates = tuple(gates)
+    contact_fixes = tuple(contact_fixes)
+    m_collision = m
+    for fix in contact_fixes:
+        if hasattr(fix, "collision_model"):
+            m_collision = fix.collision_model(m_collision)
 
     def fwd_position(d: mjx.Data) -> mjx.Data:
-        # mjx.fwd_position, with the contact gates between collision and constraint construction.
+        # mjx.fwd_position, with the contact fixes between collision and constraint construction.
         d = mjx.kinematics(m, d)
         d = mjx.com_pos(m, d)
         d = mjx.camlight(m, d)
@@ -223,9 +296,9 @@ def make_step(
         d = mjx.crb(m, d)
         d = mjx.tendon_armature(m, d)
         d = mjx.factor_m(m, d)
-        d = mjx.collision(m, d)
-        for gate in gates:
-            d = gate.apply(d)
+        d = mjx.collision(m_collision, d)
+        for fix in contact_fixes:
+            d = fix.apply(d)
         d = mjx.make_constraint(m, d)
         return mjx.transmission(m, d)
 
