@@ -346,8 +346,9 @@ def _edit_slide_puck(spec: mujoco.MjSpec, original: mujoco.MjModel) -> None:
     plane-mesh re-picks 4 of the 16 rim vertices every substep, which in float32 makes the puck rock and
     bounce. So the puck's weight is carried by a thin box "foot" whose bottom face is the square inscribed in
     the cylinder's bottom disc (4 fixed contacts on the rim, like C MuJoCo's cylinder-box contacts), standing
-    on a plane at the table top that exists only over the table (`table_top_gate`). The prism only touches the
-    fingers and the palm, through explicit pairs with margin 0 (MJX has no margin on mesh pairs).
+    on a plane at the table top that exists only over the table (`table_top_gate`). The prism touches the
+    floor, and the fingers and the palm through explicit pairs with margin 0 (MJX has no margin on mesh
+    pairs); the table box does not collide with the puck.
     """
     cyl = original.geom(OBJECT_GEOM)
     if cyl.type[0] != mujoco.mjtGeom.mjGEOM_CYLINDER:
@@ -371,15 +372,13 @@ def _edit_slide_puck(spec: mujoco.MjSpec, original: mujoco.MjModel) -> None:
     sbody.iquat = body.iquat.tolist()
     sbody.inertia = body.inertia.tolist()
 
-    # Sides: the prism, colliding through explicit pairs only.
+    # The prism: the floor (dynamic pair) and the hand (explicit pairs below). The table box is excluded.
     spec.add_mesh(name="object0_prism", uservert=puck_prism_vertices(radius, half_height).ravel().tolist())
     puck = spec.geom(OBJECT_GEOM)
     puck.type = mujoco.mjtGeom.mjGEOM_MESH
     puck.meshname = "object0_prism"
-    puck.contype = 0
-    puck.conaffinity = 0
 
-    # Bottom: the foot, on contype bit 1 (floor) and conaffinity bit 4 (the table-top plane).
+    # Bottom: the foot, only on conaffinity bit 4 (the table-top plane).
     half_side = radius / math.sqrt(2.0)
     foot_pos = np.asarray(cyl.pos) + np.array([0.0, 0.0, -half_height + PUCK_FOOT_HALF_HEIGHT])
     sbody.add_geom(
@@ -388,8 +387,8 @@ def _edit_slide_puck(spec: mujoco.MjSpec, original: mujoco.MjModel) -> None:
         pos=foot_pos.tolist(),
         quat=cyl.quat.tolist(),
         size=[half_side, half_side, PUCK_FOOT_HALF_HEIGHT],
-        contype=1,
-        conaffinity=1 | 4,
+        contype=0,
+        conaffinity=4,
         rgba=[0.0, 0.0, 0.0, 0.0],
         group=3,
         **contact,

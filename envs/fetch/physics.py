@@ -117,10 +117,11 @@ class ObjectIsland:
     (friction 0.1 on a pyramidal cone, whose 4 rows per contact are then nearly parallel) that shared line
     search, in float32 and dominated by the arm's weld and finger-table contacts, leaves the puck's forces
     unconverged (e.g. 34 N of support for 19.6 N of weight right after a reset): the puck rocks, bounces and
-    wanders by itself, by up to 15 cm in 50 steps. After the global solve, this re-solves the object's island
-    (the rows that act on the object's 6 dofs only) with a small exact Newton method of its own and uses
-    that solution for the object's dofs and rows; if a row coupling the object to another body (the hand)
-    is active, the global solution stands for that substep.
+    wanders by itself, by up to 15 cm in 50 steps, and a light touch of a finger launches it. After the
+    global solve, this re-solves the object's rows (all rows acting on its 6 dofs) for the object's
+    accelerations with a small exact Newton method of its own; rows that also act on the hand use the
+    hand's acceleration from the global solution as known (one block Gauss-Seidel step). The object's dofs
+    and rows take that solution; the rest keeps the global one.
     """
 
     def __init__(self, model: mujoco.MjModel, joint: str, newton_iterations: int = 6, bisections: int = 24):
@@ -178,26 +179,20 @@ class ObjectIsland:
         dofs = jnp.asarray(self.dofs)
         row = jnp.arange(nefc)
         inequality = row >= (d_pre._impl.ne + d_pre._impl.nf)
-        touches_obj = jnp.any((jac != 0) & dofs, axis=1)
-        touches_other = jnp.any((jac != 0) & ~dofs, axis=1)
-        island = touches_obj & ~touches_other & inequality
-        coupling = touches_obj & touches_other
-        jaref = jac @ d_global.qacc - d_pre._impl.efc_aref
-        coupled = jnp.any(coupling & (jaref < 0) & (d_pre._impl.efc_D > 0))
-
+        rows = jnp.any((jac != 0) & dofs, axis=1) & inequality
+        # Rows that also act on other dofs (hand on the object): their other-dof part is taken from the
+        # global solution, as a known acceleration (a block Gauss-Seidel step; the hand is driven by the
+        # far stiffer weld and arm, whose solution the global solver does get right).
+        offset = jac @ jnp.where(dofs, 0.0, d_global.qacc)
         idx = jnp.asarray(self.dof_idx)
         mass = mjx.full_m(m, d_pre)[idx][:, idx]
-        dfac = jnp.where(island, d_pre._impl.efc_D, 0.0)
+        dfac = jnp.where(rows, d_pre._impl.efc_D, 0.0)
         a_obj, f_obj = self._solve(
-            mass, jac[:, idx], d_pre._impl.efc_aref, dfac, d_pre.qacc_smooth[idx], d_global.qacc[idx]
+            mass, jac[:, idx], d_pre._impl.efc_aref - offset, dfac, d_pre.qacc_smooth[idx], d_global.qacc[idx]
         )
-
-        use = ~coupled
-        qacc = d_global.qacc.at[idx].set(jnp.where(use, a_obj, d_global.qacc[idx]))
-        qfrc = d_global.qfrc_constraint.at[idx].set(
-            jnp.where(use, jac[:, idx].T @ f_obj, d_global.qfrc_constraint[idx])
-        )
-        force = jnp.where(island & use, f_obj, d_global._impl.efc_force)
+        qacc = d_global.qacc.at[idx].set(a_obj)
+        qfrc = d_global.qfrc_constraint.at[idx].set(jac[:, idx].T @ f_obj)
+        force = jnp.where(rows, f_obj, d_global._impl.efc_force)
         return d_global.tree_replace({"qacc": qacc, "qfrc_constraint": qfrc, "_impl.efc_force": force})
 
 
@@ -212,7 +207,8 @@ class BoxBoxContacts:
       detection only (`collision_model`), and the margin is added back to the reported distance.
     * when the clipped polygon has fewer than 4 distinct points, it fills the slots with copies of the same
       point, each an active contact; copies are extra constraint rows, i.e. a stiffer contact (at the first
-      touch of a finger on the block, enough to kick the block away). Copies are switched off.
+      touch of a finger on the block, enough to kick the block away). Copies are switched off, for every
+      pair type (MJX's box-mesh and mesh-mesh tests do the same).
     * it reports each point on the reference face; C MuJoCo (and the other MJX colliders) report the point
       halfway between the two surfaces. The reference face is found per point (the box whose surface it
       lies on) and the point is moved to mid-depth.
@@ -248,7 +244,7 @@ class BoxBoxContacts:
         same_pair = (c.geom1[:, None] == c.geom1[None, :]) & (c.geom2[:, None] == c.geom2[None, :])
         same_point = jnp.all(jnp.abs(c.pos[:, None, :] - c.pos[None, :, :]) <= 1e-7, axis=-1)
         earlier = jnp.tril(jnp.ones((ncon, ncon), bool), k=-1)
-        copy = jnp.any(same_pair & same_point & earlier & active[None, :], axis=1) & both
+        copy = jnp.any(same_pair & same_point & earlier & active[None, :], axis=1)
         dist = jnp.where(copy, jnp.maximum(c.includemargin, 0.0) + 1.0, dist)
 
         # mid-depth points between the true surfaces
