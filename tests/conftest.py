@@ -5,3 +5,4 @@ from envs.registry import register
 
 register("toy_counting", "toy_envs", "CountingEnv")
 register("toy_point_goal", "toy_envs", "PointGoalEnv")
+register("toy_nan", "toy_envs", "CountingEnv", nan_at=4)

@@ -200,3 +200,23 @@ def test_ctrl_c_stops_after_the_chunk_and_saves(tmp_path):
     summary = json.loads((d / "summary.json").read_text())["summary"]
     assert (d / "checkpoints" / str(summary["env_steps"])).is_dir()
     assert (d / "policy" / "actor.npz").is_file()
+
+
+def test_non_finite_loss_stops_training_and_keeps_the_last_good_checkpoint(tmp_path, capsys):
+    # toy_nan's reward is NaN at step 4 of every episode: the first update (after learning_starts = 200 env
+    # steps, i.e. in the second chunk) makes the critic loss NaN. The checkpoint of the first chunk survives.
+    from tqc_jax.checkpoint import Checkpointer
+    from tqc_jax.cli import EXIT_NON_FINITE
+
+    d = tmp_path / "nan"
+    rc = train_main(["--env", "toy_nan", "--agent.actor-hidden", "16", "--agent.critic-hidden", "16",
+                     "--buffer.capacity", "4000", "--loop.num-envs", "4", "--loop.batch-size", "32",
+                     "--loop.steps-per-chunk", "25", "--loop.learning-starts", "200", "--loop.eval-every", "0",
+                     "--checkpoint.every", "100", "--total-steps", "1000", "--run-dir", str(d), "--log.no-progress-bar"])
+    err = capsys.readouterr().err
+    assert rc == EXIT_NON_FINITE
+    assert "non-finite critic_loss = nan in the chunk ending at env step 200" in err
+    assert "last good checkpoint is kept" in err
+    ck = Checkpointer(d / "checkpoints")
+    assert ck.latest_step() == 100
+    assert not (d / "policy").exists()

@@ -16,10 +16,12 @@ class CountingEnv(Env):
 
     name = "counting"
 
-    def __init__(self, episode_length: int = 5, terminate_at: int | None = None, horizon: float = 5.0):
+    def __init__(self, episode_length: int = 5, terminate_at: int | None = None, horizon: float = 5.0,
+                 nan_at: int | None = None):
         self.episode_length = episode_length
         self.terminate_at = terminate_at
         self.horizon = horizon
+        self.nan_at = nan_at  # reward NaN at this step of every episode (tests the non-finite guard)
 
     @property
     def action_size(self) -> int:
@@ -34,7 +36,8 @@ class CountingEnv(Env):
         TRACES["step"] += 1
         t = state.data["t"] + 1.0
         term = 0.0 if self.terminate_at is None else (t >= self.terminate_at).astype(jnp.float32)
-        return make_state({"t": t}, jnp.stack([t / self.horizon, jnp.zeros(())]), reward=1.0, terminated=term,
+        reward = 1.0 if self.nan_at is None else jnp.where(t == self.nan_at, jnp.nan, 1.0)
+        return make_state({"t": t}, jnp.stack([t / self.horizon, jnp.zeros(())]), reward=reward, terminated=term,
                           info=state.info)
 
 

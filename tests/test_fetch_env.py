@@ -1,0 +1,520 @@
+"""Fetch fidelity against the original Gymnasium-Robotics ``Fetch*-v4`` envs (C MuJoCo 3.11, float64).
+
+What is compared, and the tolerances (measured numbers and their causes are in docs/ENV_FETCH.md):
+
+* Reset: our random reset states, loaded into the original env (qpos, qvel, goal, ``mj_forward``), give the
+  original's observation to float32 rounding (<= 1e-5; measured <= 2e-7).
+* Trajectories: from those states, the same 50 random actions. The MJX model differs from the original
+  in its collision geometry (robot meshes visual only, box base and palm; Slide's puck foot) and runs in
+  float32. Measured over 16 episodes per task: max gripper-position error ~1e-4 m (Reach, PickAndPlace)
+  and ~1.5 mm (Push, Slide: the fingers rest on the table, and MJX places box-box contact points on a face
+  instead of mid-depth). Tolerances: 2 mm (Reach, PickAndPlace), 5 mm (Push, Slide) on the gripper and
+  fingers, 2 mm on the object, 5e-3 (x dt) on velocities, wrapped 0.05 rad on the object's Euler angles.
+* Rewards and success: identical at every paired step whose original goal distance is further than the
+  position tolerance from the 5 cm threshold; ``compute_reward``/success equal the original's on random
+  goal pairs (sparse and dense, broadcasting).
+* Statistics: reset distributions (n = 2048 each side) and random-policy success (per-episode fraction of
+  successful steps, n = 32 ours vs 48 original) agree within sampling noise (|z| < 4).
+* Robustness: every env (sparse and dense) jit-resets; 100 random steps without NaN/Inf; info keys and
+  shapes identical after reset and step (the scan carry).
+
+MJX compiles take 30-60 s per function on this CPU, so each task compiles exactly three functions
+(batched reset, batched 50-step rollout, reset sampler) in one module-scoped fixture; a persistent
+compilation cache lets the Dense variants reuse the reset compile.
+"""
+
+from __future__ import annotations
+
+import tempfile
+import time
+import warnings
+
+import envs  # noqa: F401  (sets the CPU XLA flag before any JAX computation)
+import envs._gymrobotics_compat as compat  # noqa: F401  (before gym.make; a no-op on mujoco 3.11)
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+from envs.fetch import TASKS, make_fetch
+from envs.fetch import model as fm
+
+B = 16  # episodes per batched rollout (all fidelity pairs)
+T = 50  # steps per compiled rollout call (one episode)
+N_EXTRA_CALLS = 1  # further rollout calls from fresh resets, for the random-policy statistics
+N_ORIG_EPISODES = 48  # random-policy episodes of the original env
+N_RESETS = 2048  # reset-distribution sample size, each side
+
+POS_TOL = {"Reach": 2e-3, "Push": 5e-3, "Slide": 5e-3, "PickAndPlace": 2e-3}
+OBJ_TOL = 2e-3
+VEL_TOL = 5e-3  # velocities are x dt = 0.04 in the observation
+ROT_TOL = 0.05
+OBS_TOL_RESET = 1e-5
+
+warnings.filterwarnings("ignore", module="gymnasium")
+
+_cache_dir = tempfile.mkdtemp(prefix="fetch_jax_cache_")
+jax.config.update("jax_compilation_cache_dir", _cache_dir)
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
+
+
+# ----------------------------------------------------------------------------------------------------
+# The original env (C MuJoCo)
+# ----------------------------------------------------------------------------------------------------
+def original_env(task: str, dense: bool = False):
+    import gymnasium as gym
+    import gymnasium_robotics
+
+    gym.register_envs(gymnasium_robotics)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return gym.make(f"Fetch{task}{'Dense' if dense else ''}-v4").unwrapped
+
+
+def load_state(orig, qpos, qvel, goal):
+    """Puts the original env in a given reset state, as its ``_reset_sim`` would leave it."""
+    orig.reset(seed=0)  # mj_resetData, time, mocap at the model pose, warm start and ctrl zero
+    orig.data.qpos[:] = np.asarray(qpos, np.float64)
+    orig.data.qvel[:] = np.asarray(qvel, np.float64)
+    orig.goal = np.asarray(goal, np.float64).copy()
+    mujoco.mj_forward(orig.model, orig.data)
+    return orig._get_obs()
+
+
+def original_rollout(orig, qpos, qvel, goal, actions):
+    """Observations (T+1, D), rewards (T,), successes (T,) and goal distances (T,) of the original env."""
+    obs = [load_state(orig, qpos, qvel, goal)]
+    rewards, successes, dists = [], [], []
+    for a in actions:
+        o, r, _, _, info = orig.step(np.asarray(a, np.float32))
+        obs.append(o)
+        rewards.append(r)
+        successes.append(info["is_success"])
+        dists.append(np.linalg.norm(o["achieved_goal"] - o["desired_goal"]))
+    stack = lambda k: np.stack([o[k] for o in obs])  # noqa: E731
+    return {
+        "observation": stack("observation"),
+        "achieved_goal": stack("achieved_goal"),
+        "reward": np.array(rewards),
+        "is_success": np.array(successes),
+        "dist": np.array(dists),
+    }
+
+
+def original_random_policy(orig, n: int, seed: int):
+    """Per-episode fraction of successful steps, and success at reset, of the original under random actions."""
+    rng = np.random.default_rng(seed)
+    frac, at_reset = [], []
+    for i in range(n):
+        o, _ = orig.reset(seed=seed + i)
+        at_reset.append(float(orig._is_success(o["achieved_goal"], orig.goal)))
+        s = [orig.step(rng.uniform(-1, 1, 4).astype(np.float32))[4]["is_success"] for _ in range(T)]
+        frac.append(np.mean(s))
+    return np.array(frac), np.array(at_reset)
+
+
+# ----------------------------------------------------------------------------------------------------
+# Ours: one compile per function per task
+# ----------------------------------------------------------------------------------------------------
+def _rollout_fn(env):
+    def one(state, actions):
+        def body(s, a):
+            s = env.step(s, a)
+            return s, (s.obs, s.reward, s.info["is_success"])
+
+        return jax.lax.scan(body, state, actions)
+
+    return jax.jit(jax.vmap(one, in_axes=(0, 1), out_axes=(0, 1)))
+
+
+def _obs_np(obs):
+    return {k: np.asarray(v) for k, v in obs.items()}
+
+
+@pytest.fixture(scope="module", params=list(TASKS))
+def run(request):
+    """Everything the per-task tests look at, computed once: our rollouts and the original's."""
+    task = request.param
+    times = {}
+    t0 = time.time()
+    env = make_fetch(task)
+    times["build"] = time.time() - t0
+
+    reset = jax.jit(jax.vmap(env.reset))
+    roll = _rollout_fn(env)
+    key = jax.random.PRNGKey(1234)
+    k_reset, k_act, k_more = jax.random.split(key, 3)
+
+    reset_keys = jax.random.split(k_reset, B)
+    t0 = time.time()
+    s0 = reset(reset_keys)
+    jax.block_until_ready(s0)
+    times["reset_compile"] = time.time() - t0
+
+    acts = np.asarray(jax.random.uniform(k_act, (2 * T, B, 4), minval=-1.0, maxval=1.0))
+    t0 = time.time()
+    s1, (obs1, rew1, suc1) = roll(s0, acts[:T])
+    jax.block_until_ready(s1)
+    times["rollout_compile_and_first_call"] = time.time() - t0
+    t0 = time.time()
+    s2, (obs2, rew2, suc2) = roll(s1, acts[T:])
+    jax.block_until_ready(s2)
+    times["rollout_call"] = time.time() - t0
+
+    # Random-policy statistics: more episodes from fresh resets (no recompile).
+    fracs = [np.asarray(suc1).mean(axis=0)]
+    for k in jax.random.split(k_more, N_EXTRA_CALLS):
+        k_r, k_a = jax.random.split(k)
+        sx = reset(jax.random.split(k_r, B))
+        ax = jax.random.uniform(k_a, (T, B, 4), minval=-1.0, maxval=1.0)
+        _, (_, _, sucx) = roll(sx, ax)
+        fracs.append(np.asarray(sucx).mean(axis=0))
+
+    # The original from our reset states, with the same actions.
+    orig = original_env(task)
+    t0 = time.time()
+    q0, v0 = np.asarray(s0.data.qpos), np.asarray(s0.data.qvel)
+    goals = np.asarray(s0.obs["desired_goal"])
+    orig_runs = [original_rollout(orig, q0[b], v0[b], goals[b], acts[:T, b]) for b in range(B)]
+    orig_frac, orig_at_reset = original_random_policy(orig, N_ORIG_EPISODES, seed=50_000)
+    times["original"] = time.time() - t0
+
+    obs1, obs2 = _obs_np(obs1), _obs_np(obs2)
+    ours = {
+        k: np.concatenate([np.asarray(s0.obs[k])[None], obs1[k]], axis=0)  # (T+1, B, D)
+        for k in obs1
+    }
+    return {
+        "task": task,
+        "env": env,
+        "orig": orig,
+        "s0": s0,
+        "s1": s1,
+        "s2": s2,
+        "ours": ours,
+        "ours_more": obs2,
+        "reward": np.asarray(rew1),
+        "is_success": np.asarray(suc1),
+        "orig_runs": orig_runs,
+        "frac_ours": np.concatenate(fracs),
+        "frac_orig": orig_frac,
+        "orig_at_reset": orig_at_reset,
+        "reset_keys": reset_keys,
+        "times": times,
+    }
+
+
+def _blocks(task):
+    """Observation slices by meaning (see generate_mujoco_observations)."""
+    if not fm.task_spec(task).has_object:
+        return {"grip_pos": slice(0, 3), "gripper_state": slice(3, 5), "grip_velp": slice(5, 8), "gripper_vel": slice(8, 10)}
+    return {
+        "grip_pos": slice(0, 3),
+        "object_pos": slice(3, 6),
+        "object_rel_pos": slice(6, 9),
+        "gripper_state": slice(9, 11),
+        "object_rot": slice(11, 14),
+        "object_velp": slice(14, 17),
+        "object_velr": slice(17, 20),
+        "grip_velp": slice(20, 23),
+        "gripper_vel": slice(23, 25),
+    }
+
+
+def _errors(task, ours, theirs):
+    """Max abs error per observation block; Euler angles compared modulo 2 pi."""
+    out = {}
+    for name, sl in _blocks(task).items():
+        diff = ours[..., sl] - theirs[..., sl]
+        if name == "object_rot":
+            diff = (diff + np.pi) % (2 * np.pi) - np.pi
+        out[name] = float(np.abs(diff).max())
+    return out
+
+
+_TOL_BY_BLOCK = {
+    "grip_pos": "pos",
+    "object_pos": "obj",
+    "object_rel_pos": "pos",
+    "gripper_state": "pos",
+    "object_rot": "rot",
+    "object_velp": "vel",
+    "object_velr": "vel",
+    "grip_velp": "vel",
+    "gripper_vel": "vel",
+}
+
+
+# ----------------------------------------------------------------------------------------------------
+# Per-task fidelity
+# ----------------------------------------------------------------------------------------------------
+@pytest.mark.slow
+def test_reset_observation_matches_original(run):
+    """Our reset state loaded into the original gives our observation (and the goal/achieved goal)."""
+    ours, orig_runs = run["ours"], run["orig_runs"]
+    theirs = np.stack([r["observation"][0] for r in orig_runs])
+    err = np.abs(ours["observation"][0] - theirs).max()
+    assert err <= OBS_TOL_RESET, f"{run['task']}: reset observation error {err:.2e}"
+    ag = np.stack([r["achieved_goal"][0] for r in orig_runs])
+    assert np.abs(ours["achieved_goal"][0] - ag).max() <= OBS_TOL_RESET
+
+
+@pytest.mark.slow
+def test_trajectories_track_original(run):
+    """Same reset state, same 50 random actions: every observation block stays within its tolerance."""
+    task = run["task"]
+    theirs = np.stack([r["observation"] for r in run["orig_runs"]], axis=1)  # (T+1, B, D)
+    errs = _errors(task, run["ours"]["observation"], theirs)
+    tol = {"pos": POS_TOL[task], "obj": OBJ_TOL, "vel": VEL_TOL, "rot": ROT_TOL}
+    bad = {k: v for k, v in errs.items() if v > tol[_TOL_BY_BLOCK[k]]}
+    summary = ", ".join(f"{k} {v:.2e}" for k, v in errs.items())
+    print(f"\n{task} max errors over {B} x {T} steps: {summary}")
+    assert not bad, f"{task}: errors above tolerance: {bad} (all: {summary})"
+
+
+@pytest.mark.slow
+def test_rewards_and_success_match_original_away_from_threshold(run):
+    task, env = run["task"], run["env"]
+    thr, tol = env.distance_threshold, POS_TOL[task] + OBJ_TOL
+    r_orig = np.stack([r["reward"] for r in run["orig_runs"]], axis=1)
+    s_orig = np.stack([r["is_success"] for r in run["orig_runs"]], axis=1)
+    d_orig = np.stack([r["dist"] for r in run["orig_runs"]], axis=1)
+    clear = np.abs(d_orig - thr) > tol
+    assert clear.mean() > 0.9
+    np.testing.assert_array_equal(run["reward"][clear], r_orig[clear])
+    np.testing.assert_array_equal(run["is_success"][clear], s_orig[clear])
+    assert run["reward"].dtype == np.float32 and run["is_success"].dtype == np.float32
+
+
+@pytest.mark.slow
+def test_100_random_steps_finite_and_info_stable(run):
+    s0, s1, s2 = run["s0"], run["s1"], run["s2"]
+    for name, arr in run["ours_more"].items():
+        assert np.isfinite(arr).all(), f"{run['task']}: non-finite {name} in steps 51-100"
+    for name, arr in run["ours"].items():
+        assert np.isfinite(arr).all(), f"{run['task']}: non-finite {name} in steps 1-50"
+    assert np.isfinite(np.asarray(s2.data.qpos)).all() and np.isfinite(np.asarray(s2.data.qvel)).all()
+    spec = lambda s: jax.tree_util.tree_map(lambda x: (x.shape, x.dtype), s.info)  # noqa: E731
+    assert spec(s0) == spec(s1) == spec(s2)
+    assert set(s0.info) == {"is_success"}
+    n_obs = 25 if fm.task_spec(run["task"]).has_object else 10
+    assert s2.obs["observation"].shape == (B, n_obs) and s2.obs["observation"].dtype == jnp.float32
+    assert s2.obs["achieved_goal"].shape == (B, 3) and s2.obs["desired_goal"].shape == (B, 3)
+    assert float(jnp.abs(s2.terminated).max()) == 0.0 and float(jnp.abs(s2.truncated).max()) == 0.0
+    # the goal never changes within an episode
+    np.testing.assert_array_equal(np.asarray(s2.obs["desired_goal"]), np.asarray(s0.obs["desired_goal"]))
+
+
+@pytest.mark.slow
+def test_random_policy_success_rate_matches_original(run):
+    """Per-episode fraction of successful steps under uniform random actions: a two-sample z test."""
+    a, b = run["frac_ours"], run["frac_orig"]
+    se = np.sqrt(a.var(ddof=1) / a.size + b.var(ddof=1) / b.size + 1e-12)
+    z = (a.mean() - b.mean()) / se
+    print(f"\n{run['task']} random-policy success fraction: ours {a.mean():.3f} (n={a.size}), original {b.mean():.3f} (n={b.size}), z={z:.2f}")
+    assert abs(z) < 4, f"{run['task']}: ours {a.mean():.3f} vs original {b.mean():.3f}, z = {z:.2f}"
+
+
+@pytest.mark.slow
+def test_dense_variant_jit_resets(run):
+    """FetchXDense: same physics code; its batched reset reuses the compile (persistent cache) and agrees."""
+    task = run["task"]
+    dense = envs.make(f"Fetch{task}Dense")
+    assert dense.reward_type == "dense"
+    sd = jax.jit(jax.vmap(dense.reset))(run["reset_keys"])
+    ss = run["s0"]
+    for k in sd.obs:
+        np.testing.assert_array_equal(np.asarray(sd.obs[k]), np.asarray(ss.obs[k]))
+    # Dense rewards of our sparse trajectories = the original dense rule on the same goals.
+    orig_dense = original_env(task, dense=True)
+    ag, dg = run["ours"]["achieved_goal"], run["ours"]["desired_goal"]
+    np.testing.assert_allclose(
+        np.asarray(dense.compute_reward(ag, dg)), orig_dense.compute_reward(ag, dg, None), rtol=1e-6, atol=1e-6
+    )
+
+
+# ----------------------------------------------------------------------------------------------------
+# Cheap checks (no MJX stepping)
+# ----------------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("task", list(TASKS))
+def test_reset_distribution_matches_original(task):
+    """Object xy and goal, as sampled by ours and by the original (n = 2048 each): ranges, moments, success."""
+    env = make_fetch(task)
+    xy, goal = jax.jit(jax.vmap(env.sample_reset))(jax.random.split(jax.random.PRNGKey(7), N_RESETS))
+    xy, goal = np.asarray(xy), np.asarray(goal)
+    orig = original_env(task)
+    oxy, ogoal = [], []
+    for i in range(N_RESETS):
+        orig.reset(seed=i)
+        ogoal.append(orig.goal.copy())
+        if env.spec.has_object:
+            oxy.append(orig.data.qpos[env._obj_qpos : env._obj_qpos + 2].copy())
+    ogoal = np.array(ogoal)
+    spec, grip0 = env.spec, env.initial_gripper_xpos
+    np.testing.assert_allclose(grip0, orig.initial_gripper_xpos, atol=1e-12)
+
+    def z_mean(a, b):
+        return (a.mean(0) - b.mean(0)) / np.sqrt(a.var(0) / len(a) + b.var(0) / len(b) + 1e-18)
+
+    off = goal - grip0 - np.array(spec.target_offset)
+    assert np.all(np.abs(off[:, :2]) <= spec.target_range + 1e-6)
+    assert np.all(np.abs(z_mean(goal, ogoal)) < 4), (goal.mean(0), ogoal.mean(0))
+    assert np.all(np.abs(goal.std(0) - ogoal.std(0)) < 0.1 * ogoal.std(0) + 1e-6)
+    if spec.has_object:
+        oxy = np.array(oxy)
+        rel = xy - grip0[:2]
+        assert np.all(np.linalg.norm(rel, axis=1) >= fm.OBJECT_MIN_DIST - 1e-6)
+        assert np.all(np.abs(rel) <= spec.obj_range + 1e-6)
+        assert np.all(np.abs(z_mean(xy, oxy)) < 4)
+        assert np.all(np.abs(xy.std(0) - oxy.std(0)) < 0.1 * oxy.std(0))
+        height = np.full(N_RESETS, env.height_offset)
+        if spec.target_in_the_air:
+            lifted = goal[:, 2] > env.height_offset + 1e-6
+            assert abs(lifted.mean() - 0.5) < 4 * 0.5 / np.sqrt(N_RESETS)
+            assert np.all(goal[:, 2] <= env.height_offset + fm.AIR_HEIGHT + 1e-5)
+        else:
+            np.testing.assert_allclose(goal[:, 2], height, atol=1e-6)
+        # success at reset (object already at the goal): a two-proportion test
+        p = (np.linalg.norm(np.c_[xy, np.full(N_RESETS, env.height_offset)] - goal, axis=1) < 0.05).mean()
+        po = (np.linalg.norm(np.c_[oxy, np.full(N_RESETS, env.height_offset)] - ogoal, axis=1) < 0.05).mean()
+        pool = (p + po) / 2
+        assert abs(p - po) < 4 * np.sqrt(2 * pool * (1 - pool) / N_RESETS) + 1e-9, (p, po)
+    else:
+        assert np.all(np.abs(off[:, 2]) <= spec.target_range + 1e-6)
+
+
+@pytest.mark.parametrize("task", list(TASKS))
+@pytest.mark.parametrize("reward_type", ["sparse", "dense"])
+def test_compute_reward_and_success_match_original(task, reward_type):
+    env = envs.make(f"Fetch{task}{'Dense' if reward_type == 'dense' else ''}")
+    orig = original_env(task, dense=reward_type == "dense")
+    rng = np.random.default_rng(0)
+    # distances spread around the 5 cm threshold, with leading axes (broadcast: one goal per row)
+    ag = rng.uniform(-0.1, 0.1, (64, 32, 3)) + 1.3
+    dg = ag + rng.normal(0, 0.04, (64, 32, 3))
+    dg_row = dg[:, :1, :]
+    ours = np.asarray(env.compute_reward(jnp.asarray(ag, jnp.float32), jnp.asarray(dg, jnp.float32)))
+    theirs = orig.compute_reward(ag.astype(np.float32), dg.astype(np.float32), None)
+    assert ours.shape == (64, 32) and ours.dtype == np.float32
+    np.testing.assert_allclose(ours, theirs, rtol=1e-6, atol=1e-6)
+    succ = np.asarray(env.compute_success(jnp.asarray(ag, jnp.float32), jnp.asarray(dg, jnp.float32)))
+    np.testing.assert_array_equal(succ, orig._is_success(ag.astype(np.float32), dg.astype(np.float32)))
+    bcast = env.compute_reward(jnp.asarray(ag, jnp.float32), jnp.asarray(dg_row, jnp.float32))
+    assert bcast.shape == (64, 32)
+    term = env.compute_terminated(jnp.asarray(ag), jnp.asarray(dg_row))
+    assert term.shape == (64, 32) and float(jnp.abs(term).max()) == 0.0
+
+
+def test_registry_overrides_and_validation():
+    assert envs.override_names("FetchPush") == ["distance_threshold", "episode_length", "ls_iterations", "solver_iterations"]
+    env = envs.make("FetchReach", solver_iterations=6, ls_iterations=10, distance_threshold=0.02, episode_length=80)
+    assert env.mj_model.opt.iterations == 6 and env.mj_model.opt.ls_iterations == 10
+    assert env.distance_threshold == 0.02 and env.episode_length == 80
+    assert env.action_size == 4 and env.observation_size == {"observation": 10, "achieved_goal": 3, "desired_goal": 3}
+    with pytest.raises(ValueError, match="n_substeps"):
+        envs.make("FetchReach", n_substeps=10)
+    for kwargs, word in [
+        ({"solver_iterations": 0}, "solver_iterations"),
+        ({"ls_iterations": 2.5}, "ls_iterations"),
+        ({"distance_threshold": -0.1}, "distance_threshold"),
+        ({"distance_threshold": float("nan")}, "distance_threshold"),
+        ({"episode_length": True}, "episode_length"),
+    ]:
+        with pytest.raises(ValueError, match=word):
+            envs.make("FetchReach", **kwargs)
+    with pytest.raises(ValueError, match="reward_type"):
+        make_fetch("Reach", "shaped")
+    with pytest.raises(ValueError, match="Pull"):
+        make_fetch("Pull")
+
+
+def test_model_edits_keep_the_state_layout():
+    """Edited and original models share nq/nv/nu, joint order and bodies, so states copy across."""
+    for task in TASKS:
+        a, b = fm.original_model(task), fm.mjx_model(task, 4, 8)
+        assert (a.nq, a.nv, a.nu, a.nbody, a.njnt) == (b.nq, b.nv, b.nu, b.nbody, b.njnt)
+        assert [a.joint(i).name for i in range(a.njnt)] == [b.joint(i).name for i in range(b.njnt)]
+        np.testing.assert_array_equal(a.body_mass, b.body_mass)
+        np.testing.assert_allclose(a.body_inertia, b.body_inertia, rtol=1e-12)
+        np.testing.assert_array_equal(b.eq_data[0, :7], [0, 0, 0, 0, 0, 0, 1])
+        # no robot mesh collides
+        for g in range(b.ngeom):
+            if b.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH and b.geom(g).name.startswith("robot0:"):
+                assert b.geom_contype[g] == 0 and b.geom_conaffinity[g] == 0
+
+
+def test_setup_state_matches_original_env_setup():
+    for task in TASKS:
+        orig = original_env(task)
+        s = fm.env_setup(fm.original_model(task), task)
+        np.testing.assert_array_equal(s.qpos, orig.initial_qpos)
+        np.testing.assert_array_equal(s.qvel, orig.initial_qvel)
+        np.testing.assert_array_equal(s.initial_gripper_xpos, orig.initial_gripper_xpos)
+        if fm.task_spec(task).has_object:
+            assert s.height_offset == orig.height_offset
+
+
+def test_mat2euler_matches_original():
+    from gymnasium_robotics.utils import rotations
+
+    from envs.fetch import mat2euler
+
+    rng = np.random.default_rng(0)
+    quats = rng.normal(size=(256, 4))
+    quats /= np.linalg.norm(quats, axis=1, keepdims=True)
+    mats = np.stack([rotations.quat2mat(q) for q in quats])
+    mats[:8] = np.eye(3)
+    np.testing.assert_allclose(np.asarray(mat2euler(jnp.asarray(mats, jnp.float32))), rotations.mat2euler(mats), atol=2e-3)
+
+
+def test_gymrobotics_compat_shim():
+    from gymnasium_robotics.utils import mujoco_utils
+
+    assert compat.needs_patch() is False  # mujoco 3.11: the original comparison works unpatched
+    assert compat.PATCHED is False
+    try:
+        assert compat.apply(force=True)
+        assert isinstance(mujoco_utils.mujoco.mjtJoint.mjJNT_HINGE, int)
+        env = original_env("PickAndPlace")
+        o, _ = env.reset(seed=3)
+        o2 = env.step(np.full(4, 0.5, np.float32))[0]
+    finally:
+        compat.undo()
+    assert mujoco_utils.mujoco is mujoco
+    ref = original_env("PickAndPlace")
+    r, _ = ref.reset(seed=3)
+    r2 = ref.step(np.full(4, 0.5, np.float32))[0]
+    np.testing.assert_array_equal(o["observation"], r["observation"])
+    np.testing.assert_array_equal(o2["observation"], r2["observation"])
+
+
+@pytest.mark.slow
+def test_weld_jdotv_term_matches_c_mujoco():
+    """Our efc_aref for the mocap weld equals C MuJoCo's (which has the J̇v term MJX 3.11 lacks)."""
+    from mujoco import mjx
+
+    from envs.fetch import physics
+
+    m = fm.mjx_model("Reach", 100, 50)
+    s = fm.env_setup(fm.original_model("Reach"), "Reach")
+    d = mujoco.MjData(m)
+    d.qpos[:], d.qvel[:] = s.qpos, s.qvel
+    mujoco.mj_forward(m, d)
+    gb = m.body(fm.GRIPPER_BODY).id
+    d.mocap_pos[0] = d.xpos[gb] + np.array([0.05, 0.02, -0.03])
+    d.mocap_quat[0] = d.xquat[gb] + np.array(fm.ROT_CTRL)
+    for _ in range(3):
+        mujoco.mj_step(m, d)  # get the arm moving
+    mx = mjx.put_model(m)
+    dx = mjx.put_data(m, d)
+    mujoco.mj_forward(m, d)
+    ours = jax.jit(physics.make_step(m, mx).forward)(dx)
+    plain = jax.jit(mjx.forward)(mx, dx)
+    c_aref = d.efc_aref[:6]
+    scale = np.abs(c_aref).max()
+    err_ours = np.abs(np.asarray(ours._impl.efc_aref[:6]) - c_aref).max()
+    err_plain = np.abs(np.asarray(plain._impl.efc_aref[:6]) - c_aref).max()
+    assert err_ours < 1e-5 * scale, err_ours
+    assert err_plain > 1e-3 * scale, "plain mjx.forward now matches C: MJX may have gained the J̇v term"
