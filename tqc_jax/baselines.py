@@ -25,7 +25,7 @@ from flax import struct
 from tqc_jax import losses
 from tqc_jax.networks import TanhGaussianActor, make_critic_ensemble, sample_action
 from tqc_jax.normalizer import RunningNorm
-from tqc_jax.tqc import Batch, TQCState
+from tqc_jax.tqc import Batch, TQCState, scan_updates
 
 
 class _Base:
@@ -50,14 +50,7 @@ class _Base:
         return jnp.swapaxes(self.critic.apply(critic_params, obs, action)[..., 0], 0, 1)
 
     def update_many(self, state, batches: Batch, key: jax.Array):
-        g = batches.reward.shape[0]
-
-        def body(s, xs):
-            b, k = xs
-            return self.update(s, b, k)
-
-        state, metrics = jax.lax.scan(body, state, (batches, jax.random.split(key, g)))
-        return state, jax.tree_util.tree_map(jnp.mean, metrics)
+        return scan_updates(self.update, state, batches, key)
 
     def metric_shapes(self) -> Dict[str, jax.ShapeDtypeStruct]:
         return {k: jax.ShapeDtypeStruct((), jnp.float32) for k in self._metric_names}

@@ -54,6 +54,16 @@ def _hidden(obj, name: str) -> None:
         raise ConfigError(f"{type(obj).__name__}.{name} must be a non-empty tuple of positive layer widths, got {v!r}")
 
 
+def _check_common(cfg) -> None:
+    _hidden(cfg, "actor_hidden")
+    _hidden(cfg, "critic_hidden")
+    if cfg.activation not in ("relu", "elu", "gelu", "silu", "tanh"):
+        raise ConfigError(f"{type(cfg).__name__}.activation must be one of relu, elu, gelu, silu, tanh; got {cfg.activation!r}")
+    _positive_float(cfg, "actor_lr", "critic_lr")
+    _in_range(cfg, "gamma", 0.0, 1.0)
+    _in_range(cfg, "tau", 0.0, 1.0, lo_open=True)
+
+
 @dataclass(frozen=True)
 class TQCConfig:
     """The TQC agent: networks, losses and optimisers."""
@@ -93,29 +103,14 @@ class TQCConfig:
                 raise ConfigError(
                     f"TQCConfig.{name} must be smaller than n_quantiles={self.n_quantiles}, got {getattr(self, name)}"
                 )
-        _hidden(self, "actor_hidden")
-        _hidden(self, "critic_hidden")
-        if self.activation not in ("relu", "elu", "gelu", "silu", "tanh"):
-            raise ConfigError(f"TQCConfig.activation must be one of relu, elu, gelu, silu, tanh; got {self.activation!r}")
-        _positive_float(self, "actor_lr", "critic_lr", "alpha_lr", "kappa", "init_alpha")
-        _in_range(self, "gamma", 0.0, 1.0, hi_open=False)
-        _in_range(self, "tau", 0.0, 1.0, lo_open=True)
+        _check_common(self)
+        _positive_float(self, "alpha_lr", "kappa", "init_alpha")
         if self.target_entropy is not None and not math.isfinite(self.target_entropy):
             raise ConfigError(f"TQCConfig.target_entropy must be finite or None, got {self.target_entropy!r}")
         if not self.log_std_min < self.log_std_max:
             raise ConfigError(
                 f"TQCConfig.log_std_min ({self.log_std_min}) must be smaller than log_std_max ({self.log_std_max})"
             )
-
-
-def _check_common(cfg) -> None:
-    _hidden(cfg, "actor_hidden")
-    _hidden(cfg, "critic_hidden")
-    if cfg.activation not in ("relu", "elu", "gelu", "silu", "tanh"):
-        raise ConfigError(f"{type(cfg).__name__}.activation must be one of relu, elu, gelu, silu, tanh; got {cfg.activation!r}")
-    _positive_float(cfg, "actor_lr", "critic_lr")
-    _in_range(cfg, "gamma", 0.0, 1.0)
-    _in_range(cfg, "tau", 0.0, 1.0, lo_open=True)
 
 
 @dataclass(frozen=True)

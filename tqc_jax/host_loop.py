@@ -12,7 +12,6 @@ per vector step is unavoidable here; evaluation runs deterministic episodes on a
 from __future__ import annotations
 
 import math
-import time
 from typing import Callable, Dict, Optional
 
 import jax
@@ -22,7 +21,7 @@ import numpy as np
 from envs.gym_adapter import GymSpec, known_goal_reward
 from envs.wrappers import Transition
 from tqc_jax.config import TrainConfig
-from tqc_jax.train import Trainer, TrainCarry, check_finite
+from tqc_jax.train import ChunkReport, Trainer, TrainCarry
 
 
 def _gym():
@@ -134,11 +133,10 @@ class HostTrainer:
         obs = _f32(obs)
         ep_ret, ep_len = np.zeros(n, np.float32), np.zeros(n, np.float32)
         total_vec = self.total_env_steps // n
-        start = int(carry.vec_step)
+        report = ChunkReport(self.trainer.agent.metric_shapes(), loop.eval_every, int(carry.vec_step) * n,
+                             self.total_env_steps)
         chunk_outs, history = [], []
-        t0 = time.perf_counter()
-        next_eval = (start * n // loop.eval_every + 1) * loop.eval_every if loop.eval_every else 0
-        for _ in range(start, total_vec):
+        for _ in range(int(carry.vec_step), total_vec):
             carry, action, k_learn = self._act(carry, obs)
             action = np.asarray(action)
             next_obs, r, term, trunc, info = self.vec.step(self.spec.to_env_action(action))
@@ -166,16 +164,11 @@ class HostTrainer:
             if len(chunk_outs) == loop.steps_per_chunk or int(carry.vec_step) == total_vec:
                 stacked = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *chunk_outs)
                 chunk_outs = []
-                m = {k: float(v) for k, v in jax.device_get(self._summarize(stacked)).items()}
-                m = {k: v for k, v in m.items() if not math.isnan(v)}
                 step = int(carry.vec_step) * n
-                check_finite(m, step)
-                if (loop.eval_every and step >= next_eval) or int(carry.vec_step) == total_vec:
+                m = report.metrics(self._summarize(stacked), step)
+                if report.eval_due(step):
                     m.update(self.evaluate(carry, seed=loop.seed + 1_000_003 + step))
-                    while loop.eval_every and next_eval <= step:
-                        next_eval += loop.eval_every
-                elapsed = time.perf_counter() - t0
-                m.update(env_steps=step, wall_time=elapsed, sps=step / max(elapsed, 1e-9))
+                report.finish(m, step)
                 history.append(m)
                 if progress_fn is not None:
                     progress_fn(step, m)

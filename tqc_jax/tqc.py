@@ -9,7 +9,6 @@ from __future__ import annotations
 
 from typing import Any, Dict, NamedTuple
 
-import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import optax
@@ -159,18 +158,23 @@ class TQC:
         """G sequential updates over batches stacked on a leading axis (G, B, ...), one `lax.scan`.
 
         Returns the final state and the metrics averaged over the G updates."""
-        g = batches.reward.shape[0]
-
-        def body(s, xs):
-            b, k = xs
-            return self.update(s, b, k)
-
-        state, metrics = jax.lax.scan(body, state, (batches, jax.random.split(key, g)))
-        return state, jax.tree_util.tree_map(jnp.mean, metrics)
+        return scan_updates(self.update, state, batches, key)
 
     def metric_shapes(self) -> Dict[str, jax.ShapeDtypeStruct]:
         return {k: jax.ShapeDtypeStruct((), jnp.float32) for k in
                 ("critic_loss", "actor_loss", "alpha_loss", "alpha", "entropy", "q_mean", "target_mean")}
+
+
+def scan_updates(update, state, batches: Batch, key: jax.Array):
+    """`lax.scan` of `update(state, batch, key)` over the leading axis of `batches`; metrics averaged."""
+    g = batches.reward.shape[0]
+
+    def body(s, xs):
+        b, k = xs
+        return update(s, b, k)
+
+    state, metrics = jax.lax.scan(body, state, (batches, jax.random.split(key, g)))
+    return state, jax.tree_util.tree_map(jnp.mean, metrics)
 
 
 def count_params(params) -> int:

@@ -15,7 +15,6 @@ from typing import Any, Callable, Dict, Optional
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 from flax import struct
 
 import envs as envs_lib
@@ -222,33 +221,54 @@ class Trainer:
         carry = self.init() if carry is None else carry
         eval_key = jax.random.PRNGKey(loop.seed + 1_000_003) if eval_key is None else eval_key
         history = []
-        t0 = time.perf_counter()
-        start_steps = self.env_steps(carry)
-        next_eval = (start_steps // loop.eval_every + 1) * loop.eval_every if loop.eval_every else None
+        report = ChunkReport(self.agent.metric_shapes(), loop.eval_every, self.env_steps(carry), self.total_env_steps)
         while self.env_steps(carry) < self.total_env_steps:
             carry, metrics = self.chunk(carry)
             step = self.env_steps(carry)
-            m = {k: float(v) for k, v in jax.device_get(metrics).items()}
-            if m["updates"] == 0:  # still warming up: no update metrics to report
-                m = {k: v for k, v in m.items() if k not in self.agent.metric_shapes()}
-            if m["train_episodes"] == 0:
-                m = {k: v for k, v in m.items() if not (k.startswith("train_") and k not in ("train_episodes", "train_reward"))}
-            check_finite(m, step)
-            last = step >= self.total_env_steps
-            if (next_eval is not None and step >= next_eval) or last:
+            m = report.metrics(metrics, step)
+            if report.eval_due(step):
                 ev = jax.device_get(self.evaluate(carry.agent, jax.random.fold_in(eval_key, step)))
                 m.update({k: float(v) for k, v in ev.items()})
-                if next_eval is not None:
-                    while next_eval <= step:
-                        next_eval += loop.eval_every
-            elapsed = time.perf_counter() - t0
-            m.update(env_steps=step, wall_time=elapsed, sps=(step - start_steps) / max(elapsed, 1e-9))
+            report.finish(m, step)
             history.append(m)
             if progress_fn is not None:
                 progress_fn(step, m)
             if on_chunk is not None and on_chunk(carry, step, m):
                 break
         return carry, history
+
+
+class ChunkReport:
+    """The host side of each chunk, shared by the device and host-env loops: metrics to floats (dropping the
+    update metrics of warm-up chunks and the episode metrics of chunks where no episode ended), the
+    non-finite guard, the evaluation schedule, and timing."""
+
+    def __init__(self, metric_shapes: Dict[str, Any], eval_every: int, start_step: int, total_steps: int):
+        self.update_keys = set(metric_shapes)
+        self.every = eval_every
+        self.total = total_steps
+        self.start = start_step
+        self.next_eval = (start_step // eval_every + 1) * eval_every if eval_every else None
+        self.t0 = time.perf_counter()
+
+    def metrics(self, device_metrics, step: int) -> Dict[str, float]:
+        m = {k: float(v) for k, v in jax.device_get(device_metrics).items()}
+        if m["updates"] == 0:  # still warming up: no update metrics to report
+            m = {k: v for k, v in m.items() if k not in self.update_keys}
+        if m["train_episodes"] == 0:
+            m = {k: v for k, v in m.items() if not (k.startswith("train_") and k not in ("train_episodes", "train_reward"))}
+        check_finite(m, step)
+        return m
+
+    def eval_due(self, step: int) -> bool:
+        due = step >= self.total or (self.next_eval is not None and step >= self.next_eval)
+        while self.next_eval is not None and self.next_eval <= step:
+            self.next_eval += self.every
+        return due
+
+    def finish(self, m: Dict[str, float], step: int) -> None:
+        elapsed = time.perf_counter() - self.t0
+        m.update(env_steps=step, wall_time=elapsed, sps=(step - self.start) / max(elapsed, 1e-9))
 
 
 _GUARDED = ("critic_loss", "actor_loss", "alpha_loss", "alpha", "q_mean", "target_mean")

@@ -1,0 +1,63 @@
+"""The host-env path: a Gymnasium vector env stepped on the host feeding the device buffer, HER and updates."""
+
+import jax
+import numpy as np
+import pytest
+
+from tqc_jax.config import BufferConfig, HerConfig, LoopConfig, NormalizerConfig, TQCConfig, TrainConfig
+
+
+@pytest.fixture(scope="module")
+def reach_run():
+    from tqc_jax.host_loop import HostTrainer
+
+    cfg = TrainConfig(
+        env="FetchReach-v4",
+        agent=TQCConfig(n_quantiles=5, n_critics=2, drop_per_critic=1, actor_hidden=(16,), critic_hidden=(16,)),
+        her=HerConfig("future", 4), normalizer=NormalizerConfig(enabled=True), buffer=BufferConfig(capacity=1000),
+        loop=LoopConfig(num_envs=2, total_steps=240, learning_starts=40, batch_size=32, grad_updates_per_step=2,
+                        steps_per_chunk=60, eval_every=120, num_eval_envs=2),
+    )
+    ht = HostTrainer(cfg, "FetchReach-v4")
+    carry, history = ht.run()
+    yield ht, carry, history
+    ht.close()
+
+
+def test_host_run_trains_and_evaluates(reach_run):
+    ht, carry, history = reach_run
+    assert ht.trainer.use_her and ht.spec.is_goal_env
+    assert [h["env_steps"] for h in history] == [120, 240]
+    assert all("eval_success" in h for h in history)
+    assert np.isfinite(history[-1]["critic_loss"]) and history[-1]["updates"] > 0
+    assert int(carry.buffer.insert_count) == 120
+
+
+def test_host_buffer_keeps_true_final_obs_and_time_limit_flags(reach_run):
+    ht, carry, _ = reach_run
+    data = jax.tree_util.tree_map(lambda x: np.asarray(x[:120]), carry.buffer.data)
+    trunc = data["truncated"]
+    # FetchReach-v4: 50-step time limit, never terminates.
+    np.testing.assert_array_equal(np.nonzero(trunc[:, 0])[0], [49, 99])
+    np.testing.assert_array_equal(data["terminated"], 0.0)
+    nxt, obs = data["next_obs"]["observation"], data["obs"]["observation"]
+    # Within an episode the successor is the next step's observation ...
+    inside = np.ones(119, bool)
+    inside[[49, 99]] = False
+    np.testing.assert_allclose(nxt[:-1][inside], obs[1:][inside], atol=1e-6)
+    # ... at the time limit it is the true final observation, not the next episode's first one.
+    for t in (49, 99):
+        assert not np.allclose(nxt[t], obs[t + 1])
+        # the final observation continues the episode: the gripper moves at most ~3 cm per step
+        assert np.abs(nxt[t][:, :3] - obs[t][:, :3]).max() < 0.05
+    # Goals are fixed within an episode and change at the reset.
+    dg = data["obs"]["desired_goal"]
+    np.testing.assert_array_equal(dg[0], dg[49])
+    assert not np.allclose(dg[49], dg[50])
+
+
+def test_unknown_gym_id_is_a_clear_error():
+    from tqc_jax.host_loop import HostTrainer
+
+    with pytest.raises(ValueError, match="unknown Gymnasium env id 'FetchReech-v4'"):
+        HostTrainer(TrainConfig(env="x"), "FetchReech-v4")
