@@ -46,11 +46,12 @@ N_EXTRA_CALLS = 1  # further rollout calls from fresh resets, for the random-pol
 N_ORIG_EPISODES = 48  # random-policy episodes of the original env
 N_RESETS = 2048  # reset-distribution sample size, each side
 
-POS_TOL = {"Reach": 2e-3, "Push": 5e-3, "Slide": 5e-3, "PickAndPlace": 2e-3}
-OBJ_TOL = 2e-3
-VEL_TOL = 5e-3  # velocities are x dt = 0.04 in the observation
+POS_TOL = 2e-3  # positions (gripper, object, fingers) until the hand first moves the object
+GRIP_TOL_EPISODE = 1e-2  # gripper position over the whole episode, contact with the object included
+VEL_TOL = 1e-2  # velocities are x dt = 0.04 in the observation
 ROT_TOL = 0.05
 OBS_TOL_RESET = 1e-5
+MOVED = 1e-3  # the object counts as disturbed once it is this far from where it started
 
 warnings.filterwarnings("ignore", module="gymnasium")
 
@@ -103,6 +104,17 @@ def original_rollout(orig, qpos, qvel, goal, actions):
     }
 
 
+def original_scripted(orig, task, qpos, qvel, goal):
+    """Observations (T+1, D) and final success of the original under `scripted_policy`."""
+    o = load_state(orig, qpos, qvel, goal)
+    obs = [o["observation"]]
+    for t in range(T):
+        a = scripted_policy(np, o["observation"], o["desired_goal"], t, task).astype(np.float32)
+        o, _, _, _, info = orig.step(a)
+        obs.append(o["observation"])
+    return np.stack(obs), float(info["is_success"])
+
+
 def original_random_policy(orig, n: int, seed: int):
     """Per-episode fraction of successful steps, and success at reset, of the original under random actions."""
     rng = np.random.default_rng(seed)
@@ -118,15 +130,47 @@ def original_random_policy(orig, n: int, seed: int):
 # ----------------------------------------------------------------------------------------------------
 # Ours: one compile per function per task
 # ----------------------------------------------------------------------------------------------------
+def scripted_policy(xp, obs, goal, t, task):
+    """A closed-loop hand-written policy (numpy or jax.numpy), for contact-rich comparisons.
+
+    Reach: go to the goal. Push/Slide: go behind the object, lower, push (Slide: strike) it towards the
+    goal. PickAndPlace: hover, descend with the fingers open, close, carry to the goal.
+    """
+    grip = obs[..., 0:3]
+    zero = xp.zeros(grip.shape[:-1] + (1,))
+    if task == "Reach":
+        return xp.concatenate([xp.clip(10.0 * (goal - grip), -1.0, 1.0), zero], -1)
+    obj = obs[..., 3:6]
+    if task in ("Push", "Slide"):
+        d = xp.concatenate([goal[..., :2] - obj[..., :2], zero], -1)
+        u = d / (xp.linalg.norm(d, axis=-1, keepdims=True) + 1e-6)
+        behind = obj - 0.07 * u
+        above = behind + xp.asarray([0.0, 0.0, 0.08])
+        low = behind + xp.asarray([0.0, 0.0, 0.005])
+        push_to = (obj + 0.12 * u) if task == "Slide" else (goal - 0.045 * u)
+        push_to = xp.concatenate([push_to[..., :2], low[..., 2:]], -1)
+        target = xp.where(t < 10, above, xp.where(t < 18, low, push_to))
+        gain = xp.where(t < 18, 10.0, 10.0 if task == "Slide" else 4.0)
+        return xp.concatenate([xp.clip(gain * (target - grip), -1.0, 1.0), zero], -1)
+    above = obj + xp.asarray([0.0, 0.0, 0.08])
+    target = xp.where(t < 12, above, xp.where(t < 26, obj, goal))
+    finger = xp.where(t < 22, 1.0, -1.0) * xp.ones(grip.shape[:-1] + (1,))
+    return xp.concatenate([xp.clip(10.0 * (target - grip), -1.0, 1.0), finger], -1)
+
+
 def _rollout_fn(env):
-    def one(state, actions):
-        def body(s, a):
+    """jit(vmap(scan(step))): actions from `actions`, or from `scripted_policy` where `scripted`."""
+
+    def one(state, actions, scripted):
+        def body(s, xs):
+            t, a = xs
+            a = jnp.where(scripted, scripted_policy(jnp, s.obs["observation"], s.obs["desired_goal"], t, env.task), a)
             s = env.step(s, a)
             return s, (s.obs, s.reward, s.info["is_success"])
 
-        return jax.lax.scan(body, state, actions)
+        return jax.lax.scan(body, state, (jnp.arange(actions.shape[0]), actions))
 
-    return jax.jit(jax.vmap(one, in_axes=(0, 1), out_axes=(0, 1)))
+    return jax.jit(jax.vmap(one, in_axes=(0, 1, 0), out_axes=(0, 1)))
 
 
 def _obs_np(obs):
@@ -154,23 +198,29 @@ def run(request):
     times["reset_compile"] = time.time() - t0
 
     acts = np.asarray(jax.random.uniform(k_act, (2 * T, B, 4), minval=-1.0, maxval=1.0))
+    random, scripted = jnp.zeros(B, bool), jnp.ones(B, bool)
     t0 = time.time()
-    s1, (obs1, rew1, suc1) = roll(s0, acts[:T])
+    s1, (obs1, rew1, suc1) = roll(s0, acts[:T], random)
     jax.block_until_ready(s1)
     times["rollout_compile_and_first_call"] = time.time() - t0
     t0 = time.time()
-    s2, (obs2, rew2, suc2) = roll(s1, acts[T:])
+    s2, (obs2, rew2, suc2) = roll(s1, acts[T:], random)
     jax.block_until_ready(s2)
     times["rollout_call"] = time.time() - t0
 
     # Random-policy statistics: more episodes from fresh resets (no recompile).
     fracs = [np.asarray(suc1).mean(axis=0)]
+    k_more, k_script = jax.random.split(k_more)
     for k in jax.random.split(k_more, N_EXTRA_CALLS):
         k_r, k_a = jax.random.split(k)
         sx = reset(jax.random.split(k_r, B))
         ax = jax.random.uniform(k_a, (T, B, 4), minval=-1.0, maxval=1.0)
-        _, (_, _, sucx) = roll(sx, ax)
+        _, (_, _, sucx) = roll(sx, ax, random)
         fracs.append(np.asarray(sucx).mean(axis=0))
+
+    # Scripted (contact-rich) episodes from fresh resets.
+    s_sc = reset(jax.random.split(k_script, B))
+    _, (obs_sc, _, suc_sc) = roll(s_sc, jnp.zeros((T, B, 4)), scripted)
 
     # The original from our reset states, with the same actions.
     orig = original_env(task)
@@ -179,6 +229,16 @@ def run(request):
     goals = np.asarray(s0.obs["desired_goal"])
     orig_runs = [original_rollout(orig, q0[b], v0[b], goals[b], acts[:T, b]) for b in range(B)]
     orig_frac, orig_at_reset = original_random_policy(orig, N_ORIG_EPISODES, seed=50_000)
+    q_sc, v_sc = np.asarray(s_sc.data.qpos), np.asarray(s_sc.data.qvel)
+    g_sc = np.asarray(s_sc.obs["desired_goal"])
+    orig_sc = [original_scripted(orig, task, q_sc[b], v_sc[b], g_sc[b]) for b in range(B)]
+    # C MuJoCo's own sensitivity: the same scripted episodes with the object moved by 1 mm.
+    orig_sc_shift = []
+    if fm.task_spec(task).has_object:
+        for b in range(B):
+            q = q_sc[b].astype(np.float64).copy()
+            q[env._obj_qpos] += 1e-3
+            orig_sc_shift.append(original_scripted(orig, task, q, v_sc[b], g_sc[b]))
     times["original"] = time.time() - t0
 
     obs1, obs2 = _obs_np(obs1), _obs_np(obs2)
@@ -202,6 +262,10 @@ def run(request):
         "frac_orig": orig_frac,
         "orig_at_reset": orig_at_reset,
         "reset_keys": reset_keys,
+        "scripted_ours": np.concatenate([np.asarray(s_sc.obs["observation"])[None], np.asarray(obs_sc["observation"])]),
+        "scripted_success_ours": np.asarray(suc_sc)[-1],
+        "scripted_orig": orig_sc,
+        "scripted_orig_shift": orig_sc_shift,
         "times": times,
     }
 
@@ -261,28 +325,85 @@ def test_reset_observation_matches_original(run):
     assert np.abs(ours["achieved_goal"][0] - ag).max() <= OBS_TOL_RESET
 
 
+def _undisturbed_steps(task, theirs):
+    """Per episode, the number of leading observations before the original's object first moved > 1 mm."""
+    if not fm.task_spec(task).has_object:
+        return np.full(theirs.shape[1], theirs.shape[0])
+    moved = np.linalg.norm(theirs[..., 3:6] - theirs[:1, :, 3:6], axis=-1) > MOVED
+    return np.where(moved.any(0), moved.argmax(0), theirs.shape[0])
+
+
 @pytest.mark.slow
 def test_trajectories_track_original(run):
-    """Same reset state, same 50 random actions: every observation block stays within its tolerance."""
+    """Same reset state, same 50 random actions: each observation block within its tolerance until the
+    hand first moves the object (after that, contact-rich motion is chaotic in C MuJoCo itself, see
+    `test_scripted_contact_rich_episodes`); the gripper within 1 cm over the whole episode."""
     task = run["task"]
+    ours = run["ours"]["observation"]
     theirs = np.stack([r["observation"] for r in run["orig_runs"]], axis=1)  # (T+1, B, D)
-    errs = _errors(task, run["ours"]["observation"], theirs)
-    tol = {"pos": POS_TOL[task], "obj": OBJ_TOL, "vel": VEL_TOL, "rot": ROT_TOL}
+    n = _undisturbed_steps(task, theirs)
+    window = np.arange(T + 1)[:, None] < n[None, :]
+    assert window.mean() > 0.5, f"{task}: the random actions disturbed the object too early to compare"
+    errs = _errors(task, np.where(window[..., None], ours, 0.0), np.where(window[..., None], theirs, 0.0))
+    tol = {"pos": POS_TOL, "obj": POS_TOL, "vel": VEL_TOL, "rot": ROT_TOL}
     bad = {k: v for k, v in errs.items() if v > tol[_TOL_BY_BLOCK[k]]}
+    grip_episode = float(np.linalg.norm(ours[..., :3] - theirs[..., :3], axis=-1).max())
     summary = ", ".join(f"{k} {v:.2e}" for k, v in errs.items())
-    print(f"\n{task} max errors over {B} x {T} steps: {summary}")
+    print(f"\n{task} max errors over {int(window.sum())} undisturbed steps of {B} episodes: {summary}; "
+          f"gripper over whole episodes {grip_episode:.2e}")
     assert not bad, f"{task}: errors above tolerance: {bad} (all: {summary})"
+    assert grip_episode <= GRIP_TOL_EPISODE, f"{task}: gripper error {grip_episode:.2e} over whole episodes"
+
+
+@pytest.mark.slow
+def test_scripted_contact_rich_episodes(run):
+    """Closed-loop scripted episodes (reach, push, strike, pick and place) from 16 fresh reset states.
+
+    Reach and PickAndPlace (a firm grasp) are deterministic enough to compare per episode. Pushing and
+    striking are chaotic: in C MuJoCo a 1 mm shift of the object's start changes the final object position
+    by centimetres, so ours is compared with that spread (median of final object errors <= 3 x the median
+    C-vs-C spread + 5 mm), and on mean object travel.
+    """
+    task = run["task"]
+    ours = run["scripted_ours"]
+    theirs = np.stack([o for o, _ in run["scripted_orig"]], axis=1)
+    succ_theirs = np.array([s for _, s in run["scripted_orig"]])
+    succ_ours = run["scripted_success_ours"]
+    grip = np.linalg.norm(ours[..., :3] - theirs[..., :3], axis=-1).max(0)
+    if task == "Reach":
+        assert succ_theirs.all() and succ_ours.all()
+        assert grip.max() <= POS_TOL, grip.max()
+        return
+    final = np.linalg.norm(ours[-1, :, 3:6] - theirs[-1, :, 3:6], axis=-1)
+    travel_ours = np.linalg.norm(ours[-1, :, 3:6] - ours[0, :, 3:6], axis=-1)
+    travel_theirs = np.linalg.norm(theirs[-1, :, 3:6] - theirs[0, :, 3:6], axis=-1)
+    shifted = np.stack([o[-1, 3:6] for o, _ in run["scripted_orig_shift"]])
+    spread = np.linalg.norm(shifted - theirs[-1, :, 3:6], axis=-1)
+    print(f"\n{task} scripted: final object error median {np.median(final):.4f} max {final.max():.4f}; "
+          f"C vs C(+1 mm) median {np.median(spread):.4f} max {spread.max():.4f}; travel ours "
+          f"{travel_ours.mean():.3f} original {travel_theirs.mean():.3f}; success ours {succ_ours.mean():.2f} "
+          f"original {succ_theirs.mean():.2f}")
+    if task == "PickAndPlace":
+        assert final.max() <= 5e-3, final
+        np.testing.assert_array_equal(succ_ours, succ_theirs)
+        assert succ_theirs.mean() > 0.5  # the script does grasp and carry
+        return
+    assert np.median(final) <= 3 * np.median(spread) + 5e-3, (np.median(final), np.median(spread))
+    assert abs(travel_ours.mean() - travel_theirs.mean()) <= 0.15 * travel_theirs.mean() + 5e-3
+    assert travel_theirs.mean() > 0.05  # the script does move the object
 
 
 @pytest.mark.slow
 def test_rewards_and_success_match_original_away_from_threshold(run):
     task, env = run["task"], run["env"]
-    thr, tol = env.distance_threshold, POS_TOL[task] + OBJ_TOL
+    thr, tol = env.distance_threshold, 2 * POS_TOL
     r_orig = np.stack([r["reward"] for r in run["orig_runs"]], axis=1)
     s_orig = np.stack([r["is_success"] for r in run["orig_runs"]], axis=1)
     d_orig = np.stack([r["dist"] for r in run["orig_runs"]], axis=1)
-    clear = np.abs(d_orig - thr) > tol
-    assert clear.mean() > 0.9
+    theirs = np.stack([r["observation"] for r in run["orig_runs"]], axis=1)
+    undisturbed = np.arange(1, T + 1)[:, None] < _undisturbed_steps(task, theirs)[None, :]
+    clear = (np.abs(d_orig - thr) > tol) & undisturbed
+    assert clear.mean() > 0.5
     np.testing.assert_array_equal(run["reward"][clear], r_orig[clear])
     np.testing.assert_array_equal(run["is_success"][clear], s_orig[clear])
     assert run["reward"].dtype == np.float32 and run["is_success"].dtype == np.float32

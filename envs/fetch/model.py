@@ -59,6 +59,7 @@ TABLE_BODY = "table0"
 TABLE_TOP_GEOM = "table0_top_for_puck"
 PUCK_FOOT_GEOM = "object0_foot"
 PUCK_FOOT_HALF_HEIGHT = 0.002
+PUCK_HAND_GEOM = "object0_hand_sphere"
 
 # Slide's puck as a convex prism (MJX has no cylinder-box or cylinder-mesh collision).
 PUCK_SIDES = 16
@@ -149,9 +150,10 @@ MJX_EDITS = (
     "and without them the constraint solver (which does not see the base joints' 1e11 damping) lets the base give way",
     f"a box '{PALM_GEOM}' on {GRIPPER_BODY}: the bounding box of the gripper_link mesh, with the mesh's contact "
     "parameters (margin 0.001, solref 0.01 1, solimp 0.99 0.99 0.01)",
-    f"Slide only: the cylinder puck is a {PUCK_SIDES}-sided convex prism mesh of equal perimeter, with the "
-    "cylinder's mass and inertia; its contacts with the fingers and the palm are explicit pairs with margin 0 "
-    "(0.001 in the original; MJX has no margin on mesh pairs), all other parameters mixed as MuJoCo mixes them",
+    f"Slide only: the cylinder puck (MJX has no cylinder-box collision) rests on a square foot (corners on the "
+    "cylinder's rim) standing on a table-top plane limited to the table's footprint; the hand touches a sphere of "
+    f"the cylinder's radius (explicit pairs); a {PUCK_SIDES}-sided prism mesh touches the floor; the cylinder's mass "
+    "and inertia are kept",
     "the mocap weld's eq_data[:7] = (0,0,0, 0,0,0, 1) is applied to the model (the original's reset_mocap_welds)",
     "solver iterations / line-search iterations lowered (overridable)",
 )
@@ -339,16 +341,17 @@ def mjx_spec(task: str) -> mujoco.MjSpec:
 
 
 def _edit_slide_puck(spec: mujoco.MjSpec, original: mujoco.MjModel) -> None:
-    """Slide's puck for MJX: a prism for the hand, a square foot on a table-top plane for the table.
+    """Slide's puck for MJX: a square foot on a table-top plane, a sphere for the hand, a prism for the rest.
 
     MJX (JAX) has no cylinder-box or cylinder-mesh collision, so the cylinder becomes a prism mesh. A flat
     prism face resting on a box or plane is fragile in MJX: box-mesh picks a single edge contact, and
     plane-mesh re-picks 4 of the 16 rim vertices every substep, which in float32 makes the puck rock and
     bounce. So the puck's weight is carried by a thin box "foot" whose bottom face is the square inscribed in
     the cylinder's bottom disc (4 fixed contacts on the rim, like C MuJoCo's cylinder-box contacts), standing
-    on a plane at the table top that exists only over the table (`table_top_gate`). The prism touches the
-    floor, and the fingers and the palm through explicit pairs with margin 0 (MJX has no margin on mesh
-    pairs); the table box does not collide with the puck.
+    on a plane at the table top that exists only over the table (`table_top_gate`). The fingers and the palm
+    touch a sphere of the cylinder's radius at its centre (explicit pairs, the original's 1 mm margin): its
+    normal is radial like the cylinder side's, where a prism's facets would deflect a strike. The prism
+    collides with the floor only (after a fall) and is what is drawn; the table box ignores the puck.
     """
     cyl = original.geom(OBJECT_GEOM)
     if cyl.type[0] != mujoco.mjtGeom.mjGEOM_CYLINDER:
@@ -413,19 +416,33 @@ def _edit_slide_puck(spec: mujoco.MjSpec, original: mujoco.MjModel) -> None:
     )
     spec.add_exclude(bodyname1=TABLE_BODY, bodyname2=body.name)
 
-    # Hand-puck contacts: explicit zero-margin pairs with the prism; no dynamic hand-puck pairs.
+    # Hand-puck contacts: a sphere of the cylinder's radius at its centre, through explicit pairs with the
+    # original's margin (finger/palm 0.001 + puck 0). A prism's facets would turn the contact normal of a
+    # strike by up to pi/n (16 sides: ~11 deg; measured in C MuJoCo: the struck puck ends 5 cm (median) from
+    # where the cylinder ends after a 0.7 m slide); the sphere's normal is radial like the cylinder's side.
+    sbody.add_geom(
+        name=PUCK_HAND_GEOM,
+        type=mujoco.mjtGeom.mjGEOM_SPHERE,
+        pos=np.asarray(cyl.pos).tolist(),
+        size=[radius, 0.0, 0.0],
+        contype=0,
+        conaffinity=0,
+        rgba=[0.0, 0.0, 0.0, 0.0],
+        group=3,
+        **contact,
+    )
     compiled = spec.compile()
-    prism = compiled.geom(OBJECT_GEOM).id
+    sphere = compiled.geom(PUCK_HAND_GEOM).id
     for name in FINGER_GEOMS + (PALM_GEOM,):
         g_hand = compiled.geom(name).id
         spec.add_pair(
             name=f"{name}-puck",
             geomname1=name,
-            geomname2=OBJECT_GEOM,
-            margin=0.0,
+            geomname2=PUCK_HAND_GEOM,
+            margin=float(compiled.geom_margin[g_hand] + compiled.geom_margin[sphere]),
             gap=0.0,
             solreffriction=[0.0, 0.0],
-            **_contact_params(compiled, g_hand, prism),
+            **_contact_params(compiled, g_hand, sphere),
         )
         spec.add_exclude(bodyname1=compiled.body(compiled.geom_bodyid[g_hand]).name, bodyname2=body.name)
 
