@@ -49,6 +49,11 @@ class _Base:
         """(B, C) scalar Q values of normalised inputs."""
         return jnp.swapaxes(self.critic.apply(critic_params, obs, action)[..., 0], 0, 1)
 
+    def q_estimates(self, state, obs, action) -> Dict[str, jax.Array]:
+        """Q(s, a) of raw observations, (B,): the mean and the min over the critics."""
+        q = self.q_values(state.critic_params, state.obs_norm.normalize(obs), action)
+        return {"mean": jnp.mean(q, axis=-1), "min": jnp.min(q, axis=-1)}
+
     def update_many(self, state, batches: Batch, key: jax.Array):
         return scan_updates(self.update, state, batches, key)
 

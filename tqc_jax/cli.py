@@ -89,6 +89,10 @@ class TrainArgs(Generic[A]):
     (CPU simulator) with the same device-side update, buffer and HER. --env is then ignored."""
     episode_length: Optional[int] = None
     """Time limit override; None uses the env's own."""
+    num_seeds: int = 1
+    """Train this many seeds (--seed, --seed + 1, ...) at once, vmapped in one jitted program
+    (tqc_jax/seeds.py); RUN_DIR then holds seed_<s>/ per seed plus metrics.csv (with a seed column),
+    curves.png and summary.json over seeds. Not with --resume, --host-env or --checkpoint.every."""
     agent: A = field(default_factory=TQCConfig)
     """The algorithm's settings: TQCConfig, SACConfig, TD3Config or DDPGConfig, chosen by --algo."""
     buffer: BufferConfig = field(default_factory=BufferConfig)
@@ -172,6 +176,14 @@ def parse_train_args(argv: Sequence[str]) -> TrainArgs:
     args.config  # noqa: B018 - validates the shortcuts now
     if args.max_minutes is not None and not args.max_minutes > 0:
         raise CLIError(f"--max-minutes must be positive, got {args.max_minutes}")
+    if not isinstance(args.num_seeds, int) or args.num_seeds < 1:
+        raise CLIError(f"--num-seeds must be a positive integer, got {args.num_seeds}")
+    if args.num_seeds > 1:
+        for flag, bad in (("--resume", args.resume is not None), ("--host-env", bool(args.host_env)),
+                          ("--checkpoint.every", args.checkpoint.every > 0)):
+            if bad:
+                raise CLIError(f"{flag} is not supported with --num-seeds {args.num_seeds} > 1 (multi-seed runs "
+                               "write no checkpoints); train one seed per run instead")
     return args
 
 
@@ -261,6 +273,10 @@ def run_training(args: TrainArgs) -> dict:
     from tqc_jax.logger import RunLogger
     from tqc_jax.train import Trainer
 
+    if args.num_seeds > 1:
+        from tqc_jax.seeds import run_seed_training
+
+        return run_seed_training(args)
     cfg = args.config
     resume = args.resume is not None
     run_dir = Path(args.resume if resume else (args.run_dir or _default_run_dir(cfg, args.algo)))

@@ -94,6 +94,10 @@ class TQC:
         """Current critics' atoms (n_critics, B, N) for raw observations."""
         return self.critic.apply(state.critic_params, state.obs_norm.normalize(obs), action)
 
+    def q_estimates(self, state: TQCState, obs: jax.Array, action: jax.Array) -> Dict[str, jax.Array]:
+        """Q(s, a) of raw observations, (B,): {"mean": the mean over all atoms of all critics}."""
+        return {"mean": jnp.mean(self.critic_atoms(state, obs, action), axis=(0, 2))}
+
     # ---------------------------------------------------------------------------------------- update
     def update(self, state: TQCState, batch: Batch, key: jax.Array) -> tuple[TQCState, Dict[str, jax.Array]]:
         cfg = self.cfg

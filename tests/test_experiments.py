@@ -1,0 +1,127 @@
+"""Experiments: Monte-Carlo returns and the truncation rule (by hand), AUC and tables, q_estimates, a grid smoke run."""
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from tqc_jax.config import ConfigError, LoopConfig, TQCConfig, TrainConfig
+from tqc_jax.experiments import overestimation as oe
+from tqc_jax.experiments import table
+from tqc_jax.experiments.grid import GridConfig, cells, run_grid
+
+
+def test_mc_returns_by_hand():
+    # gamma = 0.5. Column 0 ends after step 2 (alive 0 at step 3): G2 = 3, G1 = 2 + .5 * 3 = 3.5,
+    # G0 = 1 + .5 * 3.5 = 2.75, G3 = 0 (after the end; its reward 4 is ignored).
+    # Column 1 runs all 4 steps: G3 = 1, G2 = 1 + .5 = 1.5, G1 = 1 + .75 = 1.75, G0 = 1 + .875 = 1.875.
+    rewards = np.array([[1.0, 1.0], [2.0, 1.0], [3.0, 1.0], [4.0, 1.0]])
+    alive = np.array([[1, 1], [1, 1], [1, 1], [0, 1]], np.float32)
+    np.testing.assert_allclose(oe.mc_returns(rewards, alive, 0.5), [[2.75, 1.875], [3.5, 1.75], [3.0, 1.5], [0.0, 1.0]])
+
+
+def test_valid_steps_and_tail_horizon():
+    # Column 0 terminated at step 2: every step of it counts (G exact). Column 1 was truncated after 4 steps:
+    # with horizon 3 only steps with >= 3 steps left (t = 0, 1) count.
+    alive = np.array([[1, 1], [1, 1], [1, 1], [0, 1]], np.float32)
+    terminated = np.array([[0, 0], [0, 0], [1, 0], [0, 0]], np.float32)
+    np.testing.assert_array_equal(oe.valid_steps(alive, terminated, 3), [[1, 1], [1, 1], [1, 0], [0, 0]])
+    assert oe.tail_horizon(0.5, 0.1) == 4  # 0.5^3 = 0.125 > 0.1 >= 0.5^4 = 0.0625
+    assert oe.tail_horizon(0.99, 0.01) == 459  # log(0.01) / log(0.99) = 458.2
+    with pytest.raises(ValueError, match="tail_tol must be in"):
+        oe.tail_horizon(0.99, 0.0)
+
+
+def test_bias_stats_by_hand():
+    alive = np.array([[1, 1], [1, 1], [1, 1], [0, 1]], np.float32)
+    rollout = {"reward": np.array([[1.0, 1.0], [2.0, 1.0], [3.0, 1.0], [4.0, 1.0]]), "alive": alive,
+               "terminated": np.array([[0, 0], [0, 0], [1, 0], [0, 0]], np.float32)}
+    g = oe.mc_returns(rollout["reward"], alive, 0.5)
+    rollout["q_mean"] = g + 1.0
+    rollout["q_min"] = g - 2.0
+    s = oe.bias_stats(rollout, 0.5, 3)
+    # valid G: 2.75, 3.5, 3.0 (column 0) and 1.875, 1.75 (column 1): mean 12.875 / 5 = 2.575
+    assert s["n_valid"] == 5 and s["mc_return"] == pytest.approx(2.575)
+    assert s["bias_mean"] == pytest.approx(1.0) and s["bias_min"] == pytest.approx(-2.0)
+    assert s["rel_bias_mean"] == pytest.approx(1.0 / 2.575)
+
+
+def test_auc_and_table():
+    # Trapezoids: (0 + 10) / 2 * 10 + (10 + 10) / 2 * 20 = 250 over a span of 30.
+    assert table.auc([0, 10, 30], [0, 10, 10]) == pytest.approx(250 / 30)
+    assert table.auc([5], [3.0]) == 3.0 and np.isnan(table.auc([], []))
+    hist = [[{"env_steps": 10, "eval_return": 0.0}, {"env_steps": 20}, {"env_steps": 30, "eval_return": 4.0}],
+            [{"env_steps": 10, "eval_return": 2.0}, {"env_steps": 20}, {"env_steps": 30, "eval_return": 8.0}]]
+    curve = table.seed_curves(hist, "eval_return")
+    assert curve == {"steps": [10, 30], "values": [[0.0, 4.0], [2.0, 8.0]]}
+    fin = table.final_summary(curve)
+    assert fin["mean"] == 6.0 and fin["std"] == 2.0  # population std of (4, 8)
+    a = table.auc_summary(curve)
+    assert a["per_seed"] == [2.0, 5.0] and a["mean"] == 3.5
+    cell = {"label": "tqc d=2", "seeds": [0, 1], "final": fin, "auc": a, "wall_time_s": 12.3,
+            "final_bias": {"mean": {"mean": 1.25, "std": 0.5}}}
+    md = table.markdown_table([cell], "eval_return")
+    assert "| tqc d=2 | 2 | 6.0 ± 2.0 | 3.5 ± 1.5 | 1.2 ± 0.5 | 12 |" in md
+
+
+def test_q_estimates():
+    from tqc_jax.baselines import SAC
+    from tqc_jax.config import SACConfig
+    from tqc_jax.tqc import TQC
+
+    obs, act = jnp.ones((3, 4)), jnp.zeros((3, 2))
+    tqc = TQC(TQCConfig(n_quantiles=5, n_critics=3, actor_hidden=(8,), critic_hidden=(8,)), 4, 2)
+    st = tqc.init(jax.random.PRNGKey(0))
+    q = tqc.q_estimates(st, obs, act)["mean"]
+    assert q.shape == (3,)
+    np.testing.assert_allclose(q, np.asarray(tqc.critic_atoms(st, obs, act)).mean(axis=(0, 2)), rtol=1e-6)
+    sac = SAC(SACConfig(actor_hidden=(8,), critic_hidden=(8,)), 4, 2)
+    ss = sac.init(jax.random.PRNGKey(0))
+    qs = sac.q_estimates(ss, obs, act)
+    both = np.asarray(sac.q_values(ss.critic_params, obs, act))
+    np.testing.assert_allclose(qs["mean"], both.mean(-1), rtol=1e-6)
+    np.testing.assert_allclose(qs["min"], both.min(-1), rtol=1e-6)
+
+
+BASE = TrainConfig(
+    env="toy_counting",
+    agent=TQCConfig(n_quantiles=5, n_critics=2, drop_per_critic=1, actor_hidden=(8,), critic_hidden=(8,), gamma=0.5),
+    loop=LoopConfig(num_envs=4, total_steps=200, learning_starts=40, batch_size=16, grad_updates_per_step=1,
+                    steps_per_chunk=25, eval_every=100, num_eval_envs=2),
+)
+
+
+def test_grid_cells_and_bad_input():
+    g = GridConfig(env="toy_counting", algos=("tqc", "sac"), n_quantiles=(3, 5), drop_per_critic=(0, 2))
+    labels = [c.label for c in cells(g, BASE)]
+    # axes: vary one factor around the base (N=5, d=1, Nc=2); (5, 1, 2) is not repeated.
+    assert labels == ["tqc N=3 d=1 Nc=2", "tqc N=5 d=1 Nc=2", "tqc N=5 d=0 Nc=2", "tqc N=5 d=2 Nc=2", "sac"]
+    prod = cells(GridConfig(algos=("tqc",), n_quantiles=(5, 10), drop_per_critic=(0, 2), tqc_grid="product"), BASE)
+    assert len(prod) == 4
+    with pytest.raises(ConfigError, match="grid cell N=3 d=3 Nc=2"):
+        cells(GridConfig(algos=("tqc",), n_quantiles=(3,), drop_per_critic=(3,), tqc_grid="product"), BASE)
+    with pytest.raises(ConfigError, match="'ppo' is not one of"):
+        GridConfig(algos=("ppo",))
+    with pytest.raises(ConfigError, match="num_seeds must be a positive integer, got 0"):
+        GridConfig(num_seeds=0)
+
+
+def test_grid_smoke(tmp_path):
+    # Counting env: reward 1 per step, truncated after 5 steps; gamma 0.5 and tail_tol 0.2 give a tail horizon
+    # of 3, so steps 0-2 of each episode count.
+    g = GridConfig(env="toy_counting", algos=("tqc", "sac"), num_seeds=2, bias_episodes=2, tail_tol=0.2,
+                   out_dir=tmp_path / "grid")
+    res = run_grid(g, BASE, log=lambda s: None)
+    assert [c["label"] for c in res["cells"]] == ["tqc N=5 d=1 Nc=2", "sac"]
+    for c in res["cells"]:
+        assert c["seeds"] == [0, 1] and c["curve"]["steps"] == [100, 200]
+        assert c["final"]["n"] == 2 and c["bias"]["steps"] == [100, 200]
+        assert all(n == 2 * 3 for n in c["bias"]["n_valid"][0])
+        assert np.isfinite(c["final_bias"]["mean"]["mean"])
+    assert "min" in res["cells"][1]["final_bias"]
+    stored = json.loads((tmp_path / "grid" / "results.json").read_text())
+    assert stored["cells"][0]["label"] == "tqc N=5 d=1 Nc=2"
+    for f in ("results.md", "curves.png", "bias.png"):
+        assert (tmp_path / "grid" / f).is_file()

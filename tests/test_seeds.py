@@ -1,0 +1,106 @@
+"""Seeds as a vmap axis: carry shapes, seeds differ, seed i of a K-seed run = the single run with that seed,
+and `--num-seeds` through the CLI."""
+
+import json
+
+import jax
+import numpy as np
+import pytest
+
+from tqc_jax.cli import EXIT_BAD_INPUT, train_main
+from tqc_jax.config import LoopConfig, TQCConfig, TrainConfig
+from tqc_jax.seeds import EVAL_KEY_OFFSET, SeedTrainer, init_from_key, select_seed
+from tqc_jax.train import Trainer
+
+AGENT = TQCConfig(n_quantiles=5, n_critics=2, drop_per_critic=1, actor_hidden=(16, 16), critic_hidden=(16, 16))
+LOOP = LoopConfig(num_envs=4, total_steps=400, learning_starts=40, batch_size=32, grad_updates_per_step=2,
+                  steps_per_chunk=25, eval_every=200, num_eval_envs=4, seed=3)
+CFG = TrainConfig(env="toy_point_goal", agent=AGENT, loop=LOOP)
+K = 3
+
+
+def _leaves(tree):
+    return [np.asarray(x) for x in jax.tree_util.tree_leaves(tree)]
+
+
+@pytest.fixture(scope="module")
+def trainer():
+    return Trainer(CFG)
+
+
+@pytest.fixture(scope="module")
+def seed_run(trainer):
+    st = SeedTrainer(trainer, K)
+    carry, histories = st.run()
+    return trainer, st, carry, histories
+
+
+def test_pure_init_equals_trainer_init(trainer):
+    a, b = trainer.init(seed=4), init_from_key(trainer, jax.random.PRNGKey(4))
+    assert all(np.array_equal(x, y) for x, y in zip(_leaves(a), _leaves(b)))
+
+
+def test_carry_has_a_leading_seed_axis(seed_run):
+    trainer, st, carry, histories = seed_run
+    single = jax.eval_shape(trainer.init)
+    for batched, one in zip(jax.tree_util.tree_leaves(carry.agent), jax.tree_util.tree_leaves(single.agent)):
+        assert batched.shape == (K,) + one.shape
+    assert carry.buffer.data["action"].shape == (K,) + single.buffer.data["action"].shape
+    assert carry.key.shape == (K, 2)
+    assert carry.vec_step.shape == ()  # shared: the seeds step in lockstep
+    assert st.env_steps(carry) == 400 and st.seeds == [3, 4, 5]
+    assert len(histories) == K and all(len(h) == trainer.num_chunks for h in histories)
+    assert [h[-1]["seed"] for h in histories] == [3, 4, 5]
+    assert all("eval_return" in h[-1] and "critic_loss" in h[-1] for h in histories)
+
+
+def test_seeds_differ(seed_run):
+    _, _, carry, histories = seed_run
+    a, b = _leaves(select_seed(carry.agent.actor_params, 0)), _leaves(select_seed(carry.agent.actor_params, 1))
+    assert any(not np.allclose(x, y) for x, y in zip(a, b))
+    assert histories[0][-1]["critic_loss"] != histories[1][-1]["critic_loss"]
+
+
+def test_seed_i_matches_the_single_seed_run(seed_run):
+    # Not bit-exact on this CPU: vmap batches the matrix products, which round differently (observed
+    # differences ~1e-7 in the parameters after 400 env steps). Same keys, same computation otherwise.
+    trainer, st, carry, histories = seed_run
+    i = 1
+    s = st.seeds[i]  # what `--seed s` does: init and eval keys from s
+    single, hist = trainer.run(trainer.init(seed=s), eval_key=jax.random.PRNGKey(s + EVAL_KEY_OFFSET))
+    for x, y in zip(_leaves(single.agent), _leaves(select_seed(carry.agent, i))):
+        np.testing.assert_allclose(x, y, rtol=1e-4, atol=1e-5)
+    for a, b in zip(hist, histories[i]):
+        for k in ("critic_loss", "actor_loss", "alpha", "train_reward", "eval_return", "eval_success"):
+            if k in a:
+                np.testing.assert_allclose(a[k], b[k], rtol=1e-4, atol=1e-5, err_msg=k)
+
+
+def test_num_seeds_through_the_cli(tmp_path, capsys):
+    d = tmp_path / "k2"
+    args = ["--env", "toy_counting", "--agent.n-quantiles", "5", "--agent.n-critics", "2", "--agent.drop-per-critic", "1",
+            "--agent.actor-hidden", "8", "--agent.critic-hidden", "8", "--buffer.capacity", "2000",
+            "--loop.num-envs", "4", "--loop.batch-size", "16", "--loop.grad-updates-per-step", "1",
+            "--loop.steps-per-chunk", "25", "--loop.learning-starts", "40", "--loop.eval-every", "100",
+            "--loop.num-eval-envs", "2", "--log.no-progress-bar", "--log.no-tensorboard", "--total-steps", "200",
+            "--seed", "7"]
+    assert train_main(args + ["--num-seeds", "2", "--run-dir", str(d)]) == 0
+    summary = json.loads((d / "summary.json").read_text())
+    assert summary["seeds"] == [7, 8] and summary["env_steps"] == 200
+    assert set(summary["final_mean_std"]["eval_return"]) == {"mean", "std", "n"}
+    rows = (d / "metrics.csv").read_text().splitlines()
+    assert rows[0].startswith("seed,step,")
+    assert sorted({r.split(",")[0] for r in rows[1:]}) == ["7", "8"] and len(rows) == 1 + 2 * 2
+    for s in (7, 8):
+        stored = json.loads((d / f"seed_{s}" / "config.json").read_text())
+        assert stored["train"]["loop"]["seed"] == s
+        assert (d / f"seed_{s}" / "policy" / "actor.npz").is_file()
+        assert (d / f"seed_{s}" / "metrics.jsonl").is_file()
+    assert (d / "curves.png").is_file()
+    capsys.readouterr()
+    for extra, msg in ((["--num-seeds", "0"], "--num-seeds must be a positive integer, got 0"),
+                       (["--num-seeds", "2", "--resume", str(d)], "--resume is not supported with --num-seeds 2"),
+                       (["--num-seeds", "2", "--checkpoint.every", "100"], "--checkpoint.every is not supported")):
+        assert train_main(args + extra + (["--run-dir", str(tmp_path / "bad")] if "--resume" not in extra else [])) == EXIT_BAD_INPUT
+        assert msg in capsys.readouterr().err
+        assert not (tmp_path / "bad").exists()

@@ -1,0 +1,121 @@
+"""Overestimation of the critic: Q(s_t, a_t) vs the discounted return actually obtained from step t.
+
+On deterministic evaluation rollouts (one episode per eval env, the policy's deterministic action), each
+step's critic estimate is compared with the Monte-Carlo return G_t = sum_{k >= t} gamma^(k - t) r_k to the
+episode's end. Two biases of this comparison, both stated in docs/EXPERIMENTS.md:
+
+* truncation: the critic bootstraps through the time limit, G_t stops at it, so G_t misses
+  gamma^(T - t) V(s_T). Steps of truncated episodes count only when T - t >= H with gamma^H <= `tail_tol`
+  (so the missing tail is at most tail_tol * |V|); every step of a terminated episode counts (G_t exact).
+* soft values: SAC/TQC critics estimate the soft value of the *stochastic* policy, which includes the
+  entropy bonus -alpha log pi of future steps, while G_t is the plain return of the deterministic policy.
+
+TQC's estimate is the mean over all atoms of all critics; SAC/TD3/DDPG report the mean and the min of
+their critics (the agents' `q_estimates`).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Dict, List
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from tqc_jax.obs import flat_obs
+
+
+def mc_returns(rewards: np.ndarray, alive: np.ndarray, gamma: float) -> np.ndarray:
+    """Discounted returns to the episode end, (T, n) -> (T, n). Column j holds one episode: `alive[t, j]` is 1
+    for its steps and 0 after it ended, so G_t = alive_t (r_t + gamma G_{t+1}) with G_T = 0."""
+    rewards = np.asarray(rewards, np.float64)
+    alive = np.asarray(alive, np.float64)
+    out = np.zeros_like(rewards)
+    g = np.zeros(rewards.shape[1:], np.float64)
+    for t in range(rewards.shape[0] - 1, -1, -1):
+        g = alive[t] * (rewards[t] + gamma * g)
+        out[t] = g
+    return out
+
+
+def tail_horizon(gamma: float, tail_tol: float) -> int:
+    """The smallest H with gamma^H <= tail_tol (0 when gamma is 0)."""
+    if not 0.0 < tail_tol < 1.0:
+        raise ValueError(f"tail_tol must be in (0, 1), got {tail_tol!r}")
+    if gamma <= 0.0:
+        return 0
+    if gamma >= 1.0:
+        raise ValueError(f"gamma must be < 1 for a finite tail horizon, got {gamma!r}")
+    return int(math.ceil(math.log(tail_tol) / math.log(gamma)))
+
+
+def valid_steps(alive: np.ndarray, terminated: np.ndarray, horizon: int) -> np.ndarray:
+    """(T, n) bool: the steps whose G_t is usable. All steps of an episode that ended by termination; steps
+    of other episodes with at least `horizon` steps left, counting step t itself."""
+    alive = np.asarray(alive) > 0
+    remaining = np.cumsum(alive[::-1], axis=0)[::-1]  # steps t .. end
+    ended_by_termination = np.any(alive & (np.asarray(terminated) > 0), axis=0)
+    return alive & (ended_by_termination[None, :] | (remaining >= horizon))
+
+
+def rollout_with_q(trainer, agent_state, key: jax.Array, n: int) -> Dict[str, jax.Array]:
+    """n deterministic episodes of the trainer's eval env, (T, n) arrays: reward, terminated, alive (1 while
+    the episode runs, at the step's start) and q_<name> for each of the agent's `q_estimates`. Jittable."""
+    env = trainer.eval_env
+    agent = trainer.agent
+    state = jax.vmap(env.reset)(jax.random.split(key, n))
+
+    def body(c, _):
+        s, alive = c
+        obs = flat_obs(s.obs)
+        action = agent.act(agent_state, obs, deterministic=True)
+        q = agent.q_estimates(agent_state, obs, action)
+        s2 = jax.vmap(env.step)(s, action)
+        out = {"reward": s2.reward, "terminated": s2.terminated, "alive": alive}
+        out.update({f"q_{k}": v for k, v in q.items()})
+        done = jnp.maximum(s2.terminated, s2.truncated)
+        return (s2, alive * (1.0 - done)), out
+
+    _, out = jax.lax.scan(body, (state, jnp.ones((n,), jnp.float32)), None, length=env.episode_length)
+    return out
+
+
+def bias_stats(rollout: Dict[str, np.ndarray], gamma: float, horizon: int) -> Dict[str, float]:
+    """Per-rollout summary: mc_return (mean G_t over valid steps), q_<name>, bias_<name> = mean(Q - G) and
+    rel_bias_<name> = bias / mean |G|, n_valid. NaN when no step is valid."""
+    g = mc_returns(rollout["reward"], rollout["alive"], gamma)
+    valid = valid_steps(rollout["alive"], rollout["terminated"], horizon)
+    n = int(valid.sum())
+    out: Dict[str, float] = {"n_valid": n, "horizon": horizon}
+    nan = float("nan")
+    out["mc_return"] = float(g[valid].mean()) if n else nan
+    scale = float(np.abs(g[valid]).mean()) if n else nan
+    for k, q in rollout.items():
+        if not k.startswith("q_"):
+            continue
+        name = k[2:]
+        q = np.asarray(q, np.float64)
+        out[f"q_{name}"] = float(q[valid].mean()) if n else nan
+        bias = float((q - g)[valid].mean()) if n else nan
+        out[f"bias_{name}"] = bias
+        out[f"rel_bias_{name}"] = bias / scale if n and scale > 0 else nan
+    return out
+
+
+class BiasProbe:
+    """For a `SeedTrainer`: `probe(carry, step)` -> one `bias_stats` dict per seed (jitted, vmapped rollouts)."""
+
+    def __init__(self, seed_trainer, episodes: int, tail_tol: float = 0.01):
+        trainer = seed_trainer.trainer
+        self.seed_trainer = seed_trainer
+        self.gamma = float(trainer.agent.cfg.gamma)
+        self.horizon = tail_horizon(self.gamma, tail_tol)
+        self.episodes = episodes
+        self._rollout = jax.jit(jax.vmap(lambda a, k: rollout_with_q(trainer, a, k, episodes)))
+
+    def __call__(self, carry, step: int) -> List[Dict[str, float]]:
+        keys = jnp.stack([jax.random.fold_in(jax.random.PRNGKey(s + 7_000_001), step) for s in self.seed_trainer.seeds])
+        out = jax.device_get(self._rollout(carry.agent, keys))
+        return [bias_stats({k: v[i] for k, v in out.items()}, self.gamma, self.horizon)
+                for i in range(len(self.seed_trainer.seeds))]

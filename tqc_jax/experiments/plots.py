@@ -1,0 +1,81 @@
+"""Figures: learning curves (mean ± std band over seeds) and critic bias vs env steps."""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+from typing import Mapping, Sequence
+
+import numpy as np
+
+
+def _figure(n_panels: int = 1):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(6.5 * n_panels, 4.2), dpi=100)
+    FigureCanvasAgg(fig)
+    return fig, fig.subplots(1, n_panels, squeeze=False)[0]
+
+
+def _save(fig, path: Path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".png", dir=path.parent)
+    os.close(fd)
+    try:
+        fig.savefig(tmp, format="png")
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return path
+
+
+def _band(ax, steps: Sequence[float], values: Sequence[Sequence[float]], label: str, **kw):
+    v = np.asarray(values, np.float64)
+    if v.size == 0:
+        return
+    mean, std = np.nanmean(v, axis=0), np.nanstd(v, axis=0)
+    (line,) = ax.plot(steps, mean, label=f"{label} (n={v.shape[0]})", **kw)
+    ax.fill_between(steps, mean - std, mean + std, color=line.get_color(), alpha=0.2, linewidth=0)
+
+
+def plot_learning_curves(curves: Mapping[str, Mapping[str, list]], path: Path, ylabel: str, title: str = "") -> Path:
+    """`curves`: label -> {"steps", "values" (K lists)}; one line per label, mean ± std over seeds."""
+    fig, (ax,) = _figure()
+    for label, c in curves.items():
+        _band(ax, c["steps"], c["values"], label)
+    ax.set_xlabel("env steps")
+    ax.set_ylabel(f"{ylabel} (mean ± std over seeds)")
+    ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 4))
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    if title:
+        ax.set_title(title)
+    return _save(fig, path)
+
+
+def plot_bias(biases: Mapping[str, Mapping[str, list]], path: Path, title: str = "") -> Path:
+    """`biases`: label -> `table.bias_curves` output. Left: mean(Q - MC return); right: the same relative to
+    mean |MC return|. Critics with a min (SAC) get a dashed second line for it."""
+    fig, axes = _figure(2)
+    for label, b in biases.items():
+        for name, style in (("mean", "-"), ("min", "--")):
+            if f"bias_{name}" not in b:
+                continue
+            lab = f"{label} [{name} of critics]" if "bias_min" in b else label
+            _band(axes[0], b["steps"], b[f"bias_{name}"], lab, linestyle=style)
+            _band(axes[1], b["steps"], b[f"rel_bias_{name}"], lab, linestyle=style)
+    for ax, yl in zip(axes, ("Q − MC return", "(Q − MC return) / mean |MC return|")):
+        ax.axhline(0.0, color="k", linewidth=0.8)
+        ax.set_xlabel("env steps")
+        ax.set_ylabel(yl)
+        ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 4))
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7)
+    if title:
+        fig.suptitle(title)
+    return _save(fig, path)

@@ -1,0 +1,97 @@
+"""Results over seeds: learning curves, final mean +- std, area under the eval curve, JSON and markdown."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any, Dict, List, Mapping, Sequence
+
+import numpy as np
+
+from tqc_jax.seeds import mean_std
+
+
+def seed_curves(histories: Sequence[Sequence[Mapping[str, Any]]], key: str) -> Dict[str, list]:
+    """{"steps": [...], "values": K lists}: `key` at the env steps where every seed has it (seeds run in
+    lockstep, so these are all evaluation steps)."""
+    per_seed = [{int(m["env_steps"]): float(m[key]) for m in h if m.get(key) is not None} for h in histories]
+    steps = sorted(set.intersection(*(set(d) for d in per_seed))) if per_seed else []
+    return {"steps": steps, "values": [[d[s] for s in steps] for d in per_seed]}
+
+
+def auc(steps: Sequence[float], values: Sequence[float]) -> float:
+    """Area under the curve by the trapezoid rule, divided by the step span: the curve's average height over
+    training, in the units of the metric. One point: its value; none: NaN."""
+    x = np.asarray(steps, np.float64)
+    y = np.asarray(values, np.float64)
+    if x.size == 0:
+        return float("nan")
+    if x.size == 1:
+        return float(y[0])
+    return float(np.sum((y[1:] + y[:-1]) * np.diff(x)) / 2.0 / (x[-1] - x[0]))
+
+
+def auc_summary(curve: Mapping[str, list]) -> Dict[str, Any]:
+    per_seed = [auc(curve["steps"], v) for v in curve["values"]]
+    return dict(mean_std(per_seed), per_seed=per_seed)
+
+
+def final_summary(curve: Mapping[str, list]) -> Dict[str, Any]:
+    per_seed = [v[-1] if v else float("nan") for v in curve["values"]]
+    return dict(mean_std(per_seed), per_seed=per_seed)
+
+
+def _fmt(ms: Mapping[str, Any], digits: int) -> str:
+    if ms is None or not math.isfinite(ms.get("mean", float("nan"))):
+        return "n/a"
+    return f"{ms['mean']:.{digits}f} ± {ms['std']:.{digits}f}"
+
+
+def markdown_table(cells: Sequence[Mapping[str, Any]], metric: str) -> str:
+    """One row per cell: final and AUC of `metric` (mean ± std over seeds), final bias, wall-clock."""
+    digits = 3 if "success" in metric else 1
+    bias_cols = sorted({k for c in cells for k in c.get("final_bias", {})})
+    head = ["cell", "seeds", f"final {metric}", f"AUC {metric}"] + [f"final {k} (Q − MC)" for k in bias_cols] + ["wall-clock (s)"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for c in cells:
+        row = [c["label"], str(len(c["seeds"])), _fmt(c["final"], digits), _fmt(c["auc"], digits)]
+        row += [_fmt(c.get("final_bias", {}).get(k), 1) for k in bias_cols]
+        row.append(f"{c['wall_time_s']:.0f}")
+        lines.append("| " + " | ".join(row) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def bias_curves(bias_history: Sequence[Mapping[str, Any]]) -> Dict[str, Any]:
+    """[{"step": s, "per_seed": [stats...]}, ...] -> {"steps": [...], "<stat>": K lists} for every bias_/q_/mc stat."""
+    steps = [int(b["step"]) for b in bias_history]
+    out: Dict[str, Any] = {"steps": steps}
+    if not bias_history:
+        return out
+    k = len(bias_history[0]["per_seed"])
+    names = [n for n in bias_history[0]["per_seed"][0] if n.startswith(("bias_", "rel_bias_", "q_", "mc_", "n_valid"))]
+    for n in names:
+        out[n] = [[b["per_seed"][i].get(n) for b in bias_history] for i in range(k)]
+    return out
+
+
+def write_results(results: Mapping[str, Any], out_dir: Path) -> None:
+    """results.json (everything) and results.md (the table) in `out_dir`."""
+    from tqc_jax.logger import _atomic_write_text
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+
+    def clean(x):
+        if isinstance(x, float) and not math.isfinite(x):
+            return None
+        if isinstance(x, dict):
+            return {k: clean(v) for k, v in x.items()}
+        if isinstance(x, (list, tuple)):
+            return [clean(v) for v in x]
+        return x
+
+    _atomic_write_text(out_dir / "results.json", json.dumps(clean(dict(results)), indent=1, default=str))
+    md = [f"# {results['env']}: {results['metric']} over {results['num_seeds']} seeds\n",
+          markdown_table(results["cells"], results["metric"])]
+    _atomic_write_text(out_dir / "results.md", "\n".join(md))
