@@ -1,0 +1,162 @@
+"""The measured effect of two MJX-side choices of the Fetch envs, against the original (C MuJoCo) env.
+
+1. The weld J̇v term (`envs.fetch.physics`): FetchReach under random actions with our substep and with plain
+   ``mjx.step`` (which lacks the term), gripper position error vs the original after each env step.
+2. Solver iterations: FetchPush under the scripted push (`envs.fetch.scripted`) at several
+   (solver, line-search) iteration counts: the final object position error vs the original, next to C MuJoCo's
+   own spread when the object starts 1 mm away (the chaos yardstick), and the success rates.
+
+Every variant is one jitted ``vmap(scan(step))`` over ``--episodes`` episodes from our reset states; on a CPU
+each compile takes 30-90 s. Results go to stdout and, with ``--out``, JSON.
+
+    python benchmarks/fetch_mjx_ablation.py --episodes 16 --out docs/results/fetch/mjx_ablation_cpu.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+import warnings
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import envs  # noqa: E402,F401  (sets the CPU XLA flag MJX needs, only where safe)
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
+from mujoco import mjx  # noqa: E402
+
+from envs.fetch import make_fetch  # noqa: E402
+from envs.fetch.scripted import scripted_policy  # noqa: E402
+
+T = 50
+
+
+def _original(task):
+    import envs._gymrobotics_compat  # noqa: F401
+    import gymnasium as gym
+    import gymnasium_robotics
+
+    gym.register_envs(gymnasium_robotics)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return gym.make(f"Fetch{task}-v4").unwrapped
+
+
+def _rollout(env, scripted):
+    def one(state, actions):
+        def body(s, xs):
+            t, a = xs
+            if scripted:
+                a = scripted_policy(jnp, s.obs["observation"], s.obs["desired_goal"], t, env.task)
+            s = env.step(s, a)
+            return s, s.obs
+
+        return jax.lax.scan(body, state, (jnp.arange(T), actions))[1]
+
+    return jax.jit(jax.vmap(one))
+
+
+def _orig_episode(orig, task, qpos, qvel, goal, actions, scripted, shift=0.0):
+    orig.reset(seed=0)
+    orig.data.qpos[:], orig.data.qvel[:] = qpos, qvel
+    if shift:
+        orig.data.qpos[orig.model.joint("object0:joint").qposadr[0]] += shift
+    orig.goal = goal.copy()
+    mujoco.mj_forward(orig.model, orig.data)
+    o = orig._get_obs()
+    obs = []
+    for t in range(T):
+        a = scripted_policy(np, o["observation"], o["desired_goal"], t, task) if scripted else actions[t]
+        o, _, _, _, info = orig.step(np.asarray(a, np.float32))
+        obs.append(o)
+    return obs, float(info["is_success"])
+
+
+def run_variant(task, episodes, scripted, seed, plain_mjx=False, **overrides):
+    env = make_fetch(task, **overrides)
+    if plain_mjx:
+        env._substep = lambda d: mjx.step(env.mjx_model, d)
+    keys = jax.random.split(jax.random.PRNGKey(seed), episodes)
+    s0 = jax.jit(jax.vmap(env.reset))(keys)
+    actions = jax.random.uniform(jax.random.PRNGKey(seed + 1), (episodes, T, 4), minval=-1.0, maxval=1.0)
+    t0 = time.perf_counter()
+    obs = jax.device_get(_rollout(env, scripted)(s0, actions))
+    wall = time.perf_counter() - t0
+    return env, s0, np.asarray(actions), obs, wall
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--episodes", type=int, default=16)
+    p.add_argument("--seed", type=int, default=3)
+    p.add_argument("--iterations", nargs="+", default=["4/8", "16/16", "100/50"],
+                   help="solver/line-search iteration pairs for the Push comparison")
+    p.add_argument("--out", type=Path, default=None)
+    args = p.parse_args(argv)
+    if args.episodes <= 0:
+        p.error(f"--episodes must be positive, got {args.episodes}")
+    results = {"jax": jax.__version__, "mujoco": mujoco.__version__, "device": str(jax.devices()[0]),
+               "episodes": args.episodes, "seed": args.seed}
+
+    # 1. J̇v term on Reach.
+    orig = _original("Reach")
+    reach = {}
+    for name, plain in (("ours (with J̇v)", False), ("plain mjx.step", True)):
+        env, s0, acts, obs, wall = run_variant("Reach", args.episodes, False, args.seed, plain_mjx=plain)
+        q0, v0, g = (np.asarray(x) for x in (s0.data.qpos, s0.data.qvel, s0.obs["desired_goal"]))
+        errs = []
+        for b in range(args.episodes):
+            o_obs, _ = _orig_episode(orig, "Reach", q0[b], v0[b], g[b], acts[b], False)
+            theirs = np.stack([o["observation"][:3] for o in o_obs])
+            errs.append(np.linalg.norm(obs["observation"][b, :, :3] - theirs, axis=-1))
+        errs = np.array(errs)  # (episodes, T)
+        reach[name] = {"grip_err_after_1_step_median": float(np.median(errs[:, 0])),
+                       "grip_err_after_10_steps_median": float(np.median(errs[:, 9])),
+                       "grip_err_final_median": float(np.median(errs[:, -1])),
+                       "grip_err_max": float(errs.max()), "compile_and_run_s": wall}
+        print(f"Reach random, {name:<16}: gripper error median after 1 / 10 / 50 steps "
+              f"{np.median(errs[:, 0]):.2e} / {np.median(errs[:, 9]):.2e} / {np.median(errs[:, -1]):.2e} m, "
+              f"max {errs.max():.2e} m", flush=True)
+    results["reach_jdotv"] = reach
+
+    # 2. Solver iterations on Push (scripted).
+    orig = _original("Push")
+    push = {}
+    shift_done = None
+    for pair in args.iterations:
+        it, ls = (int(x) for x in pair.split("/"))
+        env, s0, acts, obs, wall = run_variant("Push", args.episodes, True, args.seed, solver_iterations=it,
+                                               ls_iterations=ls)
+        q0, v0, g = (np.asarray(x) for x in (s0.data.qpos, s0.data.qvel, s0.obs["desired_goal"]))
+        err, succ_o, succ_ours, spread = [], [], [], []
+        for b in range(args.episodes):
+            o_obs, so = _orig_episode(orig, "Push", q0[b], v0[b], g[b], None, True)
+            err.append(np.linalg.norm(obs["achieved_goal"][b, -1] - o_obs[-1]["achieved_goal"]))
+            succ_o.append(so)
+            succ_ours.append(float(np.linalg.norm(obs["achieved_goal"][b, -1] - g[b]) < 0.05))
+            if shift_done is None:
+                s_obs, _ = _orig_episode(orig, "Push", q0[b], v0[b], g[b], None, True, shift=1e-3)
+                spread.append(np.linalg.norm(s_obs[-1]["achieved_goal"] - o_obs[-1]["achieved_goal"]))
+        if shift_done is None:
+            shift_done = float(np.median(spread))
+        push[pair] = {"obj_final_err_median": float(np.median(err)), "obj_final_err_max": float(np.max(err)),
+                      "success_ours": float(np.mean(succ_ours)), "success_original": float(np.mean(succ_o)),
+                      "compile_and_run_s": wall}
+        print(f"Push scripted, iterations {pair:<7}: object final error median {np.median(err):.4f} max "
+              f"{np.max(err):.4f} m; success ours {np.mean(succ_ours):.2f} original {np.mean(succ_o):.2f}; "
+              f"C spread under a 1 mm shift, median {shift_done:.4f} m", flush=True)
+    results["push_iterations"] = push
+    results["push_c_spread_1mm_median"] = shift_done
+    if args.out:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(results, indent=2))
+    return results
+
+
+if __name__ == "__main__":
+    main()
