@@ -25,12 +25,13 @@ from flax import struct
 from tqc_jax import losses
 from tqc_jax.networks import TanhGaussianActor, make_critic_ensemble, sample_action
 from tqc_jax.normalizer import RunningNorm
-from tqc_jax.tqc import Batch, TQCState, scan_updates
+from tqc_jax.tqc import Batch, TQCState, mean_over_devices, scan_updates
 
 
 class _Base:
-    def __init__(self, cfg, obs_size: int, action_size: int, n_critics: int):
+    def __init__(self, cfg, obs_size: int, action_size: int, n_critics: int, axis_name: str | None = None):
         self.cfg = cfg
+        self.axis_name = axis_name  # set under shard_map: gradients and metrics are averaged over this axis
         self.obs_size = int(obs_size)
         self.action_size = int(action_size)
         self.actor = TanhGaussianActor(action_size, tuple(cfg.actor_hidden), cfg.activation,
@@ -68,8 +69,8 @@ def _copy(tree):
 class SAC(_Base):
     _metric_names = ("critic_loss", "actor_loss", "alpha_loss", "alpha", "entropy", "q_mean", "target_mean")
 
-    def __init__(self, cfg, obs_size: int, action_size: int):
-        super().__init__(cfg, obs_size, action_size, cfg.n_critics)
+    def __init__(self, cfg, obs_size: int, action_size: int, axis_name: str | None = None):
+        super().__init__(cfg, obs_size, action_size, cfg.n_critics, axis_name)
         self.target_entropy = float(-action_size if cfg.target_entropy is None else cfg.target_entropy)
         self.alpha_tx = optax.adam(cfg.alpha_lr)
 
@@ -111,6 +112,7 @@ class SAC(_Base):
         (c_loss, q), c_grads = jax.value_and_grad(critic_loss_fn, has_aux=True)(state.critic_params)
         (a_loss, logp), a_grads = jax.value_and_grad(actor_loss_fn, has_aux=True)(state.actor_params)
         l_loss, l_grad = jax.value_and_grad(losses.temperature_loss)(state.log_alpha, logp, self.target_entropy)
+        c_grads, a_grads, l_grad = mean_over_devices((c_grads, a_grads, l_grad), self.axis_name)
         c_upd, critic_opt = self.critic_tx.update(c_grads, state.critic_opt, state.critic_params)
         critic_params = optax.apply_updates(state.critic_params, c_upd)
         a_upd, actor_opt = self.actor_tx.update(a_grads, state.actor_opt, state.actor_params)
@@ -123,7 +125,7 @@ class SAC(_Base):
         )
         metrics = {"critic_loss": c_loss, "actor_loss": a_loss, "alpha_loss": l_loss, "alpha": alpha,
                    "entropy": -jnp.mean(logp), "q_mean": jnp.mean(q), "target_mean": jnp.mean(target)}
-        return new, metrics
+        return new, mean_over_devices(metrics, self.axis_name)
 
 
 class DeterministicState(struct.PyTreeNode):
@@ -142,8 +144,8 @@ class TD3(_Base):
 
     _metric_names = ("critic_loss", "actor_loss", "q_mean", "target_mean")
 
-    def __init__(self, cfg, obs_size: int, action_size: int):
-        super().__init__(cfg, obs_size, action_size, self._n_critics(cfg))
+    def __init__(self, cfg, obs_size: int, action_size: int, axis_name: str | None = None):
+        super().__init__(cfg, obs_size, action_size, self._n_critics(cfg), axis_name)
 
     # DDPG overrides these three.
     def _n_critics(self, cfg) -> int:
@@ -193,6 +195,7 @@ class TD3(_Base):
 
         (c_loss, q), c_grads = jax.value_and_grad(critic_loss_fn, has_aux=True)(state.critic_params)
         a_loss, a_grads = jax.value_and_grad(actor_loss_fn)(state.actor_params)
+        c_grads, a_grads = mean_over_devices((c_grads, a_grads), self.axis_name)
         c_upd, critic_opt = self.critic_tx.update(c_grads, state.critic_opt, state.critic_params)
         critic_params = optax.apply_updates(state.critic_params, c_upd)
         a_upd, actor_opt_new = self.actor_tx.update(a_grads, state.actor_opt, state.actor_params)
@@ -214,7 +217,8 @@ class TD3(_Base):
                                       state.target_critic_params),
             step=state.step + 1,
         )
-        return new, {"critic_loss": c_loss, "actor_loss": a_loss, "q_mean": jnp.mean(q), "target_mean": jnp.mean(target)}
+        metrics = {"critic_loss": c_loss, "actor_loss": a_loss, "q_mean": jnp.mean(q), "target_mean": jnp.mean(target)}
+        return new, mean_over_devices(metrics, self.axis_name)
 
 
 class DDPG(TD3):

@@ -93,6 +93,20 @@ class TrainArgs(Generic[A]):
     """Train this many seeds (--seed, --seed + 1, ...) at once, vmapped in one jitted program
     (tqc_jax/seeds.py); RUN_DIR then holds seed_<s>/ per seed plus metrics.csv (with a seed column),
     curves.png and summary.json over seeds. Not with --resume, --host-env or --checkpoint.every."""
+    devices: str = "1"
+    """Data-parallel training over N devices (the first N of jax.devices()) or 'all' (tqc_jax/parallel.py):
+    envs and replay buffer sharded along the env axis, params replicated, gradients averaged. 1 is the
+    single-device path. --loop.num-envs and --loop.batch-size must be multiples of N. With N > 1 no
+    checkpoints are written: not with --resume, --checkpoint.every, --host-env or --num-seeds > 1."""
+    distributed: bool = False
+    """Multi-host: call jax.distributed.initialize() before anything else (every process runs the same
+    command); --devices all then spans every host's devices. Unset options come from the cluster env."""
+    coordinator_address: Optional[str] = None
+    """With --distributed: host:port of process 0's coordinator."""
+    num_processes: Optional[int] = None
+    """With --distributed: the number of processes (hosts)."""
+    process_id: Optional[int] = None
+    """With --distributed: this process's index in [0, --num-processes)."""
     agent: A = field(default_factory=TQCConfig)
     """The algorithm's settings: TQCConfig, SACConfig, TD3Config or DDPGConfig, chosen by --algo."""
     buffer: BufferConfig = field(default_factory=BufferConfig)
@@ -127,8 +141,56 @@ def _peek(argv: Sequence[str]) -> argparse.Namespace:
     p.add_argument("--resume", default=None)
     p.add_argument("--host-env", default=None)
     p.add_argument("--algo", default=None)
+    p.add_argument("--distributed", action="store_true")
+    p.add_argument("--coordinator-address", "--coordinator_address", default=None)
+    p.add_argument("--num-processes", "--num_processes", default=None)
+    p.add_argument("--process-id", "--process_id", default=None)
     ns, _ = p.parse_known_args(list(argv))
     return ns
+
+
+def _int_option(flag: str, value) -> Optional[int]:
+    if value is None:
+        return None
+    try:
+        return int(value)
+    except ValueError:
+        raise CLIError(f"{flag} must be an integer, got {value!r}") from None
+
+
+def maybe_initialize_distributed(argv: Sequence[str]) -> bool:
+    """`--distributed`: `jax.distributed.initialize` with the --coordinator-address / --num-processes /
+    --process-id given (the rest from the cluster env), before anything else uses JAX. Returns whether it ran."""
+    peek = _peek(argv)
+    given = [f for f, v in (("--coordinator-address", peek.coordinator_address), ("--num-processes", peek.num_processes),
+                            ("--process-id", peek.process_id)) if v is not None]
+    if not peek.distributed:
+        if given:
+            raise CLIError(f"{given[0]} needs --distributed")
+        return False
+    from tqc_jax.parallel import initialize_distributed
+
+    num_processes = _int_option("--num-processes", peek.num_processes)
+    process_id = _int_option("--process-id", peek.process_id)
+    try:
+        initialize_distributed(peek.coordinator_address, num_processes, process_id)
+    except ValueError as e:
+        raise CLIError(str(e)) from None
+    except Exception as e:  # noqa: BLE001 - no cluster found, coordinator unreachable, ...
+        raise CLIError(f"--distributed: jax.distributed.initialize failed ({type(e).__name__}: {e})") from None
+    return True
+
+
+def resolve_num_devices(devices: str) -> int:
+    """--devices N|all as a number of devices (checked against those visible)."""
+    from tqc_jax.parallel import parse_devices, resolve_devices
+
+    try:
+        if parse_devices(devices) == 1:
+            return 1  # the single-device path: nothing to look up
+        return len(resolve_devices(devices))
+    except ValueError as e:
+        raise CLIError(str(e)) from None
 
 
 def _stored_config(run_dir: Path):
@@ -184,6 +246,12 @@ def parse_train_args(argv: Sequence[str]) -> TrainArgs:
             if bad:
                 raise CLIError(f"{flag} is not supported with --num-seeds {args.num_seeds} > 1 (multi-seed runs "
                                "write no checkpoints); train one seed per run instead")
+    if resolve_num_devices(args.devices) > 1:
+        for flag, bad in (("--resume", args.resume is not None), ("--checkpoint.every", args.checkpoint.every > 0),
+                          ("--host-env", bool(args.host_env)), ("--num-seeds", args.num_seeds > 1)):
+            if bad:
+                raise CLIError(f"{flag} is not supported with --devices {args.devices} (multi-device runs write no "
+                               "checkpoints and step MJX envs only); use --devices 1 for it")
     return args
 
 
@@ -290,8 +358,23 @@ def run_training(args: TrainArgs) -> dict:
         runner = HostTrainer(cfg, args.host_env or cfg.env)
         trainer = runner.trainer
     else:
-        runner = trainer = Trainer(cfg)
+        n_devices = resolve_num_devices(args.devices)
+        if n_devices > 1:
+            from tqc_jax.parallel import DataParallelTrainer
+
+            runner = trainer = DataParallelTrainer(cfg, devices=args.devices)
+        else:
+            runner = trainer = Trainer(cfg)
+    n_devices = getattr(trainer, "n_devices", 1)
+    if n_devices > 1:
+        import jax
+
+        if jax.process_count() > 1 and jax.process_index() > 0:  # every process logs; each to its own dir
+            run_dir = run_dir.with_name(f"{run_dir.name}-process{jax.process_index()}")
+            _check_run_dir(run_dir, resume)
     print(f"tqc-jax {args.algo} on {cfg.env} | device: {_describe_device()}", flush=True)
+    if n_devices > 1:
+        print(trainer.describe(), flush=True)
     print(json.dumps({"train": to_dict(cfg), "checkpoint": dataclasses.asdict(args.checkpoint)}, default=str), flush=True)
     print(trainer.plan.describe() + f" (planned before allocation; limit {cfg.buffer.max_memory_fraction:.0%} of free memory)")
     print(
@@ -314,7 +397,7 @@ def run_training(args: TrainArgs) -> dict:
         run_dir.mkdir(parents=True, exist_ok=True)
         stored = {"train": to_dict(cfg), "algo": args.algo, "host_env": args.host_env,
                   "checkpoint": dataclasses.asdict(args.checkpoint), "log": dataclasses.asdict(args.log),
-                  "versions": _versions(), "device": _describe_device()}
+                  "versions": _versions(), "device": _describe_device(), "devices": n_devices}
         carry = runner.init()
 
     # The logger writes config.json (once; a resumed run with changed settings adds config.<n>.json).
@@ -374,7 +457,7 @@ def run_training(args: TrainArgs) -> dict:
             ev = runner.evaluate(carry, seed=cfg.loop.seed + 1_000_003 + final_step)
         history[-1].update({k: float(v) for k, v in ev.items()})
         logger.log(final_step, {k: float(v) for k, v in ev.items()})
-    if ckpt.latest_step() != final_step:
+    if ckpt.latest_step() != final_step and n_devices == 1:  # multi-device runs write no checkpoints
         ckpt.save(final_step, carry, meta())
     last = history[-1] if history else {}
     summary = {
@@ -387,6 +470,7 @@ def run_training(args: TrainArgs) -> dict:
         "best_eval_return": max((h["eval_return"] for h in history if "eval_return" in h), default=None),
         "best_eval_success": max((h["eval_success"] for h in history if "eval_success" in h), default=None),
         "device": _describe_device(),
+        "devices": n_devices,
         "versions": _versions(),
         "run_dir": str(run_dir),
     }
@@ -411,6 +495,7 @@ def train_main(argv: Optional[Sequence[str]] = None) -> int:
     except ImportError:  # pragma: no cover
         CheckpointError = CLIError  # type: ignore
     try:
+        maybe_initialize_distributed(argv)  # before anything else touches a JAX backend
         args = parse_train_args(argv)
         run_training(args)
     except NonFiniteError as e:

@@ -38,14 +38,23 @@ class RunningNorm(struct.PyTreeNode):
     def std(self) -> jax.Array:
         return jnp.maximum(jnp.sqrt(self.var), self.eps)
 
-    def update(self, x: jax.Array) -> "RunningNorm":
-        """Merge the rows of `x` (..., D) into the statistics. A no-op when disabled."""
+    def update(self, x: jax.Array, axis_name: str | None = None) -> "RunningNorm":
+        """Merge the rows of `x` (..., D) into the statistics. A no-op when disabled.
+
+        Under `shard_map` with `axis_name`, `x` is this device's share of the batch: the batch's count, mean
+        and M2 are reduced over the axis first (two-pass: M2 about the global batch mean), so every device
+        merges the same whole batch and the statistics stay identical on all devices."""
         if not self.enabled:
             return self
         x = x.reshape(-1, x.shape[-1]).astype(jnp.float32)
         n_b = jnp.asarray(x.shape[0], jnp.float32)
-        mean_b = jnp.mean(x, axis=0)
-        m2_b = jnp.sum((x - mean_b) ** 2, axis=0)
+        if axis_name is None:
+            mean_b = jnp.mean(x, axis=0)
+            m2_b = jnp.sum((x - mean_b) ** 2, axis=0)
+        else:
+            n_b = jax.lax.psum(n_b, axis_name)
+            mean_b = jax.lax.psum(jnp.sum(x, axis=0), axis_name) / n_b
+            m2_b = jax.lax.psum(jnp.sum((x - mean_b) ** 2, axis=0), axis_name)
         total = self.count + n_b
         delta = mean_b - self.mean
         mean = self.mean + delta * (n_b / total)

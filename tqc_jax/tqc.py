@@ -45,8 +45,9 @@ class TQCState(struct.PyTreeNode):
 class TQC:
     """Holds the static parts (modules, optimisers, config); every method is a pure function of its arguments."""
 
-    def __init__(self, cfg: TQCConfig, obs_size: int, action_size: int):
+    def __init__(self, cfg: TQCConfig, obs_size: int, action_size: int, axis_name: str | None = None):
         self.cfg = cfg
+        self.axis_name = axis_name  # set under shard_map: gradients and metrics are averaged over this axis
         self.obs_size = int(obs_size)
         self.action_size = int(action_size)
         self.target_entropy = float(-action_size if cfg.target_entropy is None else cfg.target_entropy)
@@ -128,6 +129,7 @@ class TQC:
         alpha_loss, alpha_grad = jax.value_and_grad(losses.temperature_loss)(
             state.log_alpha, log_prob, self.target_entropy
         )
+        critic_grads, actor_grads, alpha_grad = mean_over_devices((critic_grads, actor_grads, alpha_grad), self.axis_name)
 
         c_upd, critic_opt = self.critic_tx.update(critic_grads, state.critic_opt, state.critic_params)
         critic_params = optax.apply_updates(state.critic_params, c_upd)
@@ -146,6 +148,7 @@ class TQC:
             "q_mean": jnp.mean(pred),
             "target_mean": jnp.mean(target),
         }
+        metrics = mean_over_devices(metrics, self.axis_name)
         new_state = state.replace(
             actor_params=actor_params,
             critic_params=critic_params,
@@ -167,6 +170,14 @@ class TQC:
     def metric_shapes(self) -> Dict[str, jax.ShapeDtypeStruct]:
         return {k: jax.ShapeDtypeStruct((), jnp.float32) for k in
                 ("critic_loss", "actor_loss", "alpha_loss", "alpha", "entropy", "q_mean", "target_mean")}
+
+
+def mean_over_devices(tree, axis_name: str | None):
+    """`lax.pmean` of every leaf over the data-parallel mesh axis; the identity when `axis_name` is None.
+
+    Each device's loss is a mean over its equal share of the batch, so the mean of the devices' gradients is
+    the gradient of the loss over the whole (global) batch."""
+    return tree if axis_name is None else jax.lax.pmean(tree, axis_name)
 
 
 def scan_updates(update, state, batches: Batch, key: jax.Array):

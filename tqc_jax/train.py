@@ -68,6 +68,8 @@ class Trainer:
 
             agent_factory = agent_class(cfg.algo)
         self.agent = agent_factory(cfg.agent, self.obs_size, self.action_size)
+        self.batch_size = loop.batch_size  # per sampling call; a data-parallel trainer samples its share per device
+        self.axis_name: Optional[str] = None  # the data-parallel mesh axis (tqc_jax/parallel.py); None: one device
         self.plan = rb.plan(cfg.buffer.capacity, loop.num_envs, self.obs_example, self.action_size)
         self.learning_starts_vec = math.ceil(loop.learning_starts / loop.num_envs)
         self.env_steps_per_chunk = loop.steps_per_chunk * loop.num_envs
@@ -97,7 +99,7 @@ class Trainer:
     # ------------------------------------------------------------------------------- sampling
     def sample_batches(self, buffer: rb.BufferState, key: jax.Array, n_batches: int) -> Batch:
         """n_batches x batch_size transitions, HER-relabeled for goal envs, as flat network inputs."""
-        b = self.cfg.loop.batch_size
+        b = self.batch_size
         k_idx, k_her = jax.random.split(key)
         t, e = rb.sample_indices(buffer, k_idx, n_batches * b)
         data = rb.gather(buffer, t, e)
@@ -140,7 +142,7 @@ class Trainer:
              "truncated": tr.truncated, "next_obs": tr.next_obs},
             tr.done,
         )
-        agent = carry.agent.replace(obs_norm=carry.agent.obs_norm.update(flat_obs(tr.obs)))
+        agent = carry.agent.replace(obs_norm=carry.agent.obs_norm.update(flat_obs(tr.obs), self.axis_name))
 
         def do_update(a):
             batches = self.sample_batches(buffer, k_sample, loop.grad_updates_per_step)
