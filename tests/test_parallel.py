@@ -129,14 +129,15 @@ def test_distributed_flags_call_jax_distributed_initialize(monkeypatch, capsys, 
 
 # -------------------------------------------------------------------------------------- two devices
 TRAINER_SCRIPT = r"""
-import sys
+import dataclasses
 import conftest  # noqa: F401 - registers the toy envs
 import jax, jax.numpy as jnp, numpy as np
 from jax.sharding import PartitionSpec as P
 import toy_envs
 from tqc_jax import buffer as rb
 from tqc_jax.baselines import DDPG
-from tqc_jax.config import BufferConfig, DDPGConfig, LoopConfig, NormalizerConfig, TQCConfig, TrainConfig
+from tqc_jax.config import (BufferConfig, DDPGConfig, LoopConfig, NormalizerConfig, TQCConfig, TrainConfig,
+                            agent_config_for)
 from tqc_jax.normalizer import RunningNorm
 from tqc_jax.obs import flat_obs
 from tqc_jax.parallel import AXIS, DataParallelTrainer, shard_map
@@ -243,6 +244,16 @@ np.testing.assert_allclose(np.asarray(norm.var), seen.var(0), rtol=1e-3, atol=1e
 g = shards(carry.buffer.data["obs"]["desired_goal"])
 assert not np.array_equal(g[0], g[1])
 
+# the baselines' pmean-ed updates keep their params identical on both devices too
+for algo in ("sac", "td3"):
+    bcfg = dataclasses.replace(goal_cfg(total_steps=200), algo=algo, agent=agent_config_for(algo, SMALL))
+    bt = DataParallelTrainer(bcfg, env=toy_envs.PointGoalEnv())
+    bc, bh = bt.run()
+    assert bh[-1]["updates"] == 50 and np.isfinite(bh[-1]["critic_loss"]), (algo, bh[-1])
+    for leaf in jax.tree_util.tree_leaves(bc.agent):
+        s = shards(leaf)
+        assert np.array_equal(s[0], s[1]), algo
+
 # 4. learning: the counting env that terminates at step 5 (gamma 0.9, reward 1): Q(t=0) = 4.0951 and
 #    Q(t=4) = 1. The 2-device run learns the same values as the 1-device run (same code, one device).
 agent = TQCConfig(n_quantiles=5, n_critics=2, drop_per_critic=0, actor_hidden=(32, 32), critic_hidden=(32, 32),
@@ -260,7 +271,7 @@ for n in (1, 2):
 print("Q", q)
 for n in (1, 2):
     assert 3.6 < q[n][0] < 4.6 and 0.7 < q[n][1] < 1.3, q
-assert np.all(np.abs(q[1] - q[2]) < 0.35), q
+assert np.all(np.abs(q[1] - q[2]) < 0.25), q
 print("OK")
 """
 
@@ -273,10 +284,12 @@ def test_two_devices_trainer(tmp_path):
 
 
 CLI_SCRIPT = r"""
-import json, sys
+import contextlib, io, json, sys
 from pathlib import Path
 import conftest  # noqa: F401
 import jax
+import numpy as np
+from tqc_jax.checkpoint import Checkpointer
 from tqc_jax.cli import EXIT_BAD_INPUT, train_main
 
 assert jax.device_count() == 2
@@ -286,36 +299,52 @@ TINY = ["--env", "toy_point_goal", "--agent.n-quantiles", "5", "--agent.n-critic
         "--buffer.capacity", "4000", "--loop.num-envs", "4", "--loop.batch-size", "32",
         "--loop.grad-updates-per-step", "2", "--loop.steps-per-chunk", "25", "--loop.learning-starts", "40",
         "--loop.eval-every", "200", "--loop.num-eval-envs", "4", "--log.no-progress-bar"]
-d = tmp / "run"
-assert train_main(TINY + ["--devices", "all", "--total-steps", "200", "--run-dir", str(d)]) == 0
+
+def rows(d):
+    return [json.loads(line) for line in (d / "metrics.jsonl").read_text().splitlines()]
+
+def train_err(argv):
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
+        rc = train_main(argv)
+    return rc, err.getvalue().strip().splitlines()
+
+# an uninterrupted 2-device run, and one checkpointed at 200 and resumed to 300
+full, d = tmp / "full", tmp / "run"
+assert train_main(TINY + ["--devices", "all", "--total-steps", "300", "--run-dir", str(full)]) == 0
+assert train_main(TINY + ["--devices", "2", "--total-steps", "200", "--checkpoint.every", "100", "--run-dir", str(d)]) == 0
 summary = json.loads((d / "summary.json").read_text())["summary"]
 assert summary["devices"] == 2 and summary["env_steps"] == 200 and "eval_success" in summary["final"]
 assert json.loads((d / "config.json").read_text())["devices"] == 2
 assert (d / "policy" / "actor.npz").is_file()
-assert not (d / "checkpoints").exists() or not any((d / "checkpoints").iterdir())
+assert Checkpointer(d / "checkpoints").all_steps() == [100, 200]
+rc, lines = train_err(["--resume", str(d), "--total-steps", "300", "--log.no-progress-bar"])
+assert rc == EXIT_BAD_INPUT and lines == [f"error: --resume {d}: the run was trained on 2 device(s), not 1; "
+                                          "pass --devices 2"], lines
+assert train_main(["--resume", str(d), "--devices", "2", "--total-steps", "300", "--log.no-progress-bar"]) == 0
+got, ref = rows(d), rows(full)
+assert [r["step"] for r in got] == [r["step"] for r in ref] == [100, 200, 300]
+for k in ("critic_loss", "actor_loss", "alpha", "eval_return", "train_reward"):
+    np.testing.assert_allclose([r.get(k, np.nan) for r in got], [r.get(k, np.nan) for r in ref], rtol=1e-5, err_msg=k)
+pa, pb = np.load(d / "policy" / "actor.npz"), np.load(full / "policy" / "actor.npz")
+for k in pa.files:
+    np.testing.assert_allclose(pa[k], pb[k], rtol=1e-6, atol=1e-7)
+
 for extra, message in (
-    (["--devices", "2", "--checkpoint.every", "100"], "--checkpoint.every is not supported with --devices 2"),
     (["--devices", "2", "--num-seeds", "2"], "--num-seeds is not supported with --devices 2"),
     (["--devices", "2", "--loop.num-envs", "3"], "loop.num_envs=3 is not divisible by the 2 devices"),
     (["--devices", "3"], "--devices 3: only 2 cpu device(s) are visible"),
 ):
     bad = tmp / "bad"
-    import io, contextlib
-    err = io.StringIO()
-    with contextlib.redirect_stderr(err):
-        rc = train_main(TINY + extra + ["--total-steps", "100", "--run-dir", str(bad)])
-    lines = err.getvalue().strip().splitlines()
+    rc, lines = train_err(TINY + extra + ["--total-steps", "100", "--run-dir", str(bad)])
     assert rc == EXIT_BAD_INPUT and len(lines) == 1 and message in lines[0], (extra, rc, lines)
     assert not bad.exists()
-err = io.StringIO()
-with contextlib.redirect_stderr(err):
-    assert train_main(["--resume", str(d), "--devices", "2"]) == EXIT_BAD_INPUT
-assert "--resume is not supported with --devices 2" in err.getvalue(), err.getvalue()
 print("OK")
 """
 
 
 def test_two_devices_cli(tmp_path):
-    """`--devices all` on two devices trains end to end and records the device count; the combinations it
+    """`--devices all|2` on two devices trains end to end and records the device count; a checkpointed run
+    resumed (on 2 devices; another count is refused) continues as the uninterrupted one; the combinations it
     cannot do are refused with one line and exit status 2, before anything is written."""
     run_two_devices(CLI_SCRIPT, tmp_path)

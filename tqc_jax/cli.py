@@ -96,8 +96,8 @@ class TrainArgs(Generic[A]):
     devices: str = "1"
     """Data-parallel training over N devices (the first N of jax.devices()) or 'all' (tqc_jax/parallel.py):
     envs and replay buffer sharded along the env axis, params replicated, gradients averaged. 1 is the
-    single-device path. --loop.num-envs and --loop.batch-size must be multiples of N. With N > 1 no
-    checkpoints are written: not with --resume, --checkpoint.every, --host-env or --num-seeds > 1."""
+    single-device path. --loop.num-envs and --loop.batch-size must be multiples of N. A run resumes on as
+    many devices as it was trained on. Not with --host-env or --num-seeds > 1."""
     distributed: bool = False
     """Multi-host: call jax.distributed.initialize() before anything else (every process runs the same
     command); --devices all then spans every host's devices. Unset options come from the cluster env."""
@@ -247,11 +247,16 @@ def parse_train_args(argv: Sequence[str]) -> TrainArgs:
                 raise CLIError(f"{flag} is not supported with --num-seeds {args.num_seeds} > 1 (multi-seed runs "
                                "write no checkpoints); train one seed per run instead")
     if resolve_num_devices(args.devices) > 1:
-        for flag, bad in (("--resume", args.resume is not None), ("--checkpoint.every", args.checkpoint.every > 0),
-                          ("--host-env", bool(args.host_env)), ("--num-seeds", args.num_seeds > 1)):
+        for flag, bad in (("--host-env", bool(args.host_env)), ("--num-seeds", args.num_seeds > 1)):
             if bad:
-                raise CLIError(f"{flag} is not supported with --devices {args.devices} (multi-device runs write no "
-                               "checkpoints and step MJX envs only); use --devices 1 for it")
+                raise CLIError(f"{flag} is not supported with --devices {args.devices} (multi-device runs step MJX "
+                               "envs only, one seed per run); use --devices 1 for it")
+    if peek.resume:
+        _, stored = _stored_config(Path(peek.resume))
+        trained_on, asked = int(stored.get("devices", 1)), resolve_num_devices(args.devices)
+        if trained_on != asked:
+            raise CLIError(f"--resume {peek.resume}: the run was trained on {trained_on} device(s), not {asked}; "
+                           f"pass --devices {trained_on}")
     return args
 
 
@@ -366,10 +371,14 @@ def run_training(args: TrainArgs) -> dict:
         else:
             runner = trainer = Trainer(cfg)
     n_devices = getattr(trainer, "n_devices", 1)
+    multi_host = False
     if n_devices > 1:
         import jax
 
-        if jax.process_count() > 1 and jax.process_index() > 0:  # every process logs; each to its own dir
+        multi_host = jax.process_count() > 1
+        if multi_host and (resume or args.checkpoint.every > 0):  # a checkpoint gathers the carry to one host
+            raise CLIError("--resume and --checkpoint.every are not supported in multi-host runs (--distributed)")
+        if multi_host and jax.process_index() > 0:  # every process logs; each to its own dir
             run_dir = run_dir.with_name(f"{run_dir.name}-process{jax.process_index()}")
             _check_run_dir(run_dir, resume)
     print(f"tqc-jax {args.algo} on {cfg.env} | device: {_describe_device()}", flush=True)
@@ -389,7 +398,8 @@ def run_training(args: TrainArgs) -> dict:
     if resume:
         import jax
 
-        carry, meta = ckpt.restore(jax.eval_shape(runner.init))  # abstract template: no second buffer
+        template = runner.restore_template() if hasattr(runner, "restore_template") else jax.eval_shape(runner.init)
+        carry, meta = ckpt.restore(template)  # abstract template: no second buffer
         history = list(meta.get("history", []))
         stored = json.loads((run_dir / "config.json").read_text())
         print(f"resumed {run_dir} at env step {trainer.env_steps(carry):,}", flush=True)
@@ -457,7 +467,7 @@ def run_training(args: TrainArgs) -> dict:
             ev = runner.evaluate(carry, seed=cfg.loop.seed + 1_000_003 + final_step)
         history[-1].update({k: float(v) for k, v in ev.items()})
         logger.log(final_step, {k: float(v) for k, v in ev.items()})
-    if ckpt.latest_step() != final_step and n_devices == 1:  # multi-device runs write no checkpoints
+    if ckpt.latest_step() != final_step and not multi_host:
         ckpt.save(final_step, carry, meta())
     last = history[-1] if history else {}
     summary = {

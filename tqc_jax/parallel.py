@@ -24,6 +24,9 @@ is the single-device update on a global batch of the same size drawn as n equal 
 uniform over its own envs' entries, instead of uniform over all entries), and the env streams use other
 keys, so results agree in distribution, not in the bits.
 
+Checkpoints hold the whole carry (gathered to the host) and are restored sharded (`restore_template`); the
+per-device keys have a leading device axis, so a run resumes only on as many devices as it was trained on.
+
 Metrics: update metrics are averaged over devices; episode metrics are gathered over all envs before the
 chunk summary, so the host loop (`Trainer.run`, `ChunkReport`, evaluation) is unchanged. Evaluation runs
 the replicated agent (each device computes the same small eval batch).
@@ -190,6 +193,14 @@ class DataParallelTrainer(Trainer):
         env, buffer = self._local_init_fn(_put(device_keys(k_env, self.n_devices), keys_sharding))
         return TrainCarry(agent=agent, env=env, buffer=buffer, key=_put(device_keys(key, self.n_devices), keys_sharding),
                           vec_step=_put(jnp.zeros((), jnp.int32), self.replicated))
+
+    def restore_template(self) -> TrainCarry:
+        """The carry's shapes, dtypes and shardings, allocating nothing: the template `Checkpointer.restore`
+        needs to put a restored carry back sharded (a checkpoint holds the whole, gathered carry)."""
+        shapes = jax.eval_shape(self.init)
+        return jax.tree_util.tree_map(
+            lambda sh, sub: jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=sh), sub),
+            self.shardings, shapes, is_leaf=lambda x: isinstance(x, NamedSharding))
 
     # ----------------------------------------------------------------------------------- chunk
     def _local_chunk(self, carry: TrainCarry):
