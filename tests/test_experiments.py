@@ -120,8 +120,35 @@ def test_grid_smoke(tmp_path):
         assert c["final"]["n"] == 2 and c["bias"]["steps"] == [100, 200]
         assert all(n == 2 * 3 for n in c["bias"]["n_valid"][0])
         assert np.isfinite(c["final_bias"]["mean"]["mean"])
-    assert "min" in res["cells"][1]["final_bias"]
+    assert "min" in res["cells"][1]["final_bias"] and "soft_mean" in res["cells"][0]["final_bias"]
     stored = json.loads((tmp_path / "grid" / "results.json").read_text())
     assert stored["cells"][0]["label"] == "tqc N=5 d=1 Nc=2"
     for f in ("results.md", "curves.png", "bias.png"):
         assert (tmp_path / "grid" / f).is_file()
+
+
+def test_soft_returns_by_hand():
+    # gamma = 0.5, one episode of 3 steps, rewards 1, bonus b = (10, 20, 40) = alpha (-log pi) at each state.
+    # Soft target of step t adds the bonus of the later steps only:
+    # G2 = 1; G1 = 1 + .5 (40 + 1) = 21.5; G0 = 1 + .5 (20 + 21.5) = 21.75.
+    r = np.ones((3, 1))
+    bonus = np.array([[10.0], [20.0], [40.0]])
+    alive = np.ones((3, 1))
+    np.testing.assert_allclose(oe.soft_returns(r, bonus, alive, 0.5), [[21.75], [21.5], [1.0]])
+
+
+def test_bias_table():
+    cell = {"label": "tqc", "bias": {"steps": [100, 200], "bias_mean": [[1.0, 2.0], [3.0, 4.0]]}}
+    t = table.bias_table([cell, {"label": "no probe"}], "bias_mean")
+    assert t.splitlines()[0] == "| env steps | tqc |"
+    assert t.splitlines()[2:] == ["| 100 | 2.0 ± 1.0 |", "| 200 | 3.0 ± 1.0 |"]
+
+
+def test_grid_cli_dry_run_and_bad_env(capsys):
+    from tqc_jax.experiments.grid import main
+
+    assert main(["--env", "inverted_pendulum", "--algos", "tqc", "sac", "--drop-per-critic", "0", "2", "--dry-run"]) == 0
+    out = capsys.readouterr().out
+    assert "3 cells x 3 seeds" in out and "tqc N=25 d=0 Nc=3" in out and "  sac" in out
+    assert main(["--env", "hopr", "--dry-run"]) == 2
+    assert "unknown env 'hopr'" in capsys.readouterr().err

@@ -53,6 +53,8 @@ class GridConfig:
     tail_tol: float = 0.01
     """Truncated episodes: only steps with gamma^(steps left) <= tail_tol count (see overestimation)."""
     out_dir: Path = Path("runs/grid")
+    dry_run: bool = False
+    """Only validate and list the cells (with their env steps and seeds), then exit."""
 
     def __post_init__(self):
         if not self.algos:
@@ -151,6 +153,8 @@ def run_cell(cell: Cell, grid: GridConfig, log=print) -> Dict[str, Any]:
             stats = probe(carry, step)
             bias_history.append({"step": step, "per_seed": stats})
             line += " | bias(Q-MC) " + " ".join(f"{s['bias_mean']:.2f}" for s in stats)
+            if "soft_bias_mean" in stats[0]:
+                line += " | soft " + " ".join(f"{s['soft_bias_mean']:.2f}" for s in stats)
         log(line + f" | {time.monotonic() - t0:.0f} s")
         return False
 
@@ -169,7 +173,9 @@ def run_cell(cell: Cell, grid: GridConfig, log=print) -> Dict[str, Any]:
     if bias_history:
         entry["bias"] = table.bias_curves(bias_history)
         last = bias_history[-1]["per_seed"]
-        entry["final_bias"] = {k[len("bias_"):]: table.mean_std([s[k] for s in last]) for k in last[0] if k.startswith("bias_")}
+        # bias_mean -> "mean", soft_bias_min -> "soft_min", ... (relative biases stay in entry["bias"])
+        entry["final_bias"] = {k.replace("bias_", ""): table.mean_std([s[k] for s in last])
+                               for k in last[0] if k.startswith(("bias_", "soft_bias_"))}
     return entry
 
 
@@ -217,8 +223,20 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
 
     try:
         grid = tyro.cli(GridConfig, args=None if argv is None else list(argv), prog="tqc-grid")
+        import envs
+
+        if grid.env not in envs.list_envs():
+            envs.make(grid.env)  # raises the registry's error, which lists the valid names
+        if grid.dry_run:
+            todo = cells(grid)
+            loop = todo[0].cfg.loop
+            print(f"{len(todo)} cells x {grid.num_seeds} seeds (seeds {grid.seed}..{grid.seed + grid.num_seeds - 1}), "
+                  f"{loop.total_steps:,} env steps each, {loop.num_envs} envs per seed:")
+            for c in todo:
+                print("  " + c.label)
+            return 0
         run_grid(grid)
-    except ConfigError as e:
+    except (ConfigError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     return 0

@@ -8,7 +8,13 @@ episode's end. Two biases of this comparison, both stated in docs/EXPERIMENTS.md
   gamma^(T - t) V(s_T). Steps of truncated episodes count only when T - t >= H with gamma^H <= `tail_tol`
   (so the missing tail is at most tail_tol * |V|); every step of a terminated episode counts (G_t exact).
 * soft values: SAC/TQC critics estimate the soft value of the *stochastic* policy, which includes the
-  entropy bonus -alpha log pi of future steps, while G_t is the plain return of the deterministic policy.
+  entropy bonus -alpha log pi(a_k | s_k) of every future step k > t, while G_t is the plain return of the
+  deterministic policy. With the usual target entropy -dim(A) that bonus is negative at convergence
+  (about -alpha dim(A) gamma / (1 - gamma)), so a critic that is exact for its own target looks
+  *under*-estimating against G_t. For agents with a temperature, the rollouts also draw one action
+  a~ ~ pi(.|s_k) per visited state and report `soft_bias` against the soft return
+  G_t + sum_{k > t} gamma^(k - t) alpha (-log pi(a~_k | s_k)): the entropy bonus estimated on the states
+  the deterministic policy visits (the stochastic policy's states differ a little).
 
 TQC's estimate is the mean over all atoms of all critics; SAC/TD3/DDPG report the mean and the min of
 their critics (the agents' `q_estimates`).
@@ -23,6 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from tqc_jax.networks import sample_action
 from tqc_jax.obs import flat_obs
 
 
@@ -64,26 +71,40 @@ def rollout_with_q(trainer, agent_state, key: jax.Array, n: int) -> Dict[str, ja
     the episode runs, at the step's start) and q_<name> for each of the agent's `q_estimates`. Jittable."""
     env = trainer.eval_env
     agent = trainer.agent
-    state = jax.vmap(env.reset)(jax.random.split(key, n))
+    k_reset, k_pi = jax.random.split(key)
+    state = jax.vmap(env.reset)(jax.random.split(k_reset, n))
+    soft = hasattr(agent_state, "log_alpha")  # SAC / TQC: a temperature and a stochastic actor
 
     def body(c, _):
-        s, alive = c
+        s, alive, k = c
+        k, k_step = jax.random.split(k)
         obs = flat_obs(s.obs)
         action = agent.act(agent_state, obs, deterministic=True)
         q = agent.q_estimates(agent_state, obs, action)
         s2 = jax.vmap(env.step)(s, action)
         out = {"reward": s2.reward, "terminated": s2.terminated, "alive": alive}
         out.update({f"q_{k}": v for k, v in q.items()})
+        if soft:
+            mean, log_std = agent.actor.apply(agent_state.actor_params, agent_state.obs_norm.normalize(obs))
+            _, log_prob = sample_action(mean, log_std, k_step)
+            out["entropy_bonus"] = -jnp.exp(agent_state.log_alpha) * log_prob  # alpha (-log pi(a~|s))
         done = jnp.maximum(s2.terminated, s2.truncated)
-        return (s2, alive * (1.0 - done)), out
+        return (s2, alive * (1.0 - done), k), out
 
-    _, out = jax.lax.scan(body, (state, jnp.ones((n,), jnp.float32)), None, length=env.episode_length)
+    init = (state, jnp.ones((n,), jnp.float32), k_pi)
+    _, out = jax.lax.scan(body, init, None, length=env.episode_length)
     return out
+
+
+def soft_returns(rewards: np.ndarray, bonus: np.ndarray, alive: np.ndarray, gamma: float) -> np.ndarray:
+    """G_t + sum_{k > t} gamma^(k - t) bonus_k: the Monte-Carlo target of a soft critic (bonus = -alpha log pi)."""
+    return mc_returns(np.asarray(rewards) + np.asarray(bonus), alive, gamma) - np.asarray(alive) * np.asarray(bonus)
 
 
 def bias_stats(rollout: Dict[str, np.ndarray], gamma: float, horizon: int) -> Dict[str, float]:
     """Per-rollout summary: mc_return (mean G_t over valid steps), q_<name>, bias_<name> = mean(Q - G) and
-    rel_bias_<name> = bias / mean |G|, n_valid. NaN when no step is valid."""
+    rel_bias_<name> = bias / mean |G|, n_valid; with an `entropy_bonus` also soft_mc_return and
+    soft_bias_<name> / soft_rel_bias_<name> against the soft return. NaN when no step is valid."""
     g = mc_returns(rollout["reward"], rollout["alive"], gamma)
     valid = valid_steps(rollout["alive"], rollout["terminated"], horizon)
     n = int(valid.sum())
@@ -91,15 +112,21 @@ def bias_stats(rollout: Dict[str, np.ndarray], gamma: float, horizon: int) -> Di
     nan = float("nan")
     out["mc_return"] = float(g[valid].mean()) if n else nan
     scale = float(np.abs(g[valid]).mean()) if n else nan
+    targets = {"": g}
+    if "entropy_bonus" in rollout:
+        gs = soft_returns(rollout["reward"], rollout["entropy_bonus"], rollout["alive"], gamma)
+        targets["soft_"] = gs
+        out["soft_mc_return"] = float(gs[valid].mean()) if n else nan
     for k, q in rollout.items():
         if not k.startswith("q_"):
             continue
         name = k[2:]
         q = np.asarray(q, np.float64)
         out[f"q_{name}"] = float(q[valid].mean()) if n else nan
-        bias = float((q - g)[valid].mean()) if n else nan
-        out[f"bias_{name}"] = bias
-        out[f"rel_bias_{name}"] = bias / scale if n and scale > 0 else nan
+        for prefix, target in targets.items():
+            bias = float((q - target)[valid].mean()) if n else nan
+            out[f"{prefix}bias_{name}"] = bias
+            out[f"{prefix}rel_bias_{name}"] = bias / scale if n and scale > 0 else nan
     return out
 
 

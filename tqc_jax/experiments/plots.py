@@ -59,23 +59,22 @@ def plot_learning_curves(curves: Mapping[str, Mapping[str, list]], path: Path, y
 
 
 def plot_bias(biases: Mapping[str, Mapping[str, list]], path: Path, title: str = "") -> Path:
-    """`biases`: label -> `table.bias_curves` output. Left: mean(Q - MC return); right: the same relative to
-    mean |MC return|. Critics with a min (SAC) get a dashed second line for it."""
+    """`biases`: label -> `table.bias_curves` output. Left: mean(Q - MC return); right: mean(Q - soft MC
+    return) (agents with a temperature only). Critics with a min (SAC) get a dashed second line for it."""
     fig, axes = _figure(2)
-    for label, b in biases.items():
+    for idx, (label, b) in enumerate(biases.items()):
         for name, style in (("mean", "-"), ("min", "--")):
-            if f"bias_{name}" not in b:
-                continue
             lab = f"{label} [{name} of critics]" if "bias_min" in b else label
-            _band(axes[0], b["steps"], b[f"bias_{name}"], lab, linestyle=style)
-            _band(axes[1], b["steps"], b[f"rel_bias_{name}"], lab, linestyle=style)
-    for ax, yl in zip(axes, ("Q − MC return", "(Q − MC return) / mean |MC return|")):
+            for ax, key in ((axes[0], f"bias_{name}"), (axes[1], f"soft_bias_{name}")):
+                if key in b:
+                    _band(ax, b["steps"], b[key], lab, linestyle=style, color=f"C{idx}")
+    for ax, yl in zip(axes, ("Q − MC return", "Q − soft MC return (entropy bonus included)")):
         ax.axhline(0.0, color="k", linewidth=0.8)
         ax.set_xlabel("env steps")
         ax.set_ylabel(yl)
         ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 4))
         ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=7)
+        ax.legend(fontsize=7)
     if title:
         fig.suptitle(title)
     return _save(fig, path)
