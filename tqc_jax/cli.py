@@ -385,7 +385,7 @@ def run_training(args: TrainArgs) -> dict:
     if n_devices > 1:
         print(trainer.describe(), flush=True)
     print(json.dumps({"train": to_dict(cfg), "checkpoint": dataclasses.asdict(args.checkpoint)}, default=str), flush=True)
-    print(trainer.plan.describe() + f" (planned before allocation; limit {cfg.buffer.max_memory_fraction:.0%} of free memory)")
+    print(getattr(trainer, "global_plan", trainer.plan).describe() + f" (planned before allocation; limit {cfg.buffer.max_memory_fraction:.0%} of free memory)")
     print(
         f"{runner.total_env_steps:,} env steps in chunks of {cfg.loop.steps_per_chunk} vector steps "
         f"x {cfg.loop.num_envs} envs; {cfg.loop.grad_updates_per_step} updates of batch {cfg.loop.batch_size} per vector step",
