@@ -44,6 +44,20 @@ def test_too_large_buffer_raises_before_allocation():
         rb.check_fits(p, 0.5)
 
 
+def test_largest_capacity_is_what_check_fits_accepts(monkeypatch):
+    # 1 MiB free, half of it usable = 524,288 B; a transition of jnp.zeros(2) obs with 1-dim action:
+    # obs + next_obs 4 floats, action 1, reward/terminated/truncated 3 -> 8 floats = 32 B, + 12 B bookkeeping = 44 B.
+    # 524,288 // 44 = 11,915 transitions, rounded down to whole steps of 8 envs -> 11,912.
+    monkeypatch.setattr(rb, "free_device_memory", lambda device=None: (1 << 20, "test"))
+    p = rb.plan(8, 8, jnp.zeros(2), 1)
+    assert p.bytes_per_transition == 44
+    cap, where = rb.largest_capacity(p, 0.5)
+    assert (cap, where) == (11_912, "test")
+    rb.check_fits(rb.plan(cap, 8, jnp.zeros(2), 1), 0.5)  # fits exactly
+    with pytest.raises(rb.BufferTooLargeError, match="use --buffer.capacity 11,912 or less"):
+        rb.check_fits(rb.plan(cap + 8, 8, jnp.zeros(2), 1), 0.5)
+
+
 def test_capacity_below_num_envs_is_an_error():
     with pytest.raises(rb.BufferTooLargeError, match="smaller than num_envs=8"):
         rb.plan(4, 8, jnp.zeros(2), 1)

@@ -126,13 +126,23 @@ def free_device_memory(device=None) -> tuple[int | None, str]:
         return None, "unknown"
 
 
+def largest_capacity(p: BufferPlan, max_fraction: float = 0.5, device=None) -> tuple[int | None, str]:
+    """The largest capacity (a whole number of vector steps of `p.num_envs`) whose buffer fits in
+    `max_fraction` of the free memory of `device`, and where that memory figure came from (None if unknown)."""
+    free, where = free_device_memory(device)
+    if free is None:
+        return None, where
+    allowed = int(free * max_fraction)
+    return (allowed // p.bytes_per_transition) // p.num_envs * p.num_envs, where
+
+
 def check_fits(p: BufferPlan, max_fraction: float = 0.5, device=None) -> None:
     free, where = free_device_memory(device)
     if free is None:
         return
     allowed = int(free * max_fraction)
     if p.total_bytes > allowed:
-        max_cap = (allowed // p.bytes_per_transition) // p.num_envs * p.num_envs
+        max_cap, _ = largest_capacity(p, max_fraction, device)
         raise BufferTooLargeError(
             f"buffer.capacity={p.capacity:,} needs {format_bytes(p.total_bytes)} "
             f"({p.bytes_per_transition} B per transition) but only {format_bytes(allowed)} may be used "

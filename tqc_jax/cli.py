@@ -385,7 +385,11 @@ def run_training(args: TrainArgs) -> dict:
     if n_devices > 1:
         print(trainer.describe(), flush=True)
     print(json.dumps({"train": to_dict(cfg), "checkpoint": dataclasses.asdict(args.checkpoint)}, default=str), flush=True)
-    print(getattr(trainer, "global_plan", trainer.plan).describe() + f" (planned before allocation; limit {cfg.buffer.max_memory_fraction:.0%} of free memory)")
+    global_plan = getattr(trainer, "global_plan", trainer.plan)
+    largest, where = rb.largest_capacity(trainer.plan, cfg.buffer.max_memory_fraction)
+    fits = "" if largest is None else (
+        f"; the largest that fits: {largest * (global_plan.num_envs // trainer.plan.num_envs):,} transitions ({where})")
+    print(global_plan.describe() + f" (planned before allocation; limit {cfg.buffer.max_memory_fraction:.0%} of free memory{fits})")
     print(
         f"{runner.total_env_steps:,} env steps in chunks of {cfg.loop.steps_per_chunk} vector steps "
         f"x {cfg.loop.num_envs} envs; {cfg.loop.grad_updates_per_step} updates of batch {cfg.loop.batch_size} per vector step",
