@@ -64,6 +64,16 @@ def _check_common(cfg) -> None:
     _in_range(cfg, "tau", 0.0, 1.0, lo_open=True)
 
 
+def _check_gaussian_actor(cfg) -> None:
+    """The temperature and log-std fields shared by the tanh-Gaussian agents (TQC, SAC)."""
+    name = type(cfg).__name__
+    _positive_float(cfg, "alpha_lr", "init_alpha")
+    if cfg.target_entropy is not None and not math.isfinite(cfg.target_entropy):
+        raise ConfigError(f"{name}.target_entropy must be finite or None, got {cfg.target_entropy!r}")
+    if not cfg.log_std_min < cfg.log_std_max:
+        raise ConfigError(f"{name}.log_std_min ({cfg.log_std_min}) must be smaller than log_std_max ({cfg.log_std_max})")
+
+
 @dataclass(frozen=True)
 class TQCConfig:
     """The TQC agent: networks, losses and optimisers."""
@@ -104,13 +114,8 @@ class TQCConfig:
                     f"TQCConfig.{name} must be smaller than n_quantiles={self.n_quantiles}, got {getattr(self, name)}"
                 )
         _check_common(self)
-        _positive_float(self, "alpha_lr", "kappa", "init_alpha")
-        if self.target_entropy is not None and not math.isfinite(self.target_entropy):
-            raise ConfigError(f"TQCConfig.target_entropy must be finite or None, got {self.target_entropy!r}")
-        if not self.log_std_min < self.log_std_max:
-            raise ConfigError(
-                f"TQCConfig.log_std_min ({self.log_std_min}) must be smaller than log_std_max ({self.log_std_max})"
-            )
+        _positive_float(self, "kappa")
+        _check_gaussian_actor(self)
 
 
 @dataclass(frozen=True)
@@ -136,11 +141,7 @@ class SACConfig:
     def __post_init__(self):
         _positive_int(self, "n_critics")
         _check_common(self)
-        _positive_float(self, "alpha_lr", "init_alpha")
-        if self.target_entropy is not None and not math.isfinite(self.target_entropy):
-            raise ConfigError(f"SACConfig.target_entropy must be finite or None, got {self.target_entropy!r}")
-        if not self.log_std_min < self.log_std_max:
-            raise ConfigError(f"SACConfig.log_std_min ({self.log_std_min}) must be smaller than log_std_max ({self.log_std_max})")
+        _check_gaussian_actor(self)
 
 
 @dataclass(frozen=True)
