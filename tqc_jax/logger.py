@@ -355,6 +355,12 @@ def plot_curve(rows: List[Mapping[str, Any]], path: Path, title: str = "") -> Pa
     if title:
         fig.suptitle(title)
     fig.tight_layout()
+    return save_png_atomic(fig, path)
+
+
+def save_png_atomic(fig, path: Path) -> Path:
+    """Writes a matplotlib figure to `path` as PNG through a temporary file and a rename: a reader never sees
+    a half-written image, and an interrupted write leaves the previous file."""
     path = Path(path)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".png", dir=path.parent)
     os.close(fd)
