@@ -23,7 +23,6 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import warnings
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -34,20 +33,9 @@ import numpy as np  # noqa: E402
 from envs.fetch import TASKS  # noqa: E402
 from envs.fetch import model as fm  # noqa: E402
 from envs.fetch.env import DEFAULT_LS_ITERATIONS, DEFAULT_SOLVER_ITERATIONS  # noqa: E402
-from envs.fetch.scripted import scripted_policy  # noqa: E402
+from envs.fetch.original import original_env, run_episode  # noqa: E402
 
 T = 50
-
-
-def _gym_env(task):
-    import envs._gymrobotics_compat  # noqa: F401  (the mujoco>=3.12 joint-type shim; harmless on 3.11)
-    import gymnasium as gym
-    import gymnasium_robotics
-
-    gym.register_envs(gymnasium_robotics)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        return gym.make(f"Fetch{task}-v4").unwrapped
 
 
 def _with_model(env, model):
@@ -59,28 +47,12 @@ def _with_model(env, model):
 
 def _episode(env, task, qpos, qvel, goal, actions=None):
     """Runs one episode from a reset state; returns (grip positions (T+1,3), object positions, final success)."""
-    env.data.qpos[:], env.data.qvel[:] = qpos, qvel
-    env.data.qacc_warmstart[:] = 0.0
-    env.data.ctrl[:] = 0.0
-    env.data.time = 0.0
-    env.goal = goal.copy()
-    mujoco.mj_forward(env.model, env.data)
-    o = env._get_obs()
-    grip, obj, success = [o["observation"][:3]], [o["achieved_goal"]], 0.0
-    for t in range(T):
-        if actions is None:
-            a = scripted_policy(np, o["observation"], o["desired_goal"], t, task)
-        else:
-            a = actions[t]
-        o, _, _, _, info = env.step(np.asarray(a, np.float32))
-        grip.append(o["observation"][:3])
-        obj.append(o["achieved_goal"])
-        success = float(info["is_success"])
-    return np.array(grip), np.array(obj), success
+    obs, _, successes = run_episode(env, task, qpos, qvel, goal, actions, steps=T)
+    return np.array([o["observation"][:3] for o in obs]), np.array([o["achieved_goal"] for o in obs]), successes[-1]
 
 
 def measure(task, episodes, seed):
-    base = _gym_env(task)
+    base = original_env(task)
     spec = fm.task_spec(task)
     obj_adr = base.model.joint(fm.OBJECT_JOINT).qposadr[0] if spec.has_object else None
     resets = []
@@ -104,7 +76,7 @@ def measure(task, episodes, seed):
     for policy in ("random", "scripted"):
         runs = {}
         for name, (model, shift) in variants.items():
-            env = _with_model(_gym_env(task), model)
+            env = _with_model(original_env(task), model)
             res = []
             for i, (q, v, g) in enumerate(resets):
                 q = q.copy()

@@ -18,7 +18,6 @@ import argparse
 import json
 import sys
 import time
-import warnings
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -31,20 +30,10 @@ import numpy as np  # noqa: E402
 from mujoco import mjx  # noqa: E402
 
 from envs.fetch import make_fetch  # noqa: E402
+from envs.fetch.original import original_env, run_episode  # noqa: E402
 from envs.fetch.scripted import scripted_policy  # noqa: E402
 
 T = 50
-
-
-def _original(task):
-    import envs._gymrobotics_compat  # noqa: F401
-    import gymnasium as gym
-    import gymnasium_robotics
-
-    gym.register_envs(gymnasium_robotics)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        return gym.make(f"Fetch{task}-v4").unwrapped
 
 
 def _rollout(env, scripted):
@@ -61,20 +50,14 @@ def _rollout(env, scripted):
     return jax.jit(jax.vmap(one))
 
 
-def _orig_episode(orig, task, qpos, qvel, goal, actions, scripted, shift=0.0):
-    orig.reset(seed=0)
-    orig.data.qpos[:], orig.data.qvel[:] = qpos, qvel
+def _orig_episode(orig, task, qpos, qvel, goal, actions, shift=0.0):
+    """The original's observations after each of T steps (scripted when `actions` is None) and final success;
+    `shift` moves the object in x at the start (C MuJoCo's own sensitivity)."""
+    qpos = np.array(qpos, np.float64)
     if shift:
-        orig.data.qpos[orig.model.joint("object0:joint").qposadr[0]] += shift
-    orig.goal = goal.copy()
-    mujoco.mj_forward(orig.model, orig.data)
-    o = orig._get_obs()
-    obs = []
-    for t in range(T):
-        a = scripted_policy(np, o["observation"], o["desired_goal"], t, task) if scripted else actions[t]
-        o, _, _, _, info = orig.step(np.asarray(a, np.float32))
-        obs.append(o)
-    return obs, float(info["is_success"])
+        qpos[orig.model.joint("object0:joint").qposadr[0]] += shift
+    obs, _, successes = run_episode(orig, task, qpos, qvel, goal, actions, steps=T)
+    return obs[1:], successes[-1]
 
 
 def run_variant(task, episodes, scripted, seed, plain_mjx=False, **overrides):
@@ -104,14 +87,14 @@ def main(argv=None):
                "episodes": args.episodes, "seed": args.seed}
 
     # 1. J̇v term on Reach.
-    orig = _original("Reach")
+    orig = original_env("Reach")
     reach = {}
     for name, plain in (("ours (with J̇v)", False), ("plain mjx.step", True)):
         env, s0, acts, obs, wall = run_variant("Reach", args.episodes, False, args.seed, plain_mjx=plain)
         q0, v0, g = (np.asarray(x) for x in (s0.data.qpos, s0.data.qvel, s0.obs["desired_goal"]))
         errs = []
         for b in range(args.episodes):
-            o_obs, _ = _orig_episode(orig, "Reach", q0[b], v0[b], g[b], acts[b], False)
+            o_obs, _ = _orig_episode(orig, "Reach", q0[b], v0[b], g[b], acts[b])
             theirs = np.stack([o["observation"][:3] for o in o_obs])
             errs.append(np.linalg.norm(obs["observation"][b, :, :3] - theirs, axis=-1))
         errs = np.array(errs)  # (episodes, T)
@@ -125,7 +108,7 @@ def main(argv=None):
     results["reach_jdotv"] = reach
 
     # 2. Solver iterations on Push (scripted).
-    orig = _original("Push")
+    orig = original_env("Push")
     push = {}
     shift_done = None
     for pair in args.iterations:
@@ -135,12 +118,12 @@ def main(argv=None):
         q0, v0, g = (np.asarray(x) for x in (s0.data.qpos, s0.data.qvel, s0.obs["desired_goal"]))
         err, succ_o, succ_ours, spread = [], [], [], []
         for b in range(args.episodes):
-            o_obs, so = _orig_episode(orig, "Push", q0[b], v0[b], g[b], None, True)
+            o_obs, so = _orig_episode(orig, "Push", q0[b], v0[b], g[b], None)
             err.append(np.linalg.norm(obs["achieved_goal"][b, -1] - o_obs[-1]["achieved_goal"]))
             succ_o.append(so)
             succ_ours.append(float(np.linalg.norm(obs["achieved_goal"][b, -1] - g[b]) < 0.05))
             if shift_done is None:
-                s_obs, _ = _orig_episode(orig, "Push", q0[b], v0[b], g[b], None, True, shift=1e-3)
+                s_obs, _ = _orig_episode(orig, "Push", q0[b], v0[b], g[b], None, shift=1e-3)
                 spread.append(np.linalg.norm(s_obs[-1]["achieved_goal"] - o_obs[-1]["achieved_goal"]))
         if shift_done is None:
             shift_done = float(np.median(spread))

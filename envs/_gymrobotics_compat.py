@@ -69,3 +69,14 @@ def undo() -> None:
 
 PATCHED = apply()
 """Whether importing this module patched gymnasium-robotics (False on mujoco 3.11)."""
+
+
+def robotics_gym():
+    """``gymnasium`` with the Gymnasium-Robotics envs registered and this shim applied: what every place that
+    builds an original env (``gym.make("FetchPush-v4")``, ``"PointMaze_UMaze-v3"``, ...) needs first."""
+    import gymnasium as gym
+    import gymnasium_robotics
+
+    apply()
+    gym.register_envs(gymnasium_robotics)
+    return gym

@@ -42,6 +42,7 @@ import pytest
 
 from envs.fetch import TASKS, make_fetch
 from envs.fetch import model as fm
+from envs.fetch.original import original_env, run_episode
 from envs.fetch.scripted import scripted_policy
 
 B = 12  # episodes per batched rollout (all fidelity pairs)
@@ -68,55 +69,23 @@ jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
 # ----------------------------------------------------------------------------------------------------
 # The original env (C MuJoCo)
 # ----------------------------------------------------------------------------------------------------
-def original_env(task: str, dense: bool = False):
-    import gymnasium as gym
-    import gymnasium_robotics
-
-    gym.register_envs(gymnasium_robotics)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        return gym.make(f"Fetch{task}{'Dense' if dense else ''}-v4").unwrapped
-
-
-def load_state(orig, qpos, qvel, goal):
-    """Puts the original env in a given reset state, as its ``_reset_sim`` would leave it."""
-    orig.reset(seed=0)  # mj_resetData, time, mocap at the model pose, warm start and ctrl zero
-    orig.data.qpos[:] = np.asarray(qpos, np.float64)
-    orig.data.qvel[:] = np.asarray(qvel, np.float64)
-    orig.goal = np.asarray(goal, np.float64).copy()
-    mujoco.mj_forward(orig.model, orig.data)
-    return orig._get_obs()
-
-
-def original_rollout(orig, qpos, qvel, goal, actions):
+def original_rollout(orig, task, qpos, qvel, goal, actions):
     """Observations (T+1, D), rewards (T,), successes (T,) and goal distances (T,) of the original env."""
-    obs = [load_state(orig, qpos, qvel, goal)]
-    rewards, successes, dists = [], [], []
-    for a in actions:
-        o, r, _, _, info = orig.step(np.asarray(a, np.float32))
-        obs.append(o)
-        rewards.append(r)
-        successes.append(info["is_success"])
-        dists.append(np.linalg.norm(o["achieved_goal"] - o["desired_goal"]))
+    obs, rewards, successes = run_episode(orig, task, qpos, qvel, goal, actions, steps=len(actions))
     stack = lambda k: np.stack([o[k] for o in obs])  # noqa: E731
     return {
         "observation": stack("observation"),
         "achieved_goal": stack("achieved_goal"),
-        "reward": np.array(rewards),
-        "is_success": np.array(successes),
-        "dist": np.array(dists),
+        "reward": rewards,
+        "is_success": successes,
+        "dist": np.array([np.linalg.norm(o["achieved_goal"] - o["desired_goal"]) for o in obs[1:]]),
     }
 
 
 def original_scripted(orig, task, qpos, qvel, goal):
     """Observations (T+1, D) and final success of the original under `scripted_policy`."""
-    o = load_state(orig, qpos, qvel, goal)
-    obs = [o["observation"]]
-    for t in range(T):
-        a = scripted_policy(np, o["observation"], o["desired_goal"], t, task).astype(np.float32)
-        o, _, _, _, info = orig.step(a)
-        obs.append(o["observation"])
-    return np.stack(obs), float(info["is_success"])
+    obs, _, successes = run_episode(orig, task, qpos, qvel, goal, None, steps=T)
+    return np.stack([o["observation"] for o in obs]), float(successes[-1])
 
 
 def original_random_policy(orig, n: int, seed: int):
@@ -203,7 +172,7 @@ def run(request):
     t0 = time.time()
     q0, v0 = np.asarray(s0.data.qpos), np.asarray(s0.data.qvel)
     goals = np.asarray(s0.obs["desired_goal"])
-    orig_runs = [original_rollout(orig, q0[b], v0[b], goals[b], acts[:T, b]) for b in range(B)]
+    orig_runs = [original_rollout(orig, task, q0[b], v0[b], goals[b], acts[:T, b]) for b in range(B)]
     orig_frac, orig_at_reset = original_random_policy(orig, N_ORIG_EPISODES, seed=50_000)
     q_sc, v_sc = np.asarray(s_sc.data.qpos), np.asarray(s_sc.data.qvel)
     g_sc = np.asarray(s_sc.obs["desired_goal"])

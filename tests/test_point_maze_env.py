@@ -27,6 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from envs._gymrobotics_compat import robotics_gym
 from envs.point_maze import MAZES, make_point_maze, physics
 from envs.point_maze.maps import layout
 
@@ -40,16 +41,8 @@ warnings.filterwarnings("ignore", module="gymnasium")
 # ----------------------------------------------------------------------------------------------------
 # The original env (C MuJoCo)
 # ----------------------------------------------------------------------------------------------------
-def _gym():
-    import gymnasium as gym
-    import gymnasium_robotics
-
-    gym.register_envs(gymnasium_robotics)
-    return gym
-
-
 def original_env(maze: str, dense: bool = False, **kwargs):
-    gym = _gym()
+    gym = robotics_gym()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         return gym.make(f"PointMaze_{maze}{'Dense' if dense else ''}-v3", **kwargs).unwrapped

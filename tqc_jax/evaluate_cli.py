@@ -113,12 +113,9 @@ def evaluate_mjx(policy, env_name: str, episodes: int, seed: int, batch: int = 2
 
 # ------------------------------------------------------------------------------------------ gym
 def _make_gym(env_name: str, render: bool, width: int = 480, height: int = 360):
-    import gymnasium as gym
+    from envs._gymrobotics_compat import robotics_gym
 
-    import envs._gymrobotics_compat  # noqa: F401  (gymnasium-robotics + newer mujoco)
-    import gymnasium_robotics
-
-    gym.register_envs(gymnasium_robotics)
+    gym = robotics_gym()
     if env_name not in GYM_IDS:
         raise EvalError(f"--backend gym: no original Gymnasium env is known for {env_name!r}; known: {', '.join(sorted(GYM_IDS))}")
     if render:

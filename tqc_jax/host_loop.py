@@ -24,16 +24,6 @@ from tqc_jax.config import TrainConfig
 from tqc_jax.train import ChunkReport, Trainer, TrainCarry
 
 
-def _gym():
-    import gymnasium as gym
-
-    import envs._gymrobotics_compat  # noqa: F401
-    import gymnasium_robotics
-
-    gym.register_envs(gymnasium_robotics)
-    return gym
-
-
 def _f32(tree):
     return jax.tree_util.tree_map(lambda x: np.asarray(x, np.float32), tree)
 
@@ -58,7 +48,9 @@ class HostTrainer:
 
     def __init__(self, cfg: TrainConfig, gym_id: str, vectorization_mode: str = "sync",
                  compute_reward: Optional[Callable] = None, **env_kwargs):
-        gym = _gym()
+        from envs._gymrobotics_compat import robotics_gym  # imports gymnasium-robotics: only on this path
+
+        gym = robotics_gym()
         n = cfg.loop.num_envs
         self.gym_id = gym_id
         self.cfg = cfg
