@@ -260,7 +260,8 @@ def seed_dirs(run_dir: Path) -> List[Path]:
 
 def seed_result(rows: List[dict], metric: str, thr: Optional[float], launched_at: Optional[float]) -> dict:
     """Per seed: the first evaluation at or above the threshold (env steps, wall-clock since the run's start and
-    since its process launch), the final and best evaluation, and the compile/first-chunk timings."""
+    since its process launch), the final and best evaluation, the first-chunk and steady-chunk timings (the
+    compile times come from the run's own summary, see `collect_results`)."""
     evals = [r for r in rows if r.get(metric) is not None]
     res: dict = {"env_steps": rows[-1]["step"] if rows else 0, "evaluations": len(evals)}
     timed = [r for r in rows if r.get("wall_time") is not None]  # chunk rows (an extra final eval row has none)
@@ -275,7 +276,6 @@ def seed_result(rows: List[dict], metric: str, thr: Optional[float], launched_at
                  if b.get(metric) is None and a.get("wall_time") is not None]
         if plain:
             res["steady_chunk_s"] = statistics.median(plain)
-            res["compile_estimate_s"] = max(rows[0].get("wall_time", 0) - res["steady_chunk_s"], 0.0)
             steps = [b["step"] - a["step"] for a, b in zip(rows, rows[1:])]
             res["steady_env_steps_per_s"] = statistics.median(steps) / max(res["steady_chunk_s"], 1e-9)
     if evals:
@@ -326,7 +326,7 @@ def collect_results(plan: dict) -> List[dict]:
         entry = {"name": t["name"], "env": t["env"], "metric": metric, "threshold": thr, "seeds": seeds,
                  "returncode": t.get("returncode"), "device": cfg.get("device"), "versions": cfg.get("versions")}
         for key in ("final", "best", "env_steps", "steps_to_threshold", "since_launch_to_threshold_s",
-                    "wall_time_to_threshold_s", "compile_estimate_s", "compile_chunk_s", "compile_evaluate_s",
+                    "wall_time_to_threshold_s", "compile_chunk_s", "compile_evaluate_s",
                     "first_chunk_since_launch_s",
                     "steady_env_steps_per_s", "end_since_launch_s"):
             entry[key] = _mean_std(s.get(key) for s in seeds)

@@ -46,6 +46,7 @@ class BraxTask(Env):
     """A Brax `PipelineEnv` (MJX backend by default); its own brax State is kept in `State.data`."""
 
     def __init__(self, name: str, episode_length: int = 1000, backend: str = "mjx", **brax_kwargs):
+        import_mjx()  # brax imports mujoco.mjx: without warp-lang's "Failed to import" lines
         from brax import envs as brax_envs
 
         with warnings.catch_warnings():

@@ -33,6 +33,7 @@ import jax
 import jax.numpy as jnp
 
 from envs.core import Env, State, make_state
+from tqc_platform import import_mjx
 
 PREFIX = "playground:"
 INSTALL = 'pip install -e ".[playground]"'
@@ -77,6 +78,7 @@ def dm_control_suite():
         raise PlaygroundNotInstalledError(
             f"MuJoCo Playground (package mujoco_playground) is not installed; install it with {INSTALL}")
     try:
+        import_mjx()  # Playground imports mujoco.mjx: without warp-lang's "Failed to import" lines
         from mujoco_playground import dm_control_suite as suite
     except ImportError as e:
         if (e.name or "").startswith("mujoco_playground"):

@@ -13,7 +13,6 @@ from typing import Callable, Dict, Tuple
 
 from envs import playground
 from envs.core import Env
-from tqc_platform import import_mjx
 
 # name -> (module, factory, fixed kwargs). Factories take the env's overrides as keyword arguments.
 _REGISTRY: Dict[str, Tuple[str, str, dict]] = {}
@@ -69,7 +68,6 @@ def _factory(name: str) -> Tuple[Callable[..., Env], dict]:
     if name.startswith(playground.PREFIX):
         task = name[len(playground.PREFIX):]
         playground.check_task(task)  # raises the install hint, or the close matches
-        import_mjx()
         return playground.make_playground, {"task": task}
     if name not in _REGISTRY:
         close = difflib.get_close_matches(name, list_envs(), n=3)
@@ -78,7 +76,6 @@ def _factory(name: str) -> Tuple[Callable[..., Env], dict]:
         hint = f" Did you mean {', '.join(close)}?" if close else ""
         raise ValueError(f"unknown env {name!r}.{hint} Valid names: {', '.join(list_envs())}")
     module, factory, fixed = _REGISTRY[name]
-    import_mjx()  # most envs import mujoco.mjx: without warp-lang's "Failed to import" lines
     return getattr(importlib.import_module(module), factory), fixed
 
 

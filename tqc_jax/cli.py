@@ -218,12 +218,6 @@ def parse_train_args(argv: Sequence[str]) -> TrainArgs:
         raise CLIError(f"--max-minutes must be positive, got {args.max_minutes}")
     if not isinstance(args.num_seeds, int) or args.num_seeds < 1:
         raise CLIError(f"--num-seeds must be a positive integer, got {args.num_seeds}")
-    if args.num_seeds > 1 and args.host_env:
-        raise CLIError(f"--host-env is not supported with --num-seeds {args.num_seeds} > 1 (the host env steps one "
-                       "run); train one seed per run instead")
-    if resolve_num_devices(args.devices) > 1 and args.host_env:
-        raise CLIError(f"--host-env is not supported with --devices {args.devices} (multi-device runs step MJX envs "
-                       "only); use --devices 1 for it")
     if peek.resume:
         _, stored = _stored_config(Path(peek.resume))
         trained_on, asked = int(stored.get("devices", 1)), resolve_num_devices(args.devices)

@@ -136,12 +136,6 @@ class HostTrainer(Program):
         self.compile_times = {}
         return {}
 
-    def split_metrics(self, metrics) -> List[Dict[str, float]]:
-        return [jax.device_get(metrics)]
-
-    def restore_template(self):
-        return jax.eval_shape(self.init)
-
     def describe(self) -> str:
         return f"host env {self.gym_id} ({self.cfg.loop.num_envs} envs stepped on the host)"
 

@@ -248,10 +248,6 @@ class Trainer(Program):
             self.check_fits()
         return self._init(jax.random.PRNGKey(self.seeds[0] if seed is None else seed))
 
-    def evaluate_agent(self, agent_state, key: jax.Array) -> Dict[str, jax.Array]:
-        """The loop's jitted `evaluate(agent_state, key)`."""
-        return self._evaluate(agent_state, key)
-
 
 class SeedTrainer(Program):
     """K runs (seeds base_seed .. base_seed + K - 1) as one vmapped, jitted program. `source` is a

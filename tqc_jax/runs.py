@@ -144,20 +144,25 @@ class Progress:
 
 def build_program(spec: RunSpec):
     """The program of `spec`: the host-env path, or one of the compile modes (`tqc_jax.programs`)."""
+    from tqc_jax.parallel import DataParallelTrainer, parse_devices, resolve_devices
+    from tqc_jax.programs import SeedTrainer, Trainer
+
     cfg = spec.cfg
+    try:
+        n = parse_devices(spec.devices)
+        n_devices = 1 if n == 1 else len(resolve_devices(n))
+    except ValueError as e:
+        raise RunError(str(e)) from None
     if spec.host_env:
-        if spec.num_seeds > 1 or str(spec.devices) not in ("1",):
-            raise RunError("--host-env trains one seed on one device (the env steps on the host); drop --num-seeds/--devices")
+        if spec.num_seeds > 1:
+            raise RunError(f"--host-env is not supported with --num-seeds {spec.num_seeds} > 1 (the host env steps one "
+                           "run); train one seed per run instead")
+        if n_devices > 1:
+            raise RunError(f"--host-env is not supported with --devices {spec.devices} (multi-device runs step MJX "
+                           "envs only); use --devices 1 for it")
         from tqc_jax.host_loop import HostTrainer
 
         return HostTrainer(cfg, spec.host_env)
-    from tqc_jax.parallel import DataParallelTrainer, parse_devices
-    from tqc_jax.programs import SeedTrainer, Trainer
-
-    try:
-        n = parse_devices(spec.devices)
-    except ValueError as e:
-        raise RunError(str(e)) from None
     if n == 1:
         return Trainer(cfg) if spec.num_seeds == 1 else SeedTrainer(cfg, spec.num_seeds)
     try:
@@ -216,6 +221,7 @@ class RunWriter:
             self.run_dir = self.run_dir.with_name(f"{self.run_dir.name}-process{jax.process_index()}")
             check_run_dir(self.run_dir, spec.resume)
         self.histories: List[List[Dict[str, float]]] = [[] for _ in range(self.k)]
+        self.versions, self.device = package_versions(), describe_device()  # once per run, for every file
         self.reported: Dict[str, float] = {}
         self.stop_requested = False
 
@@ -225,7 +231,7 @@ class RunWriter:
 
         spec, cfg, k, program = self.spec, self.cfg, self.k, self.program
         what = f", {k} seeds {program.seeds} vmapped" if k > 1 else ""
-        self.say(f"tqc-jax {cfg.algo} on {cfg.env}{what} | device: {describe_device()}")
+        self.say(f"tqc-jax {cfg.algo} on {cfg.env}{what} | device: {self.device}")
         if program.num_devices > 1 or spec.host_env:
             self.say(program.describe())
         self.say(json.dumps({"train": to_dict(cfg), "checkpoint": dataclasses.asdict(spec.checkpoint), "num_seeds": k},
@@ -271,7 +277,7 @@ class RunWriter:
         spec, cfg, program = self.spec, self.cfg, self.program
         stored = {"train": to_dict(cfg), "algo": cfg.algo, "host_env": spec.host_env, "num_seeds": self.k,
                   "seeds": program.seeds, "checkpoint": dataclasses.asdict(spec.checkpoint),
-                  "log": dataclasses.asdict(spec.log), "versions": package_versions(), "device": describe_device(),
+                  "log": dataclasses.asdict(spec.log), "versions": self.versions, "device": self.device,
                   "devices": program.num_devices}
         if spec.resume:  # what the interrupted run stored stays in config.json (a changed one goes to config.<n>.json)
             stored = json.loads((self.run_dir / "config.json").read_text())
@@ -288,7 +294,7 @@ class RunWriter:
 
     # ------------------------------------------------------------------------------------------- train
     def meta(self) -> dict:
-        m = {"config": to_dict(self.cfg), "versions": package_versions(),
+        m = {"config": to_dict(self.cfg), "versions": self.versions,
              "buffer_saved": self.spec.checkpoint.save_buffer, "seeds": self.program.seeds}
         if self.k == 1:
             m["history"] = self.histories[0]
@@ -388,7 +394,7 @@ class RunWriter:
                    "wall_time_s": hist[-1].get("wall_time") if hist else None, "final": final,
                    "best_eval_return": max((h["eval_return"] for h in hist if "eval_return" in h), default=None),
                    "best_eval_success": max((h["eval_success"] for h in hist if "eval_success" in h), default=None),
-                   "device": describe_device(), "devices": program.num_devices, "versions": package_versions(),
+                   "device": self.device, "devices": program.num_devices, "versions": self.versions,
                    "compile_s": dict(program.compile_times), "first_chunk_s": self.reported.get("first_chunk_s"),
                    "run_dir": str(logger.run_dir)}
         if self.spec.log.export_policy:

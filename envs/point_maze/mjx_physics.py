@@ -54,8 +54,9 @@ class MjxPhysics:
     """`step(qpos, qvel, action)` through `mjx.step` (impl='jax')."""
 
     def __init__(self, lay: MazeLayout):
-        from mujoco import mjx
+        from tqc_platform import import_mjx
 
+        mjx = import_mjx()  # without warp-lang's "Failed to import" lines
         self._mjx = mjx
         self.mj_model = build_mj_model(lay)
         self.model = mjx.put_model(self.mj_model, impl="jax")

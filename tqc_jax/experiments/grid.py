@@ -196,20 +196,23 @@ def run_cell(cell: Cell, grid: GridConfig, log=print, deadline: Optional[float] 
     if state == "broken":
         raise ConfigError(f"grid cell {cell.label!r}: {cell_dir(grid, cell)} holds a run without a checkpoint or "
                           "summary (stopped before its first checkpoint); delete that directory to run the cell again")
-    probe_box: Dict[str, Any] = {}
-    metric_box: Dict[str, str] = {}
+    spec = RunSpec(cfg=cell.cfg, run_dir=cell_dir(grid, cell), resume=state == "partial", num_seeds=grid.num_seeds,
+                   checkpoint=CheckpointConfig(every=grid.checkpoint_every, save_buffer=grid.checkpoint_buffer),
+                   log=LogConfig(tensorboard=False, progress_bar=False, export_policy=True), handle_sigint=False)
+    if state == "partial":
+        log(f"[{cell.label}] resuming from its checkpoint in {spec.run_dir}")
+    program = build_program(spec)  # built here: the probe needs its loop and seeds
+    probe = BiasProbe(program, grid.bias_episodes, grid.tail_tol) if grid.overestimation else None
+    metric = program.loop.main_metric
     stopped = {"by_budget": False}
 
     def hook(carry, step, ms):
         from tqc_jax.driver import has_eval
 
-        if probe_box.get("probe") is None and grid.overestimation:
-            probe_box["probe"] = BiasProbe(probe_box["program"], grid.bias_episodes, grid.tail_tol)
-        metric = metric_box["metric"]
         if has_eval(ms[0]):
             line = f"[{cell.label}] step {step:,} {metric} " + " ".join(f"{m[metric]:.3g}" for m in ms)
-            if grid.overestimation:
-                stats = probe_box["probe"](carry, step)
+            if probe is not None:
+                stats = probe(carry, step)
                 for m, st in zip(ms, stats):
                     m.update({PROBE + k: v for k, v in st.items()})
                 line += " | bias(Q-MC) " + " ".join(f"{st['bias_mean']:.2f}" for st in stats)
@@ -221,14 +224,6 @@ def run_cell(cell: Cell, grid: GridConfig, log=print, deadline: Optional[float] 
             return True
         return False
 
-    spec = RunSpec(cfg=cell.cfg, run_dir=cell_dir(grid, cell), resume=state == "partial", num_seeds=grid.num_seeds,
-                   checkpoint=CheckpointConfig(every=grid.checkpoint_every, save_buffer=grid.checkpoint_buffer),
-                   log=LogConfig(tensorboard=False, progress_bar=False, export_policy=True), handle_sigint=False)
-    if state == "partial":
-        log(f"[{cell.label}] resuming from its checkpoint in {spec.run_dir}")
-    program = build_program(spec)
-    probe_box["program"] = program
-    metric_box["metric"] = program.loop.main_metric
     result = train_run(spec, hooks=[hook], say=lambda line: None, program=program)
     if stopped["by_budget"] and result.summary.get("env_steps", 0) < program.total_env_steps:
         log(f"[{cell.label}] stopped by the grid's time budget at env step {result.summary['env_steps']:,}; "
