@@ -15,6 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from envs.core import GOAL_KEYS, GoalEnv, make_state
+from tqc_platform.errors import InputValueError
 
 
 class GymSpec(GoalEnv):
@@ -23,9 +24,9 @@ class GymSpec(GoalEnv):
         import gymnasium as gym
 
         if not isinstance(action_space, gym.spaces.Box) or len(action_space.shape) != 1:
-            raise ValueError(f"{name}: the host-env path needs a 1-D Box action space, got {action_space}")
+            raise InputValueError(f"{name}: the host-env path needs a 1-D Box action space, got {action_space}")
         if not (np.all(np.isfinite(action_space.low)) and np.all(np.isfinite(action_space.high))):
-            raise ValueError(f"{name}: the action space must be bounded to rescale [-1, 1] actions, got {action_space}")
+            raise InputValueError(f"{name}: the action space must be bounded to rescale [-1, 1] actions, got {action_space}")
         self.name = name
         self.episode_length = int(episode_length)
         self.action_low = np.asarray(action_space.low, np.float32)
@@ -34,18 +35,18 @@ class GymSpec(GoalEnv):
         if isinstance(observation_space, gym.spaces.Dict):
             missing = [k for k in GOAL_KEYS if k not in observation_space.spaces]
             if missing:
-                raise ValueError(f"{name}: a dict observation needs keys {GOAL_KEYS}; missing {missing}")
+                raise InputValueError(f"{name}: a dict observation needs keys {GOAL_KEYS}; missing {missing}")
             self._obs_shapes = {k: tuple(observation_space[k].shape) for k in GOAL_KEYS}
             self._goal = True
         elif isinstance(observation_space, gym.spaces.Box):
             self._obs_shapes = tuple(observation_space.shape)
             self._goal = False
         else:
-            raise ValueError(f"{name}: unsupported observation space {observation_space}")
+            raise InputValueError(f"{name}: unsupported observation space {observation_space}")
         self._compute_reward = compute_reward
         self._compute_success = compute_success
         if self._goal and compute_reward is None:
-            raise ValueError(
+            raise InputValueError(
                 f"{name}: a goal env needs a pure JAX compute_reward(achieved_goal, desired_goal) for HER "
                 "(known for Fetch*-v4 and PointMaze_*-v3; pass one, or disable HER with --her.strategy none)"
             )

@@ -33,6 +33,7 @@ import jax
 import jax.numpy as jnp
 
 from envs.core import Env, State, make_state
+from tqc_platform.errors import InputValueError
 from tqc_platform import import_mjx
 
 PREFIX = "playground:"
@@ -55,8 +56,8 @@ NOT_LOADING = ("ReacherEasy", "ReacherHard")
 EXCLUDED_FIELDS = ("vision", "vision_config")
 
 
-class PlaygroundNotInstalledError(ImportError, ValueError):
-    """`mujoco_playground` is missing. A ValueError too, so the CLI reports it as one line like any bad env."""
+class PlaygroundNotInstalledError(ImportError, InputValueError):
+    """`mujoco_playground` is missing. Bad input too, so the CLI reports it as one line like any bad env."""
 
 
 def is_installed() -> bool:
@@ -97,7 +98,7 @@ def check_task(task: str) -> None:
     close = difflib.get_close_matches(task, names, n=3, cutoff=0.5)
     hint = f" Did you mean {', '.join(PREFIX + c for c in close)}?" if close else ""
     valid = sorted(n for n in names if n not in NOT_LOADING)
-    raise ValueError(f"unknown Playground env {PREFIX + task!r} (only the DM Control Suite is wrapped).{hint} "
+    raise InputValueError(f"unknown Playground env {PREFIX + task!r} (only the DM Control Suite is wrapped).{hint} "
                      f"Valid names: {', '.join(PREFIX + n for n in valid)}")
 
 
@@ -173,7 +174,7 @@ def make_playground(task: str, **overrides) -> PlaygroundTask:
     valid = config_fields(task)
     bad = sorted(set(overrides) - set(valid))
     if bad:
-        raise ValueError(f"env {PREFIX + task!r} has no override {', '.join(map(repr, bad))}; valid overrides: {', '.join(valid)}")
+        raise InputValueError(f"env {PREFIX + task!r} has no override {', '.join(map(repr, bad))}; valid overrides: {', '.join(valid)}")
     config = suite.get_default_config(task)
     config.update_from_flattened_dict({"impl": "jax", **overrides})
     try:
@@ -181,7 +182,7 @@ def make_playground(task: str, **overrides) -> PlaygroundTask:
     except AttributeError as e:  # an API the installed mujoco no longer has (NOT_LOADING)
         import importlib.metadata as md
 
-        raise ValueError(f"env {PREFIX + task!r} does not load with mujoco {md.version('mujoco')} and playground "
+        raise InputValueError(f"env {PREFIX + task!r} does not load with mujoco {md.version('mujoco')} and playground "
                          f"{md.version('playground')} ({e})") from None
     return PlaygroundTask(env, PREFIX + task, episode_length=int(config.episode_length),
                           action_repeat=int(config.action_repeat))

@@ -13,6 +13,7 @@ from typing import Callable, Dict, Tuple
 
 from envs import playground
 from envs.core import Env
+from tqc_platform.errors import InputValueError
 
 # name -> (module, factory, fixed kwargs). Factories take the env's overrides as keyword arguments.
 _REGISTRY: Dict[str, Tuple[str, str, dict]] = {}
@@ -74,7 +75,7 @@ def _factory(name: str) -> Tuple[Callable[..., Env], dict]:
         if name in playground.DM_CONTROL_ENVS and not playground.is_installed():
             close = [f"{playground.PREFIX}{name} (needs {playground.INSTALL})"]
         hint = f" Did you mean {', '.join(close)}?" if close else ""
-        raise ValueError(f"unknown env {name!r}.{hint} Valid names: {', '.join(list_envs())}")
+        raise InputValueError(f"unknown env {name!r}.{hint} Valid names: {', '.join(list_envs())}")
     module, factory, fixed = _REGISTRY[name]
     return getattr(importlib.import_module(module), factory), fixed
 
@@ -90,10 +91,11 @@ def override_names(name: str) -> list[str]:
 
 
 def make(name: str, **overrides) -> Env:
-    """Builds the raw env `name` (no vmap, no auto-reset). Unknown names or overrides raise ValueError."""
+    """Builds the raw env `name` (no vmap, no auto-reset). Unknown names or overrides raise a ValueError (an
+    `InputValueError`: bad input, one line)."""
     fn, fixed = _factory(name)
     valid = override_names(name)
     bad = sorted(set(overrides) - set(valid))
     if bad:
-        raise ValueError(f"env {name!r} has no override {', '.join(map(repr, bad))}; valid overrides: {', '.join(valid)}")
+        raise InputValueError(f"env {name!r} has no override {', '.join(map(repr, bad))}; valid overrides: {', '.join(valid)}")
     return fn(**fixed, **overrides)

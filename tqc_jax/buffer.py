@@ -24,8 +24,10 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from tqc_platform.errors import InputValueError
 
-class BufferTooLargeError(ValueError):
+
+class BufferTooLargeError(InputValueError):
     """The requested buffer would not fit in the device's free memory."""
 
 

@@ -32,9 +32,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from tqc_jax.logger import save_png_atomic
+from tqc_platform.errors import InputValueError
 
 
-class DistributionError(ValueError):
+class DistributionError(InputValueError):
     """A run that cannot be pictured (no checkpoint, not TQC, ...). The message is one line naming it."""
 
 

@@ -26,6 +26,7 @@ from tqc_jax.config import TrainConfig
 from tqc_jax.loop import EVAL_KEY_OFFSET, EVAL_RETURN, EVAL_SUCCESS, Loop, TrainCarry
 from tqc_jax.obs import flat_obs
 from tqc_jax.programs import Program
+from tqc_platform.errors import InputValueError
 
 
 def _f32(tree):
@@ -61,10 +62,10 @@ class HostTrainer(Program):
         try:
             spec = gym.spec(gym_id)
         except Exception as e:  # noqa: BLE001
-            raise ValueError(f"unknown Gymnasium env id {gym_id!r}: {e}") from None
+            raise InputValueError(f"unknown Gymnasium env id {gym_id!r}: {e}") from None
         length = cfg.episode_length or spec.max_episode_steps
         if not length:
-            raise ValueError(f"{gym_id} has no time limit; pass --episode-length")
+            raise InputValueError(f"{gym_id} has no time limit; pass --episode-length")
         kw = dict(env_kwargs)
         if cfg.episode_length:
             kw["max_episode_steps"] = cfg.episode_length
