@@ -9,6 +9,8 @@ process (K vmapped seeds; K = 1 is an ordinary run with checkpoints), each with 
 memory (``XLA_PYTHON_CLIENT_MEM_FRACTION``), and gives each a ``--max-minutes`` that ends it, with its final
 evaluation, summary and exported policies, inside ``--budget-s`` seconds from the campaign's start. A task
 still running at the deadline gets SIGINT (the CLI finishes the chunk, saves and exports), then SIGKILL.
+Every task's command line is parsed as `scripts/train.py` would parse it (env name, flags, values) before any
+task starts or any file is written: a bad one is one line on stderr and exit status 2.
 
 Everything worth keeping is under ``--out`` in at most 8 files (the device call's limit): one live log per task
 (``<ENV>.log``, written while it runs, so it survives a call that is cut off), ``campaign.json`` (the plan,
@@ -75,7 +77,10 @@ class Task:
                 raise CampaignError(f"task {spec!r}: the seed count {parts[1]!r} is not an integer") from None
             if k < 1:
                 raise CampaignError(f"task {spec!r}: the seed count must be positive, got {k}")
-        extra = shlex.split(parts[2]) if len(parts) > 2 else []
+        try:
+            extra = shlex.split(parts[2]) if len(parts) > 2 else []
+        except ValueError as e:  # e.g. "No closing quotation"
+            raise CampaignError(f"task {spec!r}: cannot split its extra args ({e})") from None
         for flag in ("--env", "--num-seeds", "--run-dir", "--max-minutes"):
             if any(a == flag or a.startswith(flag + "=") for a in extra):
                 raise CampaignError(f"task {spec!r}: {flag} is set by the campaign; leave it out of the extra args")
@@ -106,6 +111,20 @@ def command(task: Task, run_dir: Path, max_minutes: float, seed: int) -> List[st
     return cmd + task.extra
 
 
+def check_tasks(tasks: List[Task], names: List[str], runs: Path, seed: int) -> None:
+    """Each task's command line as `scripts/train.py` would parse it (env name, flags, values; no training),
+    so that a bad task is named before any is started or any file written."""
+    from tqc_jax.cli import parse_train_args
+    from tqc_platform.errors import InputError
+
+    for task, name in zip(tasks, names):
+        argv = command(task, runs / name, 1.0, seed)[2:]  # without the interpreter and the script
+        try:
+            parse_train_args(argv)
+        except InputError as e:
+            raise CampaignError(f"task {name}: {e}") from None
+
+
 def run(args) -> int:
     t0 = time.time()
     tasks = [Task.parse(s) for s in args.tasks]
@@ -116,12 +135,23 @@ def run(args) -> int:
     if n_logs + 3 > MAX_OUT_FILES - 1:  # logs + campaign.json + campaign.log + at least one archive part
         raise CampaignError(f"{len(tasks)} tasks: at most {MAX_OUT_FILES - 4} fit the {MAX_OUT_FILES}-file output limit")
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     runs = Path(args.runs_dir)
+    for flag, d in (("--out", out), ("--runs-dir", runs)):
+        if d.exists() and not d.is_dir():
+            raise CampaignError(f"{flag} {d} is a file, not a directory")
     for name in names:
         if (runs / name).exists() and any((runs / name).iterdir()):
             raise CampaignError(f"--runs-dir {runs}: {runs / name} already exists; choose another --runs-dir")
-    runs.mkdir(parents=True, exist_ok=True)
+    train_s = args.budget_s - args.startup_s - args.finish_s - (time.time() - t0)
+    if train_s < 30:
+        raise CampaignError(f"--budget-s {args.budget_s}: leaves {train_s:.0f} s of training after the startup "
+                            f"({args.startup_s} s) and finish ({args.finish_s} s) margins; raise it")
+    check_tasks(tasks, names, runs, args.seed)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        runs.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise CampaignError(f"cannot create {e.filename}: {e.strerror}") from None
     log_path = out / "campaign.log"
     log_file = open(log_path, "a")
 
@@ -133,9 +163,6 @@ def run(args) -> int:
 
     deadline = t0 + args.budget_s
     train_s = args.budget_s - args.startup_s - args.finish_s - (time.time() - t0)
-    if train_s < 30:
-        raise CampaignError(f"--budget-s {args.budget_s}: leaves {train_s:.0f} s of training after the startup "
-                            f"({args.startup_s} s) and finish ({args.finish_s} s) margins; raise it")
     max_minutes = train_s / 60
     frac = args.mem_total / len(tasks)
     plan = {"started_at": t0, "budget_s": args.budget_s, "max_minutes": max_minutes, "mem_fraction": frac,
@@ -484,6 +511,12 @@ def main(argv=None) -> int:
             return run(args)
         if args.original_episodes < 0:
             raise CampaignError(f"--original-episodes must be >= 0, got {args.original_episodes}")
+        docs = Path(args.docs)
+        for parent in [docs, *docs.absolute().parents]:
+            if parent.exists():
+                if not parent.is_dir():
+                    raise CampaignError(f"--docs {docs}: {parent} is a file, not a directory")
+                break
         return collect(args)
     except CampaignError as e:
         print(f"error: {e}", file=sys.stderr)

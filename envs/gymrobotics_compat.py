@@ -45,8 +45,35 @@ class _MujocoIntJoints(types.ModuleType):
         return getattr(object.__getattribute__(self, "_real"), item)
 
 
+def import_quietly() -> types.ModuleType:
+    """``import gymnasium_robotics`` without the release notice it prints to stderr (farama_notifications' text
+    for its version, about the Adroit envs we do not use); anything else it prints is kept."""
+    import contextlib
+    import io
+    import sys
+
+    if "gymnasium_robotics" in sys.modules:
+        return sys.modules["gymnasium_robotics"]
+    captured = io.StringIO()
+    try:
+        with contextlib.redirect_stderr(captured):
+            import gymnasium_robotics
+    finally:
+        text = captured.getvalue()
+        try:
+            from farama_notifications import notifications
+
+            for notice in notifications.get("gymnasium_robotics", {}).values():
+                text = text.replace(notice + "\n", "")
+        except ImportError:
+            pass
+        sys.stderr.write(text)
+    return gymnasium_robotics
+
+
 def apply(force: bool = False) -> bool:
     """Patches ``gymnasium_robotics.utils.mujoco_utils`` if needed (or if `force`). Returns whether it is patched."""
+    import_quietly()
     from gymnasium_robotics.utils import mujoco_utils
 
     if getattr(mujoco_utils, _PATCHED_ATTR, False):
@@ -75,8 +102,8 @@ def robotics_gym():
     """``gymnasium`` with the Gymnasium-Robotics envs registered and this shim applied: what every place that
     builds an original env (``gym.make("FetchPush-v4")``, ``"PointMaze_UMaze-v3"``, ...) needs first."""
     import gymnasium as gym
-    import gymnasium_robotics
 
+    gymnasium_robotics = import_quietly()
     apply()
     gym.register_envs(gymnasium_robotics)
     return gym

@@ -18,11 +18,13 @@ as `save` returns.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import gc
 import json
 import logging
 import re
+import sys
 import zlib
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Dict, List, Optional, Tuple
@@ -32,6 +34,7 @@ import numpy as np
 import orbax.checkpoint as ocp
 
 from tqc_jax.policy import package_versions
+from tqc_platform.errors import InputError
 
 if TYPE_CHECKING:  # importing the loop would pull in the env registry
     from tqc_jax.loop import TrainCarry
@@ -41,7 +44,7 @@ _STEP_DIR = re.compile(r"^\d+$")
 _ITEMS = ("state", "manifest", "meta")
 
 
-class CheckpointError(RuntimeError):
+class CheckpointError(InputError, RuntimeError):
     """A checkpoint is missing, incomplete, damaged or does not match the template. One line, with the path."""
 
 
@@ -126,6 +129,36 @@ def _manager_options(keep: int, writer: bool) -> "ocp.CheckpointManagerOptions":
     return ocp.CheckpointManagerOptions(**{k: v for k, v in wanted.items() if k in known})
 
 
+def _is_closed_loop_callback(hook_args) -> bool:
+    """An unraisable "RuntimeError: Event loop is closed": a read that orbax abandoned when another one failed,
+    finishing on one of tensorstore's threads after orbax closed the event loop it was awaited in."""
+    e = getattr(hook_args, "exc_value", None)
+    return isinstance(e, RuntimeError) and str(e) == "Event loop is closed"
+
+
+@contextlib.contextmanager
+def _quiet_abandoned_reads():
+    """Around an orbax read. When one read of a restore fails, orbax closes the event loop it awaited the
+    others in; they finish on tensorstore's threads at any moment after (during the restore, or later) and
+    each prints a "RuntimeError: Event loop is closed" traceback through `sys.unraisablehook`. They are part
+    of the failure the CheckpointError reports, so while reading, and after a failed read for the rest of the
+    process, those (and only those) are dropped; every other unraisable goes to the previous hook."""
+    previous = sys.unraisablehook
+    if getattr(previous, "_tqc_quiet_reads", False):  # already installed (a failed read before, or nested)
+        yield
+        return
+
+    def hook(args):
+        if not _is_closed_loop_callback(args):
+            previous(args)
+
+    hook._tqc_quiet_reads = True  # type: ignore[attr-defined]
+    sys.unraisablehook = hook
+    yield  # on an exception the filter stays: the abandoned reads may finish later
+    if sys.unraisablehook is hook:
+        sys.unraisablehook = previous
+
+
 def _collect_quietly() -> None:
     """After a failed read, orbax leaves asyncio futures holding the same error; collect them now without
     asyncio logging each one ("Future exception was never retrieved"), so the CheckpointError stands alone."""
@@ -142,6 +175,8 @@ def _first_line(e: BaseException, limit: int = 300) -> str:
     """'Type: first line of the message', without tensorstore's spec dump, at most `limit` characters."""
     lines = str(e).strip().splitlines()
     text = lines[0].split(" [tensorstore_spec")[0] if lines else ""
+    if ": Error " in text:  # tensorstore's chain of contexts: the innermost one names the file and the fault
+        text = "Error " + text.rsplit(": Error ", 1)[1]
     if len(text) > limit:
         text = text[: limit - 3] + "..."
     return f"{type(e).__name__}: {text}" if text else type(e).__name__
@@ -275,9 +310,12 @@ class Checkpointer:
         rebuild the config (`config.from_dict(meta["config"])`) and the Trainer before `restore`."""
         step, where, hint = self._resolve(step)
         try:
-            return self._read_manager().restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))["meta"]
+            with _quiet_abandoned_reads():
+                return self._read_manager().restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))["meta"]
         except Exception as e:
-            raise CheckpointError(f"{where}: cannot read the meta: {_first_line(e)}{hint}") from None
+            message = f"{where}: cannot read the meta: {_first_line(e)}{hint}"
+        _collect_quietly()
+        raise CheckpointError(message)
 
     def restore(self, template: "TrainCarry", step: Optional[int] = None) -> Tuple["TrainCarry", Dict[str, Any]]:
         """(carry, meta) of checkpoint `step` (default: the latest), laid out like `template`.
@@ -287,7 +325,8 @@ class Checkpointer:
         the template leaves' devices. A checkpoint saved without its buffer keeps the template's buffer."""
         step, where, hint = self._resolve(step)
         try:
-            return self._restore(template, step, where)
+            with _quiet_abandoned_reads():
+                return self._restore(template, step, where)
         except CheckpointError as e:
             message = f"{e}{hint}"
         except Exception as e:  # orbax/tensorstore raise many kinds for damaged files

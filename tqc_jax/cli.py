@@ -2,16 +2,21 @@
 
 `--env NAME` picks the env's preset (tqc_jax/presets.py); every field can be overridden
 (`--agent.n-quantiles 50`, `--loop.batch-size 4096`, ...). Bad input ends with one line on stderr and
-a non-zero exit status, and nothing already written is overwritten.
+a non-zero exit status, and nothing already written is overwritten: every `InputError` (the project's
+bad-input errors, `tqc_platform.errors`) is printed as one line with exit status 2, a NaN/Inf loss exits with 3,
+and anything else is a bug that keeps its traceback. `tyro_cli` turns tyro's rejections into `CLIError`s.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
+import difflib
+import io
 import json
+import re
 import sys
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Generic, Literal, Optional, Sequence, TypeVar
@@ -28,6 +33,7 @@ from tqc_jax.config import (
     TrainConfig,
     agent_config_for,
 )
+from tqc_platform.errors import InputError
 
 EXIT_BAD_INPUT = 2
 EXIT_NON_FINITE = 3
@@ -109,8 +115,94 @@ class TrainArgs(Generic[A]):
                            loop=loop, episode_length=self.episode_length)
 
 
-class CLIError(Exception):
+class CLIError(InputError):
     """Bad input: printed as one line, exit status 2."""
+
+
+_BOX_EDGES = "│╭╮╰╯┃┏┓┗┛|"
+_ANSI = re.compile(r"\x1b\[[0-9;]*[A-Za-z]")
+
+
+def tyro_message(text: str) -> str:
+    """tyro's error (a title, sections split by rules, wrapped lines; drawn as a box, or as plain text when the
+    stream cannot show box characters) as one line: the first paragraph of the message, plus the flags of a
+    "Perhaps you meant" section."""
+    lines = [_ANSI.sub("", line).strip() for line in text.splitlines()]
+    while lines and not lines[0]:
+        lines.pop(0)
+    boxed = bool(lines) and lines[0].startswith(("╭", "┏"))
+    if lines and not boxed:
+        lines = lines[1:]  # the plain form's first line is the title (the box puts it into its top edge)
+    lines = [line.strip(_BOX_EDGES).strip() for line in lines]
+    sections, current = [], []
+    for line in lines:
+        if line and set(line) <= set("─━-╌ "):  # a rule between sections (the box's bottom edge included)
+            if current:
+                sections.append(current)
+            current = []
+        elif boxed and line[:1] == "─":  # the box's top edge, with the title in it
+            continue
+        else:
+            current.append(line)
+    if current:
+        sections.append(current)
+    if not sections:
+        return ""
+    first = []
+    for line in sections[0]:
+        if not line:
+            if first:
+                break
+            continue
+        first.append(line)
+    message = re.sub(r"\s+", " ", " ".join(first)).strip()
+    message = re.sub(r"^Error parsing (\S+?):", r"\1:", message)
+    message = re.sub(r"no type matching (\S+) could be instantiated from \[(.*)\]\.?$", r"expected \1, got \2", message)
+    message = re.sub(r"invalid literal for int\(\) with base 10: (.*)$", r"expected an integer, got \1", message)
+    message = re.sub(r"could not convert string to float: (.*)$", r"expected a number, got \1", message)
+    for section in sections[1:]:
+        if section and section[0].lower().startswith("perhaps you meant"):
+            flags = [line.split()[0] for line in section[1:] if line.startswith("-")]
+            if flags:
+                message += f" (perhaps you meant {', '.join(dict.fromkeys(flags))})"
+    return message
+
+
+def tyro_cli(cls, args: Sequence[str], prog: str, **kw):
+    """`tyro.cli(cls, args=args, prog=prog, **kw)`, with a rejected command line raised as one-line `CLIError`
+    instead of tyro's box (`--help` and what tyro prints on success pass through)."""
+    import tyro
+
+    captured = io.StringIO()
+    try:
+        with contextlib.redirect_stderr(captured):
+            return tyro.cli(cls, args=list(args), prog=prog, **kw)
+    except SystemExit as e:
+        if e.code in (0, None):
+            raise
+        message = tyro_message(captured.getvalue()) or f"cannot parse the arguments {' '.join(args)!r}"
+        captured = io.StringIO()  # reported as the one line: not printed again
+        raise CLIError(message) from None
+    finally:
+        sys.stderr.write(captured.getvalue())
+
+
+def check_agent_flags(argv: Sequence[str], algo: str) -> None:
+    """--agent.X flags that the agent config of `algo` does not have, as one line naming them (tyro would say
+    "Unrecognized options" in a box)."""
+    cls = ALGO_CONFIGS[algo]
+    fields = {f.name for f in dataclasses.fields(cls)}
+    for a in argv:
+        if not a.startswith("--agent."):
+            continue
+        name = a[len("--agent."):].split("=", 1)[0]
+        if name.startswith("no-") or name.startswith("no_"):
+            name = name[3:]
+        if name.replace("-", "_") not in fields:
+            close = difflib.get_close_matches(name.replace("-", "_"), sorted(fields), n=1)
+            hint = f"did you mean --agent.{close[0].replace('_', '-')}? " if close else ""
+            raise CLIError(f"--agent.{name} is not a setting of --algo {algo} ({cls.__name__}); {hint}"
+                           f"`--algo {algo} --help` lists its --agent.* options")
 
 
 def _peek(argv: Sequence[str]) -> argparse.Namespace:
@@ -185,8 +277,6 @@ def _stored_config(run_dir: Path):
 
 
 def parse_train_args(argv: Sequence[str]) -> TrainArgs:
-    import tyro
-
     from tqc_jax import presets
 
     peek = _peek(argv)
@@ -205,8 +295,9 @@ def parse_train_args(argv: Sequence[str]) -> TrainArgs:
         cfg = dataclasses.replace(cfg, algo=peek.algo, agent=agent_config_for(peek.algo, cfg.agent))
     elif peek.resume and peek.algo and peek.algo != cfg.algo:
         raise CLIError(f"--algo {peek.algo} does not match the resumed run's algo {cfg.algo!r}")
+    check_agent_flags(argv, cfg.algo)
     agent_type = ALGO_CONFIGS[cfg.algo]
-    args = tyro.cli(TrainArgs[agent_type], default=TrainArgs.from_config(cfg), args=list(argv), prog="tqc-train")
+    args = tyro_cli(TrainArgs[agent_type], argv, "tqc-train", default=TrainArgs.from_config(cfg))
     import envs
 
     if args.host_env:
@@ -218,9 +309,10 @@ def parse_train_args(argv: Sequence[str]) -> TrainArgs:
         raise CLIError(f"--max-minutes must be positive, got {args.max_minutes}")
     if not isinstance(args.num_seeds, int) or args.num_seeds < 1:
         raise CLIError(f"--num-seeds must be a positive integer, got {args.num_seeds}")
+    asked = resolve_num_devices(args.devices)  # checked against the visible devices now, not when the run starts
     if peek.resume:
         _, stored = _stored_config(Path(peek.resume))
-        trained_on, asked = int(stored.get("devices", 1)), resolve_num_devices(args.devices)
+        trained_on = int(stored.get("devices", 1))
         if trained_on != asked:
             raise CLIError(f"--resume {peek.resume}: the run was trained on {trained_on} device(s), not {asked}; "
                            f"pass --devices {trained_on}")
@@ -269,17 +361,16 @@ def run_training(args: TrainArgs, argv: Sequence[str] = ()) -> dict:
     return train_run(run_spec(args, argv)).summary
 
 
+def report_input_error(e: InputError) -> int:
+    """Prints a bad-input error as the one line the entry points promise; returns the exit status (2)."""
+    print(f"error: {e}", file=sys.stderr, flush=True)
+    return EXIT_BAD_INPUT
+
+
 def train_main(argv: Optional[Sequence[str]] = None) -> int:
-    from tqc_jax.buffer import BufferTooLargeError
-    from tqc_jax.config import ConfigError
     from tqc_jax.driver import NonFiniteError
-    from tqc_jax.runs import RunError
 
     argv = sys.argv[1:] if argv is None else list(argv)
-    try:
-        from tqc_jax.checkpoint import CheckpointError
-    except ImportError:  # pragma: no cover
-        CheckpointError = CLIError  # type: ignore
     try:
         maybe_initialize_distributed(argv)  # before anything else touches a JAX backend
         args = parse_train_args(argv)
@@ -288,9 +379,8 @@ def train_main(argv: Optional[Sequence[str]] = None) -> int:
     except NonFiniteError as e:
         print(f"error: {e}; training stopped, the last good checkpoint is kept", file=sys.stderr)
         return EXIT_NON_FINITE
-    except (CLIError, RunError, ConfigError, BufferTooLargeError, CheckpointError, ValueError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return EXIT_BAD_INPUT
+    except InputError as e:  # anything else is a bug: its traceback stays
+        return report_input_error(e)
     return 0
 
 

@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 from typing import Literal, Optional, Tuple, Union
 
 from tqc_jax.policy import ACTIVATIONS
+from tqc_platform.errors import InputError
 
 Activation = Literal[ACTIVATIONS]  # type: ignore[valid-type]  (the names, defined once in tqc_jax.policy)
 COMPUTE_DTYPES = ("float32", "bfloat16")
@@ -19,7 +20,12 @@ TRUNCATIONS = ("sort", "top_k")
 Truncation = Literal["sort", "top_k"]
 
 
-class ConfigError(Exception):
+MAX_SEED = 2**32 - 1
+"""The largest seed: jax's PRNGKey keeps only a seed's low 32 bits (without jax_enable_x64), so seeds s and
+s + 2**32 would train the same run, and seeds of 2**63 or more overflow."""
+
+
+class ConfigError(InputError):
     """An invalid configuration value. The message names the field and the value.
 
     Deliberately not a ValueError: the CLI reports it as one line itself (tyro would turn a ValueError
@@ -306,8 +312,9 @@ class LoopConfig:
     def __post_init__(self):
         _positive_int(self, "num_envs", "total_steps", "batch_size", "grad_updates_per_step", "steps_per_chunk", "num_eval_envs")
         _nonneg_int(self, "learning_starts", "eval_every")
-        if not isinstance(self.seed, int) or isinstance(self.seed, bool):
-            raise ConfigError(f"LoopConfig.seed must be an integer, got {self.seed!r}")
+        if not isinstance(self.seed, int) or isinstance(self.seed, bool) or not 0 <= self.seed <= MAX_SEED:
+            raise ConfigError(f"LoopConfig.seed must be an integer in [0, {MAX_SEED}] (jax keys hold 32 bits of "
+                              f"it), got {self.seed!r}")
 
 
 @dataclass(frozen=True)
@@ -362,6 +369,13 @@ class TrainConfig:
                 f"TrainConfig.agent is a {type(self.agent).__name__} but algo={self.algo!r} needs a "
                 f"{ALGO_CONFIGS[self.algo].__name__}"
             )
+        loop, capacity = self.loop, self.buffer.capacity
+        stored = capacity - capacity % loop.num_envs  # the buffer keeps whole vector steps
+        if loop.batch_size > stored:
+            raise ConfigError(f"loop.batch_size={loop.batch_size} is larger than the replay buffer "
+                              f"(buffer.capacity={capacity} holds {stored} transitions of {loop.num_envs} envs): every "
+                              "batch would draw the same transitions several times; lower --loop.batch-size or raise "
+                              "--buffer.capacity")
 
     def replace(self, **changes) -> "TrainConfig":
         return dataclasses.replace(self, **changes)

@@ -8,10 +8,15 @@
 Videos are rendered headless with MuJoCo's renderer: set MUJOCO_GL=egl on a GPU machine or MUJOCO_GL=osmesa
 on a CPU one (needs libOSMesa). Without a working GL context the evaluation still runs and the video is
 skipped with a message saying why.
+
+Every argument is checked before anything is evaluated (the policy against the env's spaces, in either
+backend; --out, --video and --plot-distribution paths; the video's writer): bad input is one line on stderr
+and exit status 2 (`tqc_platform.errors.InputError`), anything else keeps its traceback.
 """
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import math
 import sys
@@ -20,6 +25,8 @@ from pathlib import Path
 from typing import Literal, Optional
 
 import numpy as np
+
+from tqc_platform.errors import InputError
 
 # Our env name -> the original Gymnasium(-Robotics) id used by --backend gym.
 GYM_IDS = {f"Fetch{t}{d}": f"Fetch{t}{d}-v4" for t in ("Reach", "Push", "Slide", "PickAndPlace") for d in ("", "Dense")}
@@ -58,8 +65,8 @@ class EvalArgs:
     its numbers as JSON next to it. See tqc_jax/distribution.py."""
 
 
-class EvalError(Exception):
-    pass
+class EvalError(InputError):
+    """Bad input to the evaluation: one line, exit status 2."""
 
 
 def _resolve_policy(args: EvalArgs):
@@ -98,6 +105,32 @@ def jax_policy(policy):
     return fn
 
 
+def check_env_spaces(policy, env, env_name: str) -> None:
+    """Raises `EvalError` unless `env`'s observations (the keys and sizes the policy reads) and action size are
+    the policy's: the MJX counterpart of `tqc_jax.policy.check_spaces`."""
+    import jax
+
+    obs = jax.eval_shape(env.reset, jax.random.PRNGKey(0)).obs
+    trained = policy.config.get("env")
+    where = f"--env {env_name}" + (f" (the policy was trained on {trained})" if trained and trained != env_name else "")
+    if policy.is_goal:
+        if not isinstance(obs, dict):
+            raise EvalError(f"{where}: the policy takes goal observations {policy.layout['keys']}, the env's are flat "
+                            f"({tuple(obs.shape)})")
+        for key, size in zip(policy.layout["keys"], policy.layout["sizes"]):
+            if key not in obs:
+                raise EvalError(f"{where}: the env's observations lack {key!r} (has {sorted(obs)})")
+            if tuple(obs[key].shape) != (size,):
+                raise EvalError(f"{where}: observation {key!r} has shape {tuple(obs[key].shape)}, the policy expects ({size},)")
+    elif isinstance(obs, dict):
+        raise EvalError(f"{where}: the policy takes flat observations of size {policy.obs_size}, the env's are goal "
+                        f"observations {sorted(obs)}")
+    elif tuple(obs.shape) != (policy.obs_size,):
+        raise EvalError(f"{where}: observations have shape {tuple(obs.shape)}, the policy expects ({policy.obs_size},)")
+    if int(env.action_size) != policy.action_size:
+        raise EvalError(f"{where}: the env takes {int(env.action_size)} action(s), the policy gives {policy.action_size}")
+
+
 def evaluate_mjx(policy, env_name: str, episodes: int, seed: int, batch: int = 250) -> dict:
     import jax
 
@@ -105,6 +138,7 @@ def evaluate_mjx(policy, env_name: str, episodes: int, seed: int, batch: int = 2
     from tqc_jax.evaluation import rollout_episodes
 
     env = envs.TimeLimit(envs.make(env_name))
+    check_env_spaces(policy, env, env_name)
     fn = jax_policy(policy)
 
     size = min(batch, episodes)
@@ -223,43 +257,77 @@ def _plot_distribution(args: EvalArgs) -> int:
     return 0
 
 
-def main(argv) -> int:
-    import tyro
+def check_args(args: EvalArgs) -> None:
+    """Everything about the arguments that can be checked before a policy is loaded or an env built."""
+    from tqc_jax.runs import check_can_create
 
-    args = tyro.cli(EvalArgs, args=list(argv), prog="tqc-evaluate")
-    try:
-        if args.episodes <= 0:
-            raise EvalError(f"--episodes must be positive, got {args.episodes}")
-        if args.plot_distribution is not None:
-            return _plot_distribution(args)
-        policy = _resolve_policy(args)
-        env_name = args.env or policy.config.get("env")
-        if args.backend == "gym" and env_name in GYM_IDS.values():  # a policy trained on the host-env path
-            env_name = next(k for k, v in GYM_IDS.items() if v == env_name)
-        if not env_name:
-            raise EvalError("the policy does not name its env; pass --env")
-        if args.backend == "mjx":
-            if args.video is not None:
-                print("note: videos are rendered with the original env (--backend gym); evaluating in MJX without one",
-                      file=sys.stderr)
-            if args.batch <= 0:
-                raise EvalError(f"--batch must be positive, got {args.batch}")
-            res = evaluate_mjx(policy, env_name, args.episodes, args.seed, args.batch)
-        else:
-            res = evaluate_gym(policy, env_name, args.episodes, args.seed, args.video, args.video_episodes,
-                               args.width, args.height)
-    except Exception as e:  # noqa: BLE001 - every failure is one line for the user
-        from tqc_jax.policy import PolicyError
+    for flag, value in (("--episodes", args.episodes), ("--batch", args.batch), ("--width", args.width),
+                        ("--height", args.height)):
+        if value <= 0:
+            raise EvalError(f"{flag} must be positive, got {value}")
+    if args.video_episodes < 0:
+        raise EvalError(f"--video-episodes must be non-negative, got {args.video_episodes}")
+    for flag, path in (("--out", args.out), ("--plot-distribution", args.plot_distribution)):
+        if path is not None:
+            check_can_create(Path(path), flag, is_file=True)
+    if args.plot_distribution is not None:
+        check_can_create(Path(args.plot_distribution).with_suffix(".json"), "--plot-distribution", is_file=True)
+    if args.video is not None and args.backend == "gym":
+        check_can_create(Path(args.video), "--video", is_file=True)
+        if Path(args.video).suffix.lower() != ".gif" and importlib.util.find_spec("imageio") is None:
+            raise EvalError(f"--video {args.video}: writing {Path(args.video).suffix or 'a file without suffix'} needs "
+                            "`pip install imageio imageio-ffmpeg` (or ask for a .gif)")
 
-        if isinstance(e, (EvalError, PolicyError, ValueError)):
-            print(f"error: {e}", file=sys.stderr)
-            return 2
-        raise
+
+def check_env_name(env_name: str, backend: str) -> None:
+    """The env exists for `backend` (the registry's error lists the valid names; GYM_IDS those of gym)."""
+    import envs
+
+    if backend == "gym":
+        if env_name not in GYM_IDS:
+            raise EvalError(f"--backend gym: no original Gymnasium env is known for {env_name!r}; known: "
+                            f"{', '.join(sorted(GYM_IDS))}")
+    elif env_name not in envs.list_envs():
+        envs.override_names(env_name)  # resolves the name without building the env: the registry's error if unknown
+
+
+def evaluate(args: EvalArgs) -> int:
+    check_args(args)
+    if args.plot_distribution is not None:
+        return _plot_distribution(args)
+    policy = _resolve_policy(args)
+    env_name = args.env or policy.config.get("env")
+    if args.backend == "gym" and env_name in GYM_IDS.values():  # a policy trained on the host-env path
+        env_name = next(k for k, v in GYM_IDS.items() if v == env_name)
+    if not env_name:
+        raise EvalError("the policy does not name its env; pass --env")
+    check_env_name(env_name, args.backend)
+    if args.backend == "mjx":
+        if args.video is not None:
+            print("note: videos are rendered with the original env (--backend gym); evaluating in MJX without one",
+                  file=sys.stderr)
+        res = evaluate_mjx(policy, env_name, args.episodes, args.seed, args.batch)
+    else:
+        res = evaluate_gym(policy, env_name, args.episodes, args.seed, args.video, args.video_episodes,
+                           args.width, args.height)
     res["policy"] = str(policy.path)
     line = f"{res['env']} ({res['backend']}), {res['episodes']} episodes: return {res['return_mean']:.2f} ± {res['return_std']:.2f}"
     if "success_rate" in res:
         line += f", success {res['success_rate']:.3f} ± {res['success_stderr']:.3f}"
     print(line)
     if args.out:
-        Path(args.out).write_text(json.dumps(res, indent=2))
+        out = Path(args.out)
+        if not out.exists():
+            out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(res, indent=2))
     return 0
+
+
+def main(argv) -> int:
+    from tqc_jax.cli import report_input_error, tyro_cli
+    from tqc_jax.policy import PolicyError  # a ValueError only: policy.py imports nothing of this package
+
+    try:
+        return evaluate(tyro_cli(EvalArgs, argv, "tqc-evaluate"))
+    except (InputError, PolicyError) as e:  # anything else is a bug: its traceback stays
+        return report_input_error(e)

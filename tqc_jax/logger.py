@@ -13,7 +13,8 @@ Files under `run_dir`:
 
 Re-opening a run directory appends. When a resumed run logs a step at or below steps already logged,
 those later rows are moved to ``metrics.discarded.jsonl`` (nothing is lost), the CSV is rebuilt, and
-TensorBoard purges them (``purge_step``), so every file stays monotone in `step`.
+TensorBoard purges them (``purge_step``), so every file stays monotone in `step`. `amend` adds metrics to the
+last row instead (e.g. the final evaluation of a run stopped between evaluations, at its last chunk's step).
 """
 
 from __future__ import annotations
@@ -27,12 +28,23 @@ import time
 from pathlib import Path
 from typing import Any, Dict, Iterable, List, Mapping, Optional, Tuple
 
+from tqc_platform.errors import InputError
+
 RESERVED = ("step", "time", "run_time")
 _WANDB_ID_FILE = "wandb_run_id.txt"
 
 
-class LoggerError(RuntimeError):
+class LoggerError(InputError, RuntimeError):
     """A logging sink cannot be used (missing package, unreadable log file). The message names it."""
+
+
+def check_sinks(tensorboard: bool = True, wandb_project: Optional[str] = None) -> None:
+    """Raises `LoggerError` unless the sinks asked for are installed: what `RunLogger` needs, checked before a
+    run writes or compiles anything."""
+    if tensorboard:
+        _summary_writer_class()
+    if wandb_project is not None:
+        _import_wandb(wandb_project)
 
 
 # ----------------------------------------------------------------------------------------- helpers
@@ -112,6 +124,12 @@ def csv_text(rows: List[Mapping[str, Any]], cols: List[str]) -> str:
     for r in rows:
         w.writerow([_csv_cell(r.get(c)) for c in cols])
     return buf.getvalue()
+
+
+def check_logs(run_dir) -> None:
+    """Raises `LoggerError` if run_dir/metrics.jsonl (when there) has a line that is not a row (a torn last line,
+    as a kill leaves it, is fine): what re-opening the run with `RunLogger` would refuse."""
+    _read_jsonl(Path(run_dir) / "metrics.jsonl")
 
 
 def _summary_writer_class():
@@ -292,6 +310,30 @@ class RunLogger:
             self._tb.flush()
         if self._wandb is not None:
             self._wandb.log({k: v for k, v in row.items() if k not in ("step", "time")}, step=step)
+
+    def amend(self, step: int, metrics: Mapping[str, Any]) -> None:
+        """Adds `metrics` to the last row when it is at `step` (its other values, time and run_time stay; the
+        logs are rewritten atomically and nothing is discarded), else logs them as a new row."""
+        if self._closed:
+            raise LoggerError(f"{self.run_dir}: amend() after close()")
+        if not self._rows or self._rows[-1]["step"] != step:
+            self.log(step, metrics)
+            return
+        clash = [k for k in metrics if k in RESERVED]
+        if clash:
+            raise ValueError(f"metric name(s) {clash} are reserved by the logger ({', '.join(RESERVED)})")
+        added = {str(k): _clean(v, k) for k, v in metrics.items()}
+        self._rows[-1] = dict(self._rows[-1], **added)
+        self._rewrite(self._rows)
+        self._cols = columns(self._rows)
+        step = self._rows[-1]["step"]
+        if self._tb is not None:
+            for k, v in added.items():
+                if v is not None:
+                    self._tb.add_scalar(k, v, step)
+            self._tb.flush()
+        if self._wandb is not None:
+            self._wandb.log(added, step=step)
 
     def _tb_has_events(self) -> bool:
         d = self.run_dir / "tb"

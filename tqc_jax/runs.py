@@ -10,16 +10,19 @@ grid (`tqc_jax.experiments.grid`) call. RUN_DIR holds
   ``metrics.csv`` (every seed's rows with a ``seed`` column), ``curves.png`` (mean ± std) and
   ``summary.json`` (per-seed finals, their mean and std, and the AUC of the main metric).
 
-Bad input (a run dir that holds another run or is a file, a buffer that does not fit, a corrupt checkpoint, a
-resume on another device count) raises `RunError`/`ConfigError`/`CheckpointError` before anything is
-written; a NaN/Inf loss raises `NonFiniteError` after the last good checkpoint. Nothing already written is
-overwritten: a resumed run appends (see `tqc_jax.logger`).
+Bad input (a run dir that holds another run, is a file or lies below one, a buffer that does not fit, a
+logging sink that is not installed, a corrupt checkpoint, a resume on another device count or to fewer steps
+than the run has done) raises `RunError`/`ConfigError`/`CheckpointError`/`LoggerError` (all
+`tqc_platform.errors.InputError`) before anything is written; a NaN/Inf loss raises `NonFiniteError` after
+the last good checkpoint. Nothing already written is overwritten: a resumed run appends (see
+`tqc_jax.logger`), and the final evaluation of a stopped run joins the last chunk's row.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import signal
 import sys
 import time
@@ -27,14 +30,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Dict, List, Optional, Sequence, Union
 
-from tqc_jax.config import CheckpointConfig, ConfigError, LogConfig, TrainConfig, to_dict
+from tqc_jax.config import MAX_SEED, CheckpointConfig, ConfigError, LogConfig, TrainConfig, to_dict
 from tqc_jax.policy import package_versions
 from tqc_jax.stats import auc_summary, final_metrics, mean_std, seed_curves
+from tqc_platform.errors import InputError
 
 ChunkHook = Callable[[Any, int, List[Dict[str, float]]], Any]
 
 
-class RunError(Exception):
+class RunError(InputError):
     """Bad input to a run (its directory, its devices, ...): one line for the user, nothing written."""
 
 
@@ -84,10 +88,31 @@ def default_run_dir(cfg: TrainConfig, num_seeds: int = 1) -> Path:
     return Path("runs") / f"{env}-{cfg.algo}-s{cfg.loop.seed}{k}-{stamp}"
 
 
+def check_can_create(path: Path, flag: str, is_file: bool = False) -> None:
+    """`path` can be written: an existing directory (`is_file`: an existing writable file, not a directory),
+    or absent with nothing on the way to it a file and the deepest existing folder on the way writable (the
+    folders are created). `flag` names the option in the message."""
+    path = Path(path)
+    if path.exists():
+        if is_file and path.is_dir():
+            raise RunError(f"{flag} {path} is a directory; give a file name")
+        if not is_file and not path.is_dir():
+            raise RunError(f"{flag} {path} is a file, not a directory; choose another {flag}")
+        if is_file and not os.access(path, os.W_OK):
+            raise RunError(f"{flag} {path} is not writable")
+        return
+    for parent in path.absolute().parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise RunError(f"{flag} {path}: {parent} is a file, not a directory; choose another {flag}")
+            if not os.access(parent, os.W_OK | os.X_OK):
+                raise RunError(f"{flag} {path}: cannot create it, {parent} is not writable; choose another {flag}")
+            return
+
+
 def check_run_dir(run_dir: Path, resume: bool) -> None:
-    """A new run needs an empty or absent directory; a resumed one an existing directory."""
-    if run_dir.exists() and not run_dir.is_dir():
-        raise RunError(f"--run-dir {run_dir} is a file, not a directory; choose another --run-dir")
+    """A new run needs an empty or absent directory it can create; a resumed one an existing directory."""
+    check_can_create(run_dir, "--run-dir")
     if resume:
         return
     if run_dir.exists() and any(run_dir.iterdir()):
@@ -95,6 +120,19 @@ def check_run_dir(run_dir: Path, resume: bool) -> None:
         raise RunError(
             f"--run-dir {run_dir} already holds {what}; pass --resume {run_dir} to continue it or choose another --run-dir"
         )
+
+
+def finished_steps(run_dir: Path) -> int:
+    """The env steps the run's summary.json reports (0 without one): what a finished run trained."""
+    try:
+        summary = json.loads((Path(run_dir) / "summary.json").read_text())
+    except (OSError, ValueError):
+        return 0
+    summary = summary.get("summary", summary) if isinstance(summary, dict) else {}  # one seed: the logger's wrapper
+    try:
+        return int(summary.get("env_steps") or 0)
+    except (TypeError, ValueError):
+        return 0
 
 
 def summary_line(m: dict) -> str:
@@ -144,7 +182,7 @@ class Progress:
 
 def build_program(spec: RunSpec):
     """The program of `spec`: the host-env path, or one of the compile modes (`tqc_jax.programs`)."""
-    from tqc_jax.parallel import DataParallelTrainer, parse_devices, resolve_devices
+    from tqc_jax.parallel import DataParallelTrainer, check_divisible, parse_devices, resolve_devices
     from tqc_jax.programs import SeedTrainer, Trainer
 
     cfg = spec.cfg
@@ -166,9 +204,10 @@ def build_program(spec: RunSpec):
     if n == 1:
         return Trainer(cfg) if spec.num_seeds == 1 else SeedTrainer(cfg, spec.num_seeds)
     try:
-        return DataParallelTrainer(cfg, devices=n, num_seeds=spec.num_seeds)
+        check_divisible(cfg, n_devices)
     except ValueError as e:
         raise RunError(str(e)) from None
+    return DataParallelTrainer(cfg, devices=n, num_seeds=spec.num_seeds)
 
 
 def _her_check(spec: RunSpec, program) -> Optional[str]:
@@ -190,9 +229,12 @@ def train_run(spec: RunSpec, hooks: Sequence[ChunkHook] = (), say: Optional[Call
     after every chunk, before its metrics are logged (`ms`: one dict per seed, which a hook may add metrics
     to); one returning True stops the run. `program`: the one `build_program(spec)` returns, if already built."""
     writer = RunWriter(spec, program=program, say=say)
-    carry = writer.start()
-    carry = writer.train(carry, hooks)
-    return writer.finish(carry)
+    try:
+        carry = writer.start()
+        carry = writer.train(carry, hooks)
+        return writer.finish(carry)
+    finally:
+        writer.close_checkpoints()  # also on an error: no checkpoint manager outlives the run
 
 
 class RunWriter:
@@ -208,11 +250,25 @@ class RunWriter:
         self.spec, self.cfg, self.k = spec, spec.cfg, spec.num_seeds
         if spec.resume and spec.run_dir is None:
             raise RunError("resume needs the run directory")
+        if not isinstance(self.k, int) or isinstance(self.k, bool) or self.k < 1:
+            raise RunError(f"--num-seeds must be a positive integer, got {self.k!r}")
+        if self.cfg.loop.seed + self.k - 1 > MAX_SEED:
+            raise RunError(f"--seed {self.cfg.loop.seed} with --num-seeds {self.k}: the seeds run up to "
+                           f"{self.cfg.loop.seed + self.k - 1}, past the largest seed {MAX_SEED}")
         self.run_dir = Path(spec.run_dir) if spec.run_dir is not None else default_run_dir(self.cfg, self.k)
         check_run_dir(self.run_dir, spec.resume)
         if spec.max_minutes is not None and not spec.max_minutes > 0:
             raise RunError(f"--max-minutes must be positive, got {spec.max_minutes}")
+        from tqc_jax.logger import check_sinks
+
+        check_sinks(spec.log.tensorboard, spec.log.wandb_project)  # before anything compiles
         self.program = build_program(spec) if program is None else program
+        if spec.resume:
+            self.check_resume_steps()
+            from tqc_jax.logger import check_logs
+
+            for d in ([self.run_dir] if self.k == 1 else [self.run_dir / f"seed_{s}" for s in self.program.seeds]):
+                check_logs(d)  # a damaged metrics.jsonl is named now, not after the compilation
         self.her_note = _her_check(spec, self.program)
         self.multi_host = self.program.num_devices > 1 and jax.process_count() > 1
         if self.multi_host and (spec.resume or spec.checkpoint.every > 0):  # a checkpoint gathers the carry to one host
@@ -224,6 +280,28 @@ class RunWriter:
         self.versions, self.device = package_versions(), describe_device()  # once per run, for every file
         self.reported: Dict[str, float] = {}
         self.stop_requested = False
+        self.ckpt = None
+
+    def close_checkpoints(self) -> None:
+        if self.ckpt is not None:
+            self.ckpt.close()
+
+    def check_resume_steps(self) -> None:
+        """A resumed run must have env steps left to train (or, trained to the end, be missing its summary)."""
+        from tqc_jax.checkpoint import list_steps
+
+        steps = list_steps(self.run_dir / "checkpoints")
+        if not steps:
+            return  # `start` names the missing checkpoint
+        done, total = steps[-1], self.program.total_env_steps
+        per_seed = " per seed" if self.k > 1 else ""
+        if done > total:
+            raise RunError(f"--resume {self.run_dir}: the run has trained {done:,} env steps{per_seed}, more than "
+                           f"--total-steps {self.cfg.loop.total_steps:,} ({total:,} in whole chunks); pass a larger "
+                           "--total-steps to continue it")
+        if done == total and finished_steps(self.run_dir) >= total:
+            raise RunError(f"--resume {self.run_dir}: the run already finished its {total:,} env steps{per_seed}; "
+                           "pass a larger --total-steps to continue it")
 
     # ------------------------------------------------------------------------------------------- start
     def announce(self) -> None:
@@ -368,7 +446,7 @@ class RunWriter:
             # Stopped early (--max-minutes, Ctrl-C, a hook): evaluate the final policy too, so the summary reports it.
             for hist, logger, ev in zip(histories, self.loggers, program.evaluate(carry, final_step)):
                 hist[-1].update(ev)
-                logger.log(final_step, ev)
+                logger.amend(final_step, ev)  # joins the last chunk's row (logged at final_step)
         if self.ckpt.latest_step() != final_step and not self.multi_host:
             self.ckpt.save(final_step, carry, self.meta())
         self.ckpt.close()
@@ -428,5 +506,5 @@ def write_seed_summary(run_dir: Path, cfg: TrainConfig, program, histories, per_
     return summary
 
 
-__all__ = ["RunSpec", "RunResult", "RunError", "RunWriter", "train_run", "build_program", "check_run_dir", "default_run_dir",
-           "describe_device", "Progress", "summary_line"]
+__all__ = ["RunSpec", "RunResult", "RunError", "RunWriter", "train_run", "build_program", "check_run_dir", "check_can_create",
+           "default_run_dir", "describe_device", "finished_steps", "Progress", "summary_line"]

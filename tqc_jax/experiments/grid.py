@@ -167,18 +167,14 @@ PROBE = "probe_"  # prefix of the bias probe's statistics in the cells' metric l
 def cell_state(grid: GridConfig, cell: Cell) -> str:
     """'new' (no directory), 'done' (trained to the end: its summary says so), 'partial' (checkpointed, to be
     resumed) or 'broken' (neither: stopped before its first checkpoint)."""
-    import json
-
     from tqc_jax.loop import planned_env_steps
+    from tqc_jax.runs import finished_steps
 
     d = cell_dir(grid, cell)
     if not d.exists():
         return "new"
-    if (d / "summary.json").exists():
-        summary = json.loads((d / "summary.json").read_text())
-        summary = summary.get("summary", summary)  # one seed: the logger's wrapper
-        if int(summary.get("env_steps", 0)) >= planned_env_steps(cell.cfg):
-            return "done"
+    if finished_steps(d) >= planned_env_steps(cell.cfg):  # its summary.json says so (an unreadable one does not)
+        return "done"
     ckpt = d / "checkpoints"
     if ckpt.is_dir() and any(p.name.isdigit() for p in ckpt.iterdir()):
         return "partial"
@@ -331,15 +327,58 @@ def write_outputs(results: Dict[str, Any], out_dir: Path) -> None:
         plots.plot_bias(biases, out_dir / "bias.png", title=f"{results['env']}: critic estimate − MC return")
 
 
+def check_results(out_dir: Path) -> None:
+    """OUT_DIR/results.json, if there, is a grid's results (the finished cells a rerun keeps)."""
+    import json
+
+    path = out_dir / "results.json"
+    if not path.exists():
+        return
+    try:
+        results = json.loads(path.read_text())
+        ok = isinstance(results, dict) and isinstance(results.get("cells", []), list)
+    except (OSError, ValueError) as e:
+        raise ConfigError(f"--out-dir {out_dir}: {path.name} is unreadable ({type(e).__name__}: {e}); move it away or "
+                          "choose another --out-dir") from None
+    if not ok:
+        raise ConfigError(f"--out-dir {out_dir}: {path.name} is not a grid's results; choose another --out-dir")
+
+
+def check_cells(grid: GridConfig, todo: List[Cell]) -> None:
+    """Refuses, before any cell runs, what `run_grid` would refuse when it reaches a cell: a cell directory
+    without checkpoint or summary, or a finished cell that OUT_DIR/results.json does not list."""
+    import json
+
+    results_path = Path(grid.out_dir) / "results.json"
+    listed = set()
+    if results_path.exists():
+        listed = {c.get("label") for c in json.loads(results_path.read_text()).get("cells", []) if isinstance(c, dict)}
+    for cell in todo:
+        state = cell_state(grid, cell)
+        if state == "broken":
+            raise ConfigError(f"grid cell {cell.label!r}: {cell_dir(grid, cell)} holds a run without a checkpoint or "
+                              "summary (stopped before its first checkpoint); delete that directory to run the cell again")
+        if state == "done" and cell.label not in listed:
+            raise ConfigError(f"grid cell {cell.label!r}: {cell_dir(grid, cell)} is finished but {results_path} has no "
+                              "entry for it (another grid's output?); use another --out-dir")
+
+
 def main(argv: Optional[Sequence[str]] = None) -> int:
-    import tyro
+    """The grid's command line. Bad input (`tqc_platform.errors.InputError`) is one line and exit status 2, before
+    anything is written; anything else keeps its traceback."""
+    from tqc_jax.cli import report_input_error, tyro_cli
+    from tqc_jax.runs import check_can_create
+    from tqc_platform.errors import InputError
 
     try:
-        grid = tyro.cli(GridConfig, args=None if argv is None else list(argv), prog="tqc-grid")
+        grid = tyro_cli(GridConfig, sys.argv[1:] if argv is None else list(argv), "tqc-grid")
         import envs
 
         if grid.env not in envs.list_envs():
-            envs.make(grid.env)  # raises the registry's error, which lists the valid names
+            envs.override_names(grid.env)  # resolves the name without building the env: the registry's error
+        check_can_create(Path(grid.out_dir), "--out-dir")
+        check_results(Path(grid.out_dir))
+        check_cells(grid, cells(grid))  # every cell's config, validated, and its directory usable
         if grid.dry_run:
             todo = cells(grid)
             loop = todo[0].cfg.loop
@@ -349,9 +388,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                 print("  " + c.label)
             return 0
         run_grid(grid)
-    except (ConfigError, ValueError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    except InputError as e:  # anything else is a bug: its traceback stays
+        return report_input_error(e)
     return 0
 
 
