@@ -119,6 +119,10 @@ def check_tasks(tasks: List[Task], names: List[str], runs: Path, seed: int) -> N
 
     for task, name in zip(tasks, names):
         argv = command(task, runs / name, 1.0, seed)[2:]  # without the interpreter and the script
+        # --devices is left to the task: checking it here would start this process's JAX backend (and take its
+        # share of the GPU memory) before the tasks start theirs.
+        argv = [a for i, a in enumerate(argv) if not (a == "--devices" or a.startswith("--devices=")
+                                                      or (i > 0 and argv[i - 1] == "--devices"))]
         try:
             parse_train_args(argv)
         except InputError as e:

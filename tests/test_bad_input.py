@@ -106,6 +106,7 @@ def test_final_evaluation_of_a_stopped_run_joins_its_last_row(stopped_run):
     (["--bogus-flag"], "Unrecognized options: --bogus-flag"),
     (["--devices", "abc"], "--devices must be a positive integer or 'all', got 'abc'"),
     (["--env", "hopr"], "unknown env 'hopr'. Did you mean hopper?"),
+    (["--host-env", "FetchReech-v4"], "unknown Gymnasium env id 'FetchReech-v4'"),  # no gymnasium-robotics notice
 ])
 def test_bad_flags_are_one_line_before_anything_is_written(extra, message, capsys, tmp_path):
     d = tmp_path / "r"
