@@ -22,7 +22,8 @@ import jax.numpy as jnp
 
 import envs
 from tqc_jax.config import BufferConfig, LoopConfig, TQCConfig, TrainConfig
-from tqc_jax.tqc import TQC, Batch
+from tqc_jax.agents.common import Batch
+from tqc_jax.agents.tqc import TQC
 from tqc_jax.programs import Trainer
 
 

@@ -35,7 +35,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from tqc_jax.loop import Loop, make_agent
-from tqc_jax.tqc import Batch
+from tqc_jax.agents.common import Batch
 
 VARIANTS = {  # name: (agent config changes, matmul precision or None)
     "default": ({}, None),

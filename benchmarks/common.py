@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import datetime as _dt
-import importlib.metadata as md
 import json
 import platform
 import statistics
@@ -14,16 +13,7 @@ from typing import Callable
 
 import envs  # noqa: F401  - sets the CPU XLA flag where safe, before jax starts
 import jax
-
-
-def versions() -> dict:
-    out = {"python": platform.python_version()}
-    for d in ("jax", "jaxlib", "flax", "optax", "mujoco", "mujoco-mjx", "brax"):
-        try:
-            out[d] = md.version(d)
-        except md.PackageNotFoundError:
-            out[d] = None
-    return out
+from tqc_platform import package_versions
 
 
 def device_name() -> str:
@@ -42,7 +32,7 @@ def device_name() -> str:
 
 def header() -> dict:
     return {"date": _dt.datetime.now().isoformat(timespec="seconds"), "device": device_name(),
-            "backend": jax.default_backend(), "versions": versions()}
+            "backend": jax.default_backend(), "versions": package_versions()}
 
 
 def git_rev(path: str | Path | None = None) -> str | None:

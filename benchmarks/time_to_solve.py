@@ -257,7 +257,7 @@ def main(argv: Optional[List[str]] = None):
            "compile_seconds": r.pop("compile_seconds"),
            "first_chunk_seconds": round(r.pop("first_chunk_seconds"), 2), "card": common.device_name(),
            "date": common.header()["date"], "command": common.command_line(), "git_rev": r.pop("git_rev"),
-           "max_minutes": args.max_minutes, "train_args": train_args, "versions": common.versions()}
+           "max_minutes": args.max_minutes, "train_args": train_args, "versions": common.package_versions()}
     row.update(r)
     append_row(Path(args.out), row)
     if hit:

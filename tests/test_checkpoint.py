@@ -19,7 +19,7 @@ import pytest
 import toy_envs
 from tqc_jax.checkpoint import Checkpointer, CheckpointError
 from tqc_jax.config import LoopConfig, NormalizerConfig, TQCConfig, TrainConfig, from_dict, to_dict
-from tqc_jax.tqc import TQC
+from tqc_jax.agents.tqc import TQC
 from tqc_jax.loop import TrainCarry
 from tqc_jax.programs import Trainer
 

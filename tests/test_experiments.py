@@ -69,9 +69,9 @@ def test_auc_and_table():
 
 
 def test_q_estimates():
-    from tqc_jax.baselines import SAC
+    from tqc_jax.agents.sac import SAC
     from tqc_jax.config import SACConfig
-    from tqc_jax.tqc import TQC
+    from tqc_jax.agents.tqc import TQC
 
     obs, act = jnp.ones((3, 4)), jnp.zeros((3, 2))
     tqc = TQC(TQCConfig(n_quantiles=5, n_critics=3, actor_hidden=(8,), critic_hidden=(8,)), 4, 2)

@@ -10,7 +10,8 @@ import pytest
 
 from tqc_jax import networks
 from tqc_jax.config import ConfigError, TQCConfig
-from tqc_jax.tqc import TQC, Batch
+from tqc_jax.agents.common import Batch
+from tqc_jax.agents.tqc import TQC
 
 
 def small_cfg(**kw):
@@ -184,7 +185,7 @@ def _dot_dtypes(fn, *args):
 
 
 def test_bfloat16_networks_compute_in_bf16_with_float32_params_and_outputs():
-    from tqc_jax.baselines import SAC
+    from tqc_jax.agents.sac import SAC
     from tqc_jax.config import SACConfig
 
     obs, act = jnp.ones((3, 4)), jnp.zeros((3, 2))

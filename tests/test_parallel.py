@@ -135,13 +135,13 @@ import jax, jax.numpy as jnp, numpy as np
 from jax.sharding import PartitionSpec as P
 import toy_envs
 from tqc_jax import buffer as rb
-from tqc_jax.baselines import DDPG
+from tqc_jax.agents.td3 import DDPG
 from tqc_jax.config import (BufferConfig, DDPGConfig, LoopConfig, NormalizerConfig, TQCConfig, TrainConfig,
                             agent_config_for)
 from tqc_jax.normalizer import RunningNorm
 from tqc_jax.obs import flat_obs
 from tqc_jax.parallel import AXIS, DataParallelTrainer, shard_map
-from tqc_jax.tqc import Batch
+from tqc_jax.agents.common import Batch
 from tqc_jax.programs import Trainer
 
 assert jax.device_count() == 2, jax.devices()

@@ -100,6 +100,42 @@ def test_every_activation_matches(tmp_path, activation):
     np.testing.assert_allclose(_activation(activation, x), np.asarray(jax_activation(activation)(x)), atol=2e-6, rtol=1e-5)
 
 
+def test_activation_names_are_one_list():
+    from tqc_jax.config import ACTIVATIONS
+    from tqc_jax.networks import activation as jax_activation
+    from tqc_jax.policy import NUMPY_ACTIVATIONS
+
+    assert tuple(NUMPY_ACTIVATIONS) == ACTIVATIONS
+    assert all(callable(jax_activation(name)) for name in ACTIVATIONS)
+
+
+def test_bfloat16_actor_is_exported_as_such_and_runs_in_float32(tmp_path):
+    """An actor trained with compute_dtype bfloat16 keeps float32 params; the NumPy loader computes in float32,
+    and the export says both."""
+    env = toy_envs.CountingEnv()
+    cfg = TrainConfig(env=env.name, agent=dataclasses.replace(AGENT, compute_dtype="bfloat16"),
+                      loop=LoopConfig(num_envs=2, total_steps=100, learning_starts=10, batch_size=8))
+    trainer = Trainer(cfg, env=env)
+    state = trainer.agent.init(jax.random.PRNGKey(1))
+    state = state.replace(actor_params=jax.tree_util.tree_map(lambda x: x * 3.0, state.actor_params))
+    policy = load_policy(export_policy(trainer, state, tmp_path / "bf16"))
+    stored = json.loads((tmp_path / "bf16" / "config.json").read_text())["actor"]
+    assert (stored["compute_dtype"], stored["inference_dtype"]) == ("bfloat16", "float32")
+    assert policy.trained_compute_dtype == "bfloat16" and "trained in bfloat16, runs in float32" in repr(policy)
+    obs = jnp.asarray(random_obs(trainer, 64))
+    f32_actor = dataclasses.replace(trainer.agent.actor, compute_dtype="float32")
+    f32_mean = np.asarray(f32_actor.apply(state.actor_params, obs)[0])
+    np.testing.assert_allclose(policy(obs), np.tanh(f32_mean), atol=1e-5, rtol=0)  # float32, like the loader
+    # What the actor computed while training (bfloat16 matmuls) differs from it by bfloat16 rounding only
+    # (8 significand bits, ~0.4% per rounding, a few roundings deep, more where sums cancel): compared before
+    # the tanh, relative to max(|mean|, 1). Measured here: median ~0.5%, worst ~10%.
+    bf16_mean = np.asarray(trainer.agent.actor.apply(state.actor_params, obs)[0])
+    rel = np.abs(bf16_mean - f32_mean) / np.maximum(np.abs(f32_mean), 1.0)
+    assert 0 < np.median(rel) < 0.02 and rel.max() < 0.3
+    float32_policy = load_policy(export_policy(*make(env), tmp_path / "f32"))
+    assert float32_policy.trained_compute_dtype == "float32" and "trained in" not in repr(float32_policy)
+
+
 def test_export_files_and_config(exported):
     trainer, state, path = exported["goal_norm"]
     assert sorted(p.name for p in Path(path).iterdir()) == ["actor.npz", "config.json", "normalizer.npz"]

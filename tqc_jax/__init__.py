@@ -1,7 +1,8 @@
 """tqc-jax: Truncated Quantile Critics + HER in JAX for massively parallel MJX environments.
 
 Importing the package is cheap and JAX-free: `tqc_jax.load_policy` runs an exported policy with NumPy
-alone. The JAX parts (`TQC`, `TQCState`, `Batch`) are imported on first use.
+alone. The JAX parts (`TQC`, `TQCState`, `Batch`) are imported on first use. The algorithms are the
+package `tqc_jax.agents` (one module each, one registry).
 """
 
 from tqc_platform import configure_cpu_xla_flags as _configure
@@ -20,7 +21,7 @@ from tqc_jax.config import (  # noqa: E402
 from tqc_jax.policy import export_policy, load_policy  # noqa: E402
 
 __version__ = "0.1.0"
-_LAZY = {"TQC": "tqc_jax.tqc", "TQCState": "tqc_jax.tqc", "Batch": "tqc_jax.tqc"}
+_LAZY = {"TQC": "tqc_jax.agents.tqc", "TQCState": "tqc_jax.agents.tqc", "Batch": "tqc_jax.agents.common"}
 __all__ = [
     "TQC",
     "TQCState",

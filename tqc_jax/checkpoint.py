@@ -5,9 +5,18 @@ A checkpoint of step S is the folder ``<directory>/<S>`` with three orbax items:
 * ``state``: every array leaf of the `TrainCarry` (agent params, optimizer states, log-alpha,
   normaliser, agent step, RNG key, vector env state, vector step and, unless ``save_buffer=False``,
   the replay buffer), saved as a nested dict keyed by each leaf's pytree path;
-* ``manifest``: JSON with the shape, dtype and CRC-32 of every leaf, and whether the buffer is in it,
-  so that a checkpoint from another config or a damaged file is named before any array is used;
+* ``manifest``: JSON with the shape, dtype and CRC-32 of every leaf, whether the buffer is in it, the
+  algorithm (when the `Checkpointer` is given one) and the agent state's static fields by path (e.g.
+  the normaliser's clip, eps, enabled), so that a checkpoint from another config or a damaged file is
+  named before any array is used;
 * ``meta``: the caller's JSON (config dict, history so far) plus the package versions.
+
+Compatibility is decided by these explicit fields only, never by the Python classes that hold the state
+or by how JAX prints a tree structure: a checkpoint restores into any template with the same leaf paths,
+shapes and dtypes, the same static fields and the same algorithm. A format-1 manifest has neither the
+algorithm nor the static fields but the tree structure as a string (it names the state classes and
+changes with JAX versions), which is not compared: its leaves are (`tests/fixtures/ckpt_v1` holds format-1
+checkpoints; `tests/test_agents.py` restores and resumes them).
 
 Writes are atomic: orbax writes ``<S>.orbax-checkpoint-tmp*`` and renames it to ``<S>`` once every
 item is committed, so a process killed mid-write leaves the earlier checkpoints intact, and
@@ -31,12 +40,13 @@ import jax
 import numpy as np
 import orbax.checkpoint as ocp
 
-from tqc_jax.policy import package_versions
+from tqc_platform import package_versions
 
 if TYPE_CHECKING:  # importing the loop would pull in the env registry
     from tqc_jax.loop import TrainCarry
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+READABLE_FORMATS = (1, 2)
 _STEP_DIR = re.compile(r"^\d+$")
 _ITEMS = ("state", "manifest", "meta")
 
@@ -149,19 +159,24 @@ def _first_line(e: BaseException, limit: int = 300) -> str:
 
 # ---------------------------------------------------------------------------------------- checkpointer
 class Checkpointer:
-    """Saves and restores `TrainCarry` checkpoints under `directory`, keeping the newest `keep`."""
+    """Saves and restores `TrainCarry` checkpoints under `directory`, keeping the newest `keep`.
 
-    def __init__(self, directory, keep: int = 3, save_buffer: bool = True):
+    `algo` (the run's `TrainConfig.algo`) is written into every checkpoint and, on restore, must match the
+    checkpoint's (where both are known)."""
+
+    def __init__(self, directory, keep: int = 3, save_buffer: bool = True, algo: Optional[str] = None):
         if not isinstance(keep, int) or isinstance(keep, bool) or keep <= 0:
             raise ValueError(f"keep must be a positive integer, got {keep!r}")
         self.directory = Path(directory).expanduser().absolute()
         self.keep = keep
         self.save_buffer = bool(save_buffer)
+        self.algo = algo
         self._writer: Optional[ocp.CheckpointManager] = None
         self._reader: Optional[ocp.CheckpointManager] = None
 
     def __repr__(self) -> str:
-        return f"Checkpointer({str(self.directory)!r}, keep={self.keep}, save_buffer={self.save_buffer})"
+        return (f"Checkpointer({str(self.directory)!r}, keep={self.keep}, save_buffer={self.save_buffer}, "
+                f"algo={self.algo!r})")
 
     def _write_manager(self) -> ocp.CheckpointManager:
         """The manager that saves: it creates the folder and removes tmp folders left by killed writes."""
@@ -230,7 +245,8 @@ class Checkpointer:
             "format": FORMAT_VERSION,
             "step": step,
             "has_buffer": self.save_buffer,
-            "agent_treedef": _static_layout(carry.agent),
+            "algo": self.algo,
+            "agent_static": static_fields(carry.agent),
             "leaves": {
                 _path_str(p): _manifest_entry(s, d, x, leaf)
                 for p, (s, d), x, leaf in zip(paths, specs, host, leaves)
@@ -279,6 +295,14 @@ class Checkpointer:
         except Exception as e:
             raise CheckpointError(f"{where}: cannot read the meta: {_first_line(e)}{hint}") from None
 
+    def read_manifest(self, step: Optional[int] = None) -> Dict[str, Any]:
+        """The JSON manifest of checkpoint `step` (default: the latest): format, algo, leaves, static fields."""
+        step, where, hint = self._resolve(step)
+        try:
+            return self._read_manager().restore(step, args=ocp.args.Composite(manifest=ocp.args.JsonRestore()))["manifest"]
+        except Exception as e:
+            raise CheckpointError(f"{where}: cannot read the manifest: {_first_line(e)}{hint}") from None
+
     def restore(self, template: "TrainCarry", step: Optional[int] = None) -> Tuple["TrainCarry", Dict[str, Any]]:
         """(carry, meta) of checkpoint `step` (default: the latest), laid out like `template`.
 
@@ -304,17 +328,19 @@ class Checkpointer:
         except Exception as e:
             raise CheckpointError(f"{where}: cannot read the manifest/meta: {_first_line(e)}") from None
         manifest, meta = head["manifest"], head["meta"]
-        if not isinstance(manifest, dict) or manifest.get("format") != FORMAT_VERSION:
+        if not isinstance(manifest, dict) or manifest.get("format") not in READABLE_FORMATS:
             raise CheckpointError(f"{where}: unknown checkpoint format {manifest.get('format') if isinstance(manifest, dict) else manifest!r}")
         has_buffer = bool(manifest["has_buffer"])
 
         tree = template if has_buffer else template.replace(buffer=None)
         paths, leaves, treedef = _flatten(tree)
         stored = manifest["leaves"]
+        stored_algo = manifest.get("algo")
+        if stored_algo is not None and self.algo is not None and stored_algo != self.algo:
+            raise CheckpointError(f"{where}: the checkpoint is of a {stored_algo} agent, this run's agent is {self.algo}")
         _check_layout(where, paths, leaves, stored)
-        if manifest.get("agent_treedef") != _static_layout(template.agent):
-            raise CheckpointError(f"{where}: the agent's static settings differ from the template's "
-                                  f"(checkpoint {manifest.get('agent_treedef')!r}): a different config?")
+        if "agent_static" in manifest:
+            _check_static(where, manifest["agent_static"], static_fields(template.agent))
 
         to_read = [(p, x) for p, x in zip(paths, leaves) if int(np.prod(stored[_path_str(p)]["shape"])) > 0]
         targets = [np.empty(tuple(stored[_path_str(p)]["shape"]), np.dtype(_storage_dtype(stored[_path_str(p)]["dtype"])))
@@ -350,9 +376,48 @@ class Checkpointer:
         return carry, meta
 
 
-def _static_layout(agent) -> str:
-    """The agent state's tree structure with its static fields (e.g. the normaliser's clip, eps, enabled)."""
-    return str(jax.tree_util.tree_structure(agent))
+def _json_value(v):
+    if v is None or isinstance(v, (bool, int, float, str)):
+        return v
+    if isinstance(v, (np.generic,)):
+        return v.item()
+    if isinstance(v, (list, tuple)):
+        return [_json_value(x) for x in v]
+    return repr(v)
+
+
+def static_fields(tree, path: Tuple[str, ...] = ()) -> Dict[str, Any]:
+    """The static (non-pytree) fields of every `flax.struct` dataclass in `tree`, by path
+    ("obs_norm/clip": 5.0, ...), as JSON values. Dicts, lists and tuples are searched for such dataclasses;
+    array leaves add nothing."""
+    out: Dict[str, Any] = {}
+    if dataclasses.is_dataclass(tree) and not isinstance(tree, type):
+        for f in dataclasses.fields(tree):
+            value = getattr(tree, f.name)
+            if f.metadata.get("pytree_node", True):
+                out.update(static_fields(value, path + (f.name,)))
+            else:
+                out[_path_str(path + (f.name,))] = _json_value(value)
+    elif isinstance(tree, dict):
+        for k in sorted(tree, key=str):
+            out.update(static_fields(tree[k], path + (str(k),)))
+    elif isinstance(tree, (list, tuple)):
+        names = getattr(tree, "_fields", None) or [str(i) for i in range(len(tree))]
+        for name, value in zip(names, tree):
+            out.update(static_fields(value, path + (name,)))
+    return out
+
+
+def _check_static(where: Path, stored: Dict[str, Any], template: Dict[str, Any]) -> None:
+    """The agent's static fields are the template's (the same names, the same values)."""
+    for name in sorted(set(stored) | set(template)):
+        if name not in template or name not in stored:
+            side = "checkpoint" if name in stored else "template"
+            raise CheckpointError(f"{where}: the agent's static settings differ: {name} is only in the {side}: "
+                                  "a different config?")
+        if stored[name] != template[name]:
+            raise CheckpointError(f"{where}: the agent's static settings differ: {name} is {stored[name]!r} in the "
+                                  f"checkpoint but {template[name]!r} in the template: a different config?")
 
 
 def _storage_dtype(name: str) -> str:

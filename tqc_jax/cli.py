@@ -14,10 +14,10 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Generic, Literal, Optional, Sequence, TypeVar
+from typing import Annotated, Generic, Literal, Optional, Sequence, TypeVar
 
+from tqc_jax.agents import registry
 from tqc_jax.config import (
-    ALGO_CONFIGS,
     BufferConfig,
     CheckpointConfig,
     HerConfig,
@@ -27,6 +27,7 @@ from tqc_jax.config import (
     TQCConfig,
     TrainConfig,
     agent_config_for,
+    algo_config_class,
 )
 
 EXIT_BAD_INPUT = 2
@@ -42,8 +43,9 @@ class TrainArgs(Generic[A]):
 
     env: str = "inverted_pendulum"
     """Env name (see `python -c "import envs; print(envs.list_envs())"`)."""
-    algo: Literal["tqc", "sac", "td3", "ddpg"] = "tqc"
-    """tqc, or a baseline on the same machinery; --agent.* then holds that algorithm's settings."""
+    algo: str = "tqc"
+    """A registered algorithm (`tqc_jax.agents.registry`): tqc, or a baseline on the same machinery;
+    --agent.* then holds that algorithm's settings. The parser's choices are the registry's names."""
     num_envs: Optional[int] = None
     """Shortcut for --loop.num-envs."""
     total_steps: Optional[int] = None
@@ -86,7 +88,7 @@ class TrainArgs(Generic[A]):
     process_id: Optional[int] = None
     """With --distributed: this process's index in [0, --num-processes)."""
     agent: A = field(default_factory=TQCConfig)
-    """The algorithm's settings: TQCConfig, SACConfig, TD3Config or DDPGConfig, chosen by --algo."""
+    """The algorithm's settings: the config class of --algo's registry entry (TQCConfig for tqc, ...)."""
     buffer: BufferConfig = field(default_factory=BufferConfig)
     her: HerConfig = field(default_factory=HerConfig)
     normalizer: NormalizerConfig = field(default_factory=NormalizerConfig)
@@ -107,6 +109,20 @@ class TrainArgs(Generic[A]):
         loop = dataclasses.replace(self.loop, **changes) if changes else self.loop
         return TrainConfig(env=self.env, algo=self.algo, agent=self.agent, buffer=self.buffer, her=self.her, normalizer=self.normalizer,
                            loop=loop, episode_length=self.episode_length)
+
+
+def train_args_type(agent_type: type) -> type:
+    """`TrainArgs[agent_type]` with `--algo` restricted to the algorithms registered now (tyro reads the
+    choices, for parsing and for --help, from this class)."""
+    import tyro
+
+    names = registry.names()
+    algo = Annotated[Literal[names], tyro.conf.arg(  # type: ignore[valid-type]
+        help=f"The algorithm: one of {', '.join(names)} (tqc_jax.agents.registry); --agent.* then holds its settings.")]
+    cls = dataclasses.make_dataclass("TrainArgs", [("algo", algo, field(default="tqc"))],
+                                     bases=(TrainArgs[agent_type],), frozen=True)
+    cls.__doc__ = TrainArgs.__doc__
+    return cls
 
 
 class CLIError(Exception):
@@ -199,14 +215,14 @@ def parse_train_args(argv: Sequence[str]) -> TrainArgs:
     else:
         cfg = presets.preset(peek.env or TrainArgs.env)
     if peek.algo and not peek.resume:
-        if peek.algo not in ALGO_CONFIGS:
-            raise CLIError(f"--algo {peek.algo!r} is not one of {', '.join(ALGO_CONFIGS)}")
+        if peek.algo not in registry.names():
+            raise CLIError(f"--algo {peek.algo!r} is not one of {', '.join(registry.names())}")
         # A baseline takes the preset's loop/buffer/HER/normaliser and the agent fields it shares with TQC.
         cfg = dataclasses.replace(cfg, algo=peek.algo, agent=agent_config_for(peek.algo, cfg.agent))
     elif peek.resume and peek.algo and peek.algo != cfg.algo:
         raise CLIError(f"--algo {peek.algo} does not match the resumed run's algo {cfg.algo!r}")
-    agent_type = ALGO_CONFIGS[cfg.algo]
-    args = tyro.cli(TrainArgs[agent_type], default=TrainArgs.from_config(cfg), args=list(argv), prog="tqc-train")
+    arg_type = train_args_type(algo_config_class(cfg.algo))
+    args = tyro.cli(arg_type, default=arg_type.from_config(cfg), args=list(argv), prog="tqc-train")
     import envs
 
     if args.host_env:

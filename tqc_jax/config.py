@@ -1,6 +1,8 @@
 """Typed, frozen configuration, one dataclass per concern. `tyro` parses them in the scripts.
 
 Every field is used by the code; invalid values raise `ConfigError` naming the field and the value.
+`TrainConfig.algo` names an algorithm of `tqc_jax.agents.registry`, whose entry gives the class `agent`
+must be; the built-in algorithms' configs are defined here (TQCConfig, SACConfig, TD3Config, DDPGConfig).
 """
 
 from __future__ import annotations
@@ -8,11 +10,14 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
-from typing import Literal, Optional, Tuple, Union
+from typing import Literal, Optional, Tuple
 
-from tqc_jax.policy import ACTIVATIONS
+from tqc_jax.agents import registry
 
-Activation = Literal[ACTIVATIONS]  # type: ignore[valid-type]  (the names, defined once in tqc_jax.policy)
+ACTIVATIONS = ("relu", "elu", "gelu", "silu", "tanh")
+"""The activation names of every actor and critic (`tqc_jax.networks` and the NumPy policy loader
+`tqc_jax.policy` implement each of them)."""
+Activation = Literal["relu", "elu", "gelu", "silu", "tanh"]
 COMPUTE_DTYPES = ("float32", "bfloat16")
 ComputeDtype = Literal["float32", "bfloat16"]
 TRUNCATIONS = ("sort", "top_k")
@@ -212,17 +217,18 @@ class TD3Config(DeterministicActorCommon):
             _in_range(self, name, 0.0, 10.0)
 
 
-AgentConfig = Union[TQCConfig, SACConfig, TD3Config, DDPGConfig]
-ALGO_CONFIGS = {"tqc": TQCConfig, "sac": SACConfig, "td3": TD3Config, "ddpg": DDPGConfig}
-Algo = Literal["tqc", "sac", "td3", "ddpg"]
+def algo_config_class(algo: str, what: str = "algo") -> type:
+    """The config class of registered algorithm `algo`; `ConfigError` (naming `what`) if there is none."""
+    try:
+        return registry.config_class(algo)
+    except registry.UnknownAlgoError:
+        raise ConfigError(f"{what} must be one of {', '.join(registry.names())}, got {algo!r}") from None
 
 
-def agent_config_for(algo: str, like: Optional[AgentConfig] = None) -> AgentConfig:
+def agent_config_for(algo: str, like: Optional[AgentCommon] = None) -> AgentCommon:
     """The default config of `algo`, taking the fields it shares with `like` (network sizes, activation,
     learning rates, gamma, tau, ...) so that a preset tuned for TQC gives comparable baselines."""
-    if algo not in ALGO_CONFIGS:
-        raise ConfigError(f"unknown algo {algo!r}; valid: {', '.join(ALGO_CONFIGS)}")
-    cls = ALGO_CONFIGS[algo]
+    cls = algo_config_class(algo)
     if like is None:
         return cls()
     if isinstance(like, cls):
@@ -343,8 +349,10 @@ class TrainConfig:
     """Everything one training run needs."""
 
     env: str = "inverted_pendulum"
-    algo: Algo = "tqc"
-    agent: AgentConfig = field(default_factory=TQCConfig)
+    algo: str = "tqc"
+    """A registered algorithm (`tqc_jax.agents.registry.names()`)."""
+    agent: AgentCommon = field(default_factory=TQCConfig)
+    """The algorithm's config: an instance of its registry entry's config class."""
     buffer: BufferConfig = field(default_factory=BufferConfig)
     her: HerConfig = field(default_factory=HerConfig)
     normalizer: NormalizerConfig = field(default_factory=NormalizerConfig)
@@ -355,12 +363,10 @@ class TrainConfig:
     def __post_init__(self):
         if self.episode_length is not None:
             _positive_int(self, "episode_length")
-        if self.algo not in ALGO_CONFIGS:
-            raise ConfigError(f"TrainConfig.algo must be one of {', '.join(ALGO_CONFIGS)}, got {self.algo!r}")
-        if not isinstance(self.agent, ALGO_CONFIGS[self.algo]):
+        cls = algo_config_class(self.algo, "TrainConfig.algo")
+        if not isinstance(self.agent, cls):
             raise ConfigError(
-                f"TrainConfig.agent is a {type(self.agent).__name__} but algo={self.algo!r} needs a "
-                f"{ALGO_CONFIGS[self.algo].__name__}"
+                f"TrainConfig.agent is a {type(self.agent).__name__} but algo={self.algo!r} needs a {cls.__name__}"
             )
 
     def replace(self, **changes) -> "TrainConfig":
@@ -374,7 +380,7 @@ def to_dict(cfg) -> dict:
 def from_dict(d: dict) -> TrainConfig:
     """Inverse of `to_dict` (for checkpoints and exported policies)."""
     sub = {
-        "agent": ALGO_CONFIGS.get(d.get("algo", "tqc"), TQCConfig),
+        "agent": algo_config_class(d.get("algo", "tqc"), "the stored config's algo"),
         "buffer": BufferConfig,
         "her": HerConfig,
         "normalizer": NormalizerConfig,

@@ -31,6 +31,8 @@ import envs as envs_lib
 from envs import TimeLimit, VectorEnv, VecState
 from tqc_jax import buffer as rb
 from tqc_jax import her
+from tqc_jax.agents import registry
+from tqc_jax.agents.common import Batch
 from tqc_jax.config import TrainConfig
 from tqc_jax.evaluation import rollout_episodes
 from tqc_jax.normalizer import RunningNorm
@@ -76,10 +78,8 @@ def masked_mean(x, mask):
 
 
 def make_agent(cfg: TrainConfig, obs_size: int, action_size: int, axis_name: Optional[str] = None):
-    """The agent of `cfg.algo` (TQC or a baseline) for these input sizes."""
-    from tqc_jax.baselines import agent_class
-
-    return agent_class(cfg.algo)(cfg.agent, obs_size, action_size, axis_name=axis_name)
+    """The agent of `cfg.algo` (its `tqc_jax.agents.registry` entry) for these input sizes."""
+    return registry.agent_class(cfg.algo)(cfg.agent, obs_size, action_size, axis_name=axis_name)
 
 
 class Loop:
@@ -147,8 +147,6 @@ class Loop:
     # ------------------------------------------------------------------------------- sampling
     def sample_batches(self, buffer: rb.BufferState, key: jax.Array, n_batches: int):
         """n_batches x batch_size transitions, HER-relabeled for goal envs, as flat network inputs."""
-        from tqc_jax.tqc import Batch
-
         b = self.batch_size
         k_idx, k_her = jax.random.split(key)
         if self.use_her and self.cfg.her.episodes == "finished":

@@ -6,23 +6,26 @@
 * ``normalizer.npz``: the input normaliser (mean, std, clip, enabled),
 * ``config.json``: the env name, the observation layout (flat, or goal with the key order
   [observation, desired_goal] and their sizes), the action size, the actor's layers and activation,
-  the log-std bounds, the full `TrainConfig` dict and the package versions.
+  the log-std bounds, the dtype the actor computed in while training (``actor.compute_dtype``) and the
+  one the loader computes in (``actor.inference_dtype``, always float32), the full `TrainConfig` dict and
+  the package versions.
 
 `load_policy(path)` returns a `Policy`: ``policy(obs) -> action`` for a NumPy array or a
 Gymnasium-style dict observation, batched or not, computed as tanh(mean) of the actor MLP in NumPy
-float32. This module imports only the standard library and NumPy at load time (the exporter touches
-the trainer's objects, and the Gymnasium wrapper imports gymnasium when it is first used), so the file
-can be copied next to an exported policy and used where neither JAX nor this package is installed.
+float32. An actor trained with ``--agent.compute-dtype bfloat16`` (float32 params, bfloat16 matmuls and
+activations) therefore runs in float32 here: its actions differ from the training-time ones by the
+bfloat16 rounding (8 significand bits: differences of the order of a percent in the pre-tanh mean);
+`Policy.trained_compute_dtype` says which it was, and its repr says so. This module imports only the standard library and NumPy at load time (the exporter touches the
+trainer's objects, and the Gymnasium wrapper imports gymnasium when it is first used), so the file can
+be copied next to an exported policy and used where neither JAX nor this package is installed.
 """
 
 from __future__ import annotations
 
-import importlib.metadata as _md
 import json
 import math
 import os
 import shutil
-import sys
 import tempfile
 import zipfile
 from pathlib import Path
@@ -31,26 +34,13 @@ from typing import Any, Dict, List, Mapping, Optional, Tuple
 import numpy as np
 
 EXPORT_FORMAT = 1
-# The activation names of every actor and critic, defined here so that this file stands alone
-# (`tqc_jax.config` and `tqc_jax.networks` take them from here).
-ACTIVATIONS = ("relu", "elu", "gelu", "silu", "tanh")
+INFERENCE_DTYPE = "float32"
 GOAL_KEYS = ("observation", "desired_goal")
 _FILES = ("actor.npz", "normalizer.npz", "config.json")
 
 
 class PolicyError(ValueError):
     """A missing or damaged export, or an observation/space that does not fit it. One line, naming the culprit."""
-
-
-def package_versions() -> Dict[str, Optional[str]]:
-    """Installed versions of the packages a run depends on (None where one is not installed)."""
-    out: Dict[str, Optional[str]] = {"python": sys.version.split()[0]}
-    for name in ("tqc-jax", "jax", "jaxlib", "flax", "optax", "orbax-checkpoint", "numpy", "mujoco", "mujoco-mjx", "brax"):
-        try:
-            out[name] = _md.version(name)
-        except _md.PackageNotFoundError:
-            out[name] = None
-    return out
 
 
 # --------------------------------------------------------------------------------------------- export
@@ -98,6 +88,8 @@ def export_policy(trainer, agent_state, path, overwrite: bool = False) -> Path:
     export. An existing non-empty `path` raises `FileExistsError` unless `overwrite=True`."""
     import dataclasses
 
+    from tqc_platform import package_versions
+
     path = Path(path).expanduser().absolute()
     if path.exists() and not (path.is_dir() and not any(path.iterdir())):
         if not overwrite:
@@ -132,6 +124,8 @@ def export_policy(trainer, agent_state, path, overwrite: bool = False) -> Path:
             "log_std_min": float(acfg.log_std_min),
             "log_std_max": float(acfg.log_std_max),
             "deterministic_action": "tanh(mean)",
+            "compute_dtype": str(getattr(acfg, "compute_dtype", "float32")),
+            "inference_dtype": INFERENCE_DTYPE,
         },
         "train_config": dataclasses.asdict(cfg),
         "agent_step": int(np.asarray(agent_state.step)),
@@ -158,20 +152,26 @@ def export_policy(trainer, agent_state, path, overwrite: bool = False) -> Path:
 
 
 # ----------------------------------------------------------------------------------------- inference
+def _gelu(x: np.ndarray) -> np.ndarray:
+    c = np.float32(math.sqrt(2.0 / math.pi))
+    return 0.5 * x * (1.0 + np.tanh(c * (x + np.float32(0.044715) * x**3)))
+
+
+# The activations of `tqc_jax.networks` (every name of `tqc_jax.config.ACTIVATIONS`; a test checks that),
+# in float32: gelu is flax's default tanh approximation, silu = x * sigmoid(x) written overflow-free.
+NUMPY_ACTIVATIONS = {
+    "relu": lambda x: np.maximum(x, 0.0),
+    "elu": lambda x: np.where(x > 0, x, np.expm1(np.minimum(x, 0.0))),
+    "gelu": _gelu,
+    "silu": lambda x: x * (0.5 * (1.0 + np.tanh(0.5 * x))),
+    "tanh": np.tanh,
+}
+
+
 def _activation(name: str, x: np.ndarray) -> np.ndarray:
-    """The activations of `tqc_jax.networks`, in float32 (gelu is flax's default tanh approximation)."""
-    if name == "relu":
-        return np.maximum(x, 0.0)
-    if name == "tanh":
-        return np.tanh(x)
-    if name == "elu":
-        return np.where(x > 0, x, np.expm1(np.minimum(x, 0.0)))
-    if name == "silu":
-        return x * (0.5 * (1.0 + np.tanh(0.5 * x)))  # x * sigmoid(x), overflow-free
-    if name == "gelu":
-        c = np.float32(math.sqrt(2.0 / math.pi))
-        return 0.5 * x * (1.0 + np.tanh(c * (x + np.float32(0.044715) * x**3)))
-    raise PolicyError(f"unknown activation {name!r}; valid: {', '.join(ACTIVATIONS)}")
+    if name not in NUMPY_ACTIVATIONS:
+        raise PolicyError(f"unknown activation {name!r}; valid: {', '.join(NUMPY_ACTIVATIONS)}")
+    return NUMPY_ACTIVATIONS[name](x)
 
 
 class Policy:
@@ -207,9 +207,17 @@ class Policy:
     def is_goal(self) -> bool:
         return self.layout["kind"] == "goal"
 
+    @property
+    def trained_compute_dtype(self) -> str:
+        """The dtype the actor computed in while training ("float32" or "bfloat16"; "float32" for an export
+        without the field). This loader always computes in float32 (`INFERENCE_DTYPE`)."""
+        return str(self.config["actor"].get("compute_dtype", "float32"))
+
     def __repr__(self) -> str:
+        dtype = self.trained_compute_dtype
+        note = "" if dtype == INFERENCE_DTYPE else f", trained in {dtype}, runs in {INFERENCE_DTYPE}"
         return (f"Policy({str(self.path)!r}, env={self.config.get('env')!r}, obs={self.layout['kind']}"
-                f"[{self.obs_size}], actions={self.action_size})")
+                f"[{self.obs_size}], actions={self.action_size}{note})")
 
     def flat_obs(self, obs) -> np.ndarray:
         """The network input (..., D) float32 for `obs`, with its shape checked against the export."""
@@ -278,8 +286,8 @@ def load_policy(path) -> Policy:
         raise PolicyError(f"{cfg_file} is damaged: {type(e).__name__}: {e}") from None
     if config.get("format") != EXPORT_FORMAT:
         raise PolicyError(f"{cfg_file}: unknown export format {config.get('format')!r} (this loader reads {EXPORT_FORMAT})")
-    if activation not in ACTIVATIONS:
-        raise PolicyError(f"{cfg_file}: unknown activation {activation!r}; valid: {', '.join(ACTIVATIONS)}")
+    if activation not in NUMPY_ACTIVATIONS:
+        raise PolicyError(f"{cfg_file}: unknown activation {activation!r}; valid: {', '.join(NUMPY_ACTIVATIONS)}")
     if layout.get("kind") == "goal" and sum(layout.get("sizes", [])) != obs_size:
         raise PolicyError(f"{cfg_file}: goal layout sizes {layout.get('sizes')} do not add up to {obs_size}")
 

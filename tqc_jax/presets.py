@@ -148,8 +148,4 @@ def host_preset(gym_id: str) -> TrainConfig:
     return dataclasses.replace(HOST, env=gym_id)
 
 
-def has_preset(env: str) -> bool:
-    return env in PRESETS
-
-
-__all__ = ["PRESETS", "preset", "host_preset", "has_preset"]
+__all__ = ["PRESETS", "preset", "host_preset"]

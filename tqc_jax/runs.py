@@ -28,8 +28,8 @@ from pathlib import Path
 from typing import Any, Callable, Dict, List, Optional, Sequence, Union
 
 from tqc_jax.config import CheckpointConfig, ConfigError, LogConfig, TrainConfig, to_dict
-from tqc_jax.policy import package_versions
 from tqc_jax.stats import auc_summary, final_metrics, mean_std, seed_curves
+from tqc_platform import package_versions
 
 ChunkHook = Callable[[Any, int, List[Dict[str, float]]], Any]
 
@@ -252,7 +252,7 @@ class RunWriter:
         self.announce()
         program.check_fits()
         self.ckpt = Checkpointer(self.run_dir / "checkpoints", keep=spec.checkpoint.keep,
-                                 save_buffer=spec.checkpoint.save_buffer)
+                                 save_buffer=spec.checkpoint.save_buffer, algo=spec.cfg.algo)
         if spec.resume:
             meta = self.ckpt.read_meta()
             # A checkpoint without its buffer restores into a fresh (empty) buffer: the template must be concrete.

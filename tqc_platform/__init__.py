@@ -4,7 +4,9 @@
 * `import_mjx`: imports `mujoco.mjx` without its "Failed to import warp" lines (MJX then uses its JAX
   implementation, which is what we want; every other line it prints is kept);
 * `enable_compile_cache`: JAX's persistent compilation cache in a directory, so a second run of the same
-  program on the same machine loads its executables instead of compiling them.
+  program on the same machine loads its executables instead of compiling them;
+* `package_versions`: the installed versions of what a run depends on (written into checkpoints, exported
+  policies, run summaries and benchmark results).
 
 The CPU flag:
 
@@ -25,7 +27,8 @@ from __future__ import annotations
 import importlib.metadata as md
 import os
 import re
-from typing import Mapping, Optional
+import sys
+from typing import Dict, Mapping, Optional
 
 CPU_FUSION_FLAG = "--xla_cpu_use_fusion_emitters=false"
 # First and first-not jaxlib versions whose XLA knows the flag.
@@ -57,6 +60,17 @@ def _installed(dist: str) -> Optional[str]:
         return md.version(dist)
     except md.PackageNotFoundError:
         return None
+
+
+VERSIONED_PACKAGES = ("tqc-jax", "jax", "jaxlib", "flax", "optax", "orbax-checkpoint", "numpy", "mujoco", "mujoco-mjx",
+                      "brax")
+
+
+def package_versions() -> Dict[str, Optional[str]]:
+    """Python's and the installed versions of the packages a run depends on (None where one is not installed)."""
+    out: Dict[str, Optional[str]] = {"python": sys.version.split()[0]}
+    out.update({name: _installed(name) for name in VERSIONED_PACKAGES})
+    return out
 
 
 def should_set_cpu_flag(

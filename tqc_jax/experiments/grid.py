@@ -24,7 +24,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Dict, List, Literal, Optional, Sequence, Tuple
 
-from tqc_jax.config import (ALGO_CONFIGS, CheckpointConfig, ConfigError, LogConfig, TQCConfig, TrainConfig,
+from tqc_jax.agents import registry
+from tqc_jax.config import (CheckpointConfig, ConfigError, LogConfig, TQCConfig, TrainConfig,
                             agent_config_for)
 
 
@@ -75,8 +76,8 @@ class GridConfig:
         if not self.algos:
             raise ConfigError("GridConfig.algos must name at least one algorithm")
         for a in self.algos:
-            if a not in ALGO_CONFIGS:
-                raise ConfigError(f"GridConfig.algos: {a!r} is not one of {', '.join(ALGO_CONFIGS)}")
+            if a not in registry.names():
+                raise ConfigError(f"GridConfig.algos: {a!r} is not one of {', '.join(registry.names())}")
         for name in ("n_quantiles", "n_critics"):
             for v in getattr(self, name):
                 if not isinstance(v, int) or isinstance(v, bool) or v <= 0:
