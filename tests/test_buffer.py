@@ -157,3 +157,34 @@ def test_finished_episode_sampling_by_hand(ops):
     fresh = add(rb.init(p, jnp.zeros(2), 1), _transition(0), jnp.zeros(ENVS))
     t0, e0 = rb.sample_finished_indices(fresh, jax.random.PRNGKey(2), 64)
     assert set(np.asarray(t0).tolist()) == {0} and set(np.asarray(e0).tolist()) <= {0, 1, 2}
+
+
+def test_end_open_episodes_by_hand(ops):
+    # ROWS = 4, ENVS = 3, five vector steps (absolute 0..4; 1..4 stored after the wrap). Episode ends (done):
+    #   env 0 at step 1          -> open episode 1 of steps 2..4: ended at 4; episode 2 starts at 5
+    #   env 1 never              -> open episode 0 of steps 0..4 (1..4 stored): ended at 4
+    #   env 2 at step 4 (newest) -> its open episode 1 has no entry yet: left as it is
+    p, add = ops
+    state = rb.init(p, jnp.zeros(2), 1)
+    done = {1: [1, 0, 0], 4: [0, 0, 1]}
+    for t in range(5):
+        state = add(state, _transition(t), jnp.asarray(done.get(t, [0, 0, 0]), jnp.float32))
+    ended = jax.jit(rb.end_open_episodes)(state)
+    np.testing.assert_array_equal(np.asarray(ended.current_episode), [2, 1, 1])
+    np.testing.assert_array_equal(np.asarray(ended.current_start), [5, 5, 5])
+    t = jnp.array([2, 3, 4, 2, 4, 4])
+    e = jnp.array([0, 0, 0, 1, 1, 2])
+    start, end = rb.episode_bounds(ended, t, e)
+    np.testing.assert_array_equal(np.asarray(start), [2, 2, 2, 1, 1, 1])  # envs 1, 2: begun at 0 < oldest 1
+    np.testing.assert_array_equal(np.asarray(end), [4, 4, 4, 4, 4, 4])
+    # Before: the same bounds (the newest step ends an open episode), but the open episodes grow with the next
+    # insert (step 5, which overwrites step 1); after: the next insert starts new episodes, the old ones end at 4.
+    later = add(ended, _transition(5), jnp.zeros(ENVS))
+    _, end_later = rb.episode_bounds(later, t, e)
+    np.testing.assert_array_equal(np.asarray(end_later), [4, 4, 4, 4, 4, 4])
+    _, end_open = rb.episode_bounds(add(state, _transition(5), jnp.zeros(ENVS)), t, e)
+    np.testing.assert_array_equal(np.asarray(end_open), [5, 5, 5, 5, 5, 4])
+    assert np.asarray(rb.episode_bounds(later, jnp.array([5, 5, 5]), jnp.arange(3))[0]).tolist() == [5, 5, 5]
+    # The stored entries themselves are untouched.
+    jax.tree_util.tree_map(np.testing.assert_array_equal, ended.data, state.data)
+    np.testing.assert_array_equal(np.asarray(rb.finished_counts(ended)), [4, 4, 4])

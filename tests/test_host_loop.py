@@ -61,3 +61,52 @@ def test_unknown_gym_id_is_a_clear_error():
 
     with pytest.raises(ValueError, match="unknown Gymnasium env id 'FetchReech-v4'"):
         HostTrainer(TrainConfig(env="x"), "FetchReech-v4")
+
+
+def test_resume_ends_the_open_episodes_and_does_not_replay_them(tmp_path):
+    """The Gymnasium simulators are not in the checkpoint: a resumed run starts new episodes. Their old
+    episodes must end in the buffer where they stopped (else HER draws "future" goals from the next
+    episode), and the new ones must not replay the run's opening episodes."""
+    import jax.numpy as jnp
+
+    from tqc_jax import buffer as rb
+    from tqc_jax import her
+    from tqc_jax.checkpoint import Checkpointer
+    from tqc_jax.host_loop import HostTrainer, train_seed
+
+    cfg = TrainConfig(
+        env="FetchReach-v4",
+        agent=TQCConfig(n_quantiles=5, n_critics=2, drop_per_critic=1, actor_hidden=(16,), critic_hidden=(16,)),
+        her=HerConfig("future", 4), buffer=BufferConfig(capacity=1000),
+        loop=LoopConfig(num_envs=2, total_steps=120, learning_starts=20, batch_size=16, grad_updates_per_step=1,
+                        steps_per_chunk=30, eval_every=0, num_eval_envs=2, seed=4),
+    )
+    first = HostTrainer(cfg, "FetchReach-v4")
+    carry, _ = first.chunk(first.init())  # 30 vector steps: both envs' first (50-step) episodes are still open
+    with Checkpointer(tmp_path / "ck") as ck:
+        ck.save(60, carry, {})
+    first.close()
+
+    resumed = HostTrainer(cfg, "FetchReach-v4")
+    with Checkpointer(tmp_path / "ck") as ck:
+        restored, _ = ck.restore(resumed.init())
+    carry, _ = resumed.chunk(restored)
+    buf = carry.buffer
+    assert int(buf.insert_count) == 60
+    before_t, before_e = jnp.repeat(jnp.arange(30), 2), jnp.tile(jnp.arange(2), 30)
+    start, end = rb.episode_bounds(buf, before_t, before_e)
+    np.testing.assert_array_equal(np.asarray(start), 0)
+    np.testing.assert_array_equal(np.asarray(end), 29)  # ended at the last step stored before the resume
+    goal_t = her.goal_steps(buf, before_t, before_e, jax.random.PRNGKey(0), "future")
+    assert int(np.max(np.asarray(goal_t))) <= 29
+    start, end = rb.episode_bounds(buf, before_t + 30, before_e)
+    np.testing.assert_array_equal(np.asarray(start), 30)
+    np.testing.assert_array_equal(np.asarray(end), 59)
+    # The envs restarted from the seed of the resume step, not the run's: other goals than its first episodes'.
+    dg = np.asarray(buf.data["obs"]["desired_goal"])
+    assert not np.allclose(dg[30], dg[0])
+    probe = HostTrainer(cfg, "FetchReach-v4")
+    obs, _ = probe.vec.reset(seed=train_seed(4, 2, 30))
+    probe.close()
+    np.testing.assert_array_equal(dg[30], np.asarray(obs["desired_goal"], np.float32))
+    resumed.close()

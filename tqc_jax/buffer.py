@@ -193,6 +193,23 @@ def add(state: BufferState, transition: dict, done: jax.Array) -> BufferState:
     )
 
 
+def end_open_episodes(state: BufferState) -> BufferState:
+    """Ends every env's open episode at its newest stored entry, as `add` does for an entry with done = 1
+    (the entries themselves, their terminated/truncated flags included, are unchanged). For a run that cannot
+    continue those episodes, e.g. a resumed host-env run whose simulators start anew: HER then never draws
+    a goal from across the restart. Envs whose open episode has no stored entry yet are left as they are."""
+    t_last = state.insert_count - 1
+    has_entries = state.current_start <= t_last
+    envs = jnp.arange(state.num_envs)
+    slot = state.current_episode % state.rows
+    episode_end = state.episode_end.at[slot, envs].set(jnp.where(has_entries, t_last, state.episode_end[slot, envs]))
+    return state.replace(
+        episode_end=episode_end,
+        current_episode=state.current_episode + has_entries.astype(jnp.int32),
+        current_start=jnp.where(has_entries, state.insert_count, state.current_start),
+    )
+
+
 def size(state: BufferState) -> jax.Array:
     """Valid steps per env (rows filled)."""
     return jnp.minimum(state.insert_count, state.rows)

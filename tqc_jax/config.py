@@ -325,7 +325,8 @@ class CheckpointConfig:
     keep: int = 3
     """How many of the newest checkpoints to keep."""
     save_buffer: bool = True
-    """Include the replay buffer, so that a resumed run continues exactly as an uninterrupted one."""
+    """Include the replay buffer, so that a resumed run continues exactly as an uninterrupted one (on the
+    host-env path, where the Gymnasium simulators are not saved, with new episodes: `tqc_jax.host_loop`)."""
 
     def __post_init__(self):
         _nonneg_int(self, "every")

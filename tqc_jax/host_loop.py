@@ -8,6 +8,13 @@ a program (`tqc_jax.programs.Program`) whose `chunk` steps the host env `steps_p
 those, so the host driver (`tqc_jax.driver.run`) and the run writer are the same as for MJX envs. One host
 round trip per vector step is unavoidable here; evaluation runs deterministic episodes on a separate host env.
 
+Resume: the Gymnasium simulators' state is not part of the carry, so a resumed run cannot continue the
+episodes that were running when it stopped. Its first chunk ends each env's open episode in the restored
+buffer at its last stored entry (`buffer.end_open_episodes`, so HER never draws a goal from across the
+restart; that entry keeps terminated = truncated = 0, so the critic still bootstraps from it), and resets the
+envs with the seed `seed + num_envs * vec_step` (`train_seed`; a new run's is `seed`), so it does not replay
+the opening episodes. Everything else (agent, buffer, keys, step counters) continues exactly.
+
     python scripts/train.py --host-env FetchReach-v4 --num-envs 4 ...   (see `tqc_jax.cli`)
 """
 
@@ -22,6 +29,7 @@ import numpy as np
 
 from envs.gym_adapter import GymSpec, known_goal_reward
 from envs.wrappers import Transition
+from tqc_jax import buffer as rb
 from tqc_jax.config import TrainConfig
 from tqc_jax.loop import EVAL_KEY_OFFSET, EVAL_RETURN, EVAL_SUCCESS, Loop, TrainCarry
 from tqc_jax.obs import flat_obs
@@ -45,6 +53,12 @@ def _set_rows(obs, rows, values):
             obs[k][rows] = np.stack([v[k] for v in values])
     else:
         obs[rows] = np.stack(values)
+
+
+def train_seed(seed: int, num_envs: int, vec_step: int) -> int:
+    """The Gymnasium seed of the training envs of a run started (vec_step 0) or resumed at vector step
+    `vec_step`: env i gets seed + num_envs * vec_step + i, so no two starts share an env seed."""
+    return seed + num_envs * vec_step
 
 
 class HostTrainer(Program):
@@ -144,8 +158,10 @@ class HostTrainer(Program):
         insert and updates; returns the carry and the chunk's summarised metrics."""
         loop = self.cfg.loop
         n = loop.num_envs
-        if self._obs is None:
-            obs, _ = self.vec.reset(seed=loop.seed)
+        if self._obs is None:  # the first chunk of this process: a new run, or a resumed one
+            if int(carry.vec_step) > 0:
+                carry = carry.replace(buffer=jax.jit(rb.end_open_episodes)(carry.buffer))
+            obs, _ = self.vec.reset(seed=train_seed(loop.seed, n, int(carry.vec_step)))
             self._obs = _f32(obs)
             self._ep_ret, self._ep_len = np.zeros(n, np.float32), np.zeros(n, np.float32)
         obs, ep_ret, ep_len = self._obs, self._ep_ret, self._ep_len
