@@ -69,3 +69,66 @@ def test_bad_runs_are_one_line_errors(tqc_run, tmp_path, capsys):
     assert evaluate_main(["--run", str(tqc_run), "--plot-distribution", str(tmp_path / "x.pdf")]) == EXIT_BAD_INPUT
     assert "give a .png path" in capsys.readouterr().err
     assert not (tmp_path / "x.png").exists()
+
+
+class NoisyRewardEnv:
+    """Reward = N(0, 1) from a typed key in data["sampler"]["rng"] + N(0, 1) from raw key data in
+    info["noise_key"]; actions do nothing. So Monte-Carlo returns from one state differ between episodes
+    only if both keys are redrawn per episode (none is `data.key`)."""
+
+    def __new__(cls):
+        import jax
+        import jax.numpy as jnp
+
+        from envs.core import Env, make_state
+
+        class _Env(Env):
+            name = "noisy_reward"
+            episode_length = 4
+
+            @property
+            def action_size(self):
+                return 1
+
+            def reset(self, key):
+                k_typed, k_raw = jax.random.split(key)
+                data = {"t": jnp.zeros((), jnp.float32), "sampler": {"rng": jax.random.wrap_key_data(k_typed)}}
+                return make_state(data, jnp.zeros((2,), jnp.float32), info={"noise_key": k_raw})
+
+            def step(self, state, action):
+                rng, r1 = jax.random.split(state.data["sampler"]["rng"])
+                raw, r2 = jax.random.split(state.info["noise_key"])
+                reward = jax.random.normal(r1) + jax.random.normal(r2)
+                data = {"t": state.data["t"] + 1.0, "sampler": {"rng": rng}}
+                return make_state(data, jnp.stack([data["t"], 0.0]), reward=reward,
+                                  info=dict(state.info, noise_key=raw))
+
+        return _Env()
+
+
+def test_mc_returns_redraw_every_env_key_wherever_it_lives():
+    import jax
+    import jax.numpy as jnp
+
+    import toy_envs
+    from tqc_jax.config import LoopConfig, TQCConfig, TrainConfig
+    from tqc_jax.distribution import env_key_paths, mc_returns, redraw_env_keys
+    from tqc_jax.programs import Trainer
+
+    cfg = TrainConfig(env="noisy_reward", agent=TQCConfig(n_quantiles=3, n_critics=2, drop_per_critic=1,
+                                                          actor_hidden=(8,), critic_hidden=(8,)),
+                      loop=LoopConfig(num_envs=2, total_steps=10, learning_starts=0, batch_size=4))
+    trainer = Trainer(cfg, env=NoisyRewardEnv())
+    agent_state = trainer.agent.init(jax.random.PRNGKey(0))
+    s0 = trainer.eval_env.reset(jax.random.PRNGKey(1))
+    assert env_key_paths(s0) == ["data/sampler/rng", "info/noise_key"]
+    g, g_soft, truncated = jax.jit(lambda k: mc_returns(trainer, agent_state, s0, jnp.zeros(1), k, 16))(
+        jax.random.PRNGKey(2))
+    g = np.asarray(g)
+    assert len(np.unique(g)) == 16 and g.std() > 0.5  # sum of 4 steps of N(0, 2): std 2.8 expected
+    assert np.all(np.asarray(truncated) == 1.0)
+    # A state without keys is left as it is (its steps are deterministic given the state).
+    counting = toy_envs.CountingEnv().reset(jax.random.PRNGKey(0))
+    assert env_key_paths(counting) == []
+    batch = jax.tree_util.tree_map(lambda x: jnp.stack([x, x]), counting)
+    jax.tree_util.tree_map(np.testing.assert_array_equal, redraw_env_keys(batch, jax.random.PRNGKey(3)), batch)

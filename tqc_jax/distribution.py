@@ -11,7 +11,10 @@ with the abstract carry of `jax.eval_shape(trainer.init)`):
   quantile function of `episodes` discounted Monte-Carlo returns from that same start state. Each MC episode
   starts from s_0 itself, takes a_0 (the deterministic action the atoms are drawn for), then follows the
   **stochastic policy** (a_t ~ pi, as in the critic's target); the env's own randomness is drawn afresh per
-  episode where its state carries a key (RiskyPointMaze's gusts, PointMaze's goal redraws). Two MC returns:
+  episode: a pure `step` can only draw it from PRNG keys in its state, and every such key is redrawn wherever
+  it lives (`env_key_paths`: typed key arrays, and uint32 key data in a field whose name contains "key" or
+  "rng", e.g. RiskyPointMaze's gusts in `data.key`, a Playground task's `info["rng"]`); the paths redrawn are
+  reported as `env_keys_redrawn` (empty: the env's steps are deterministic given the state). Two MC returns:
   G = sum_t gamma^t r_t, and the soft return the critics estimate, G_soft = G - alpha sum_{t>=1} gamma^t
   log pi(a_t | s_t) (alpha the run's temperature). An episode cut by the time limit ends its sum there, while
   the critics bootstrap through the limit; the fraction of such episodes is reported.
@@ -60,7 +63,7 @@ def load_run(run_dir) -> Tuple[Any, Any, Dict[str, Any]]:
     if stored.get("host_env") or int(stored.get("devices", 1)) != 1:
         raise DistributionError(f"--run {run_dir}: --plot-distribution supports single-device MJX-env runs only "
                                 f"(this one: host_env={stored.get('host_env')!r}, devices={stored.get('devices', 1)})")
-    ckpt = Checkpointer(run_dir / "checkpoints")
+    ckpt = Checkpointer(run_dir / "checkpoints", algo=cfg.algo)
     if ckpt.latest_step() is None:
         raise DistributionError(f"--run {run_dir}: no checkpoint under {run_dir / 'checkpoints'}; the critics are "
                                 "only saved in checkpoints")
@@ -104,10 +107,53 @@ def _episode(trainer, agent_state, key):
     return s0, out
 
 
-def _mc_returns(trainer, agent_state, s0, a0, key, n: int):
-    """`n` episodes from the state s0: first action a0, then a ~ pi; fresh env keys where the state has one.
-    Returns G, G_soft (per episode) and whether each ended by the time limit."""
-    from tqc_jax.networks import sample_action
+def _path_name(entry) -> str:
+    for attr in ("key", "name", "idx"):
+        if hasattr(entry, attr):
+            return str(getattr(entry, attr))
+    return str(entry)
+
+
+def _raw_key_size() -> int:
+    return int(jax.random.key_data(jax.random.key(0)).shape[-1])
+
+
+def env_key_paths(state) -> list:
+    """The paths ("data/key", "info/rng", ...) of the PRNG keys in an env state: typed key arrays anywhere,
+    and uint32 arrays of the default key size in their last axis under a name containing "key" or "rng"."""
+    size = _raw_key_size()
+    out = []
+    for path, x in jax.tree_util.tree_flatten_with_path(state)[0]:
+        name = _path_name(path[-1]).lower() if path else ""
+        dtype = x.dtype if hasattr(x, "dtype") else jnp.result_type(x)
+        typed = jnp.issubdtype(dtype, jax.dtypes.prng_key)
+        raw = dtype == jnp.uint32 and jnp.ndim(x) >= 1 and jnp.shape(x)[-1] == size and ("key" in name or "rng" in name)
+        if typed or raw:
+            out.append("/".join(_path_name(p) for p in path))
+    return out
+
+
+def redraw_env_keys(states, key: jax.Array, batch_dims: int = 1):
+    """`states` (leading `batch_dims` axes) with every key of `env_key_paths` replaced by a fresh one per
+    element: fold_in(old key, random bits from `key`), so copies of one state get independent streams."""
+    paths = set(env_key_paths(jax.tree_util.tree_map(lambda x: x[(0,) * batch_dims], states)))
+    flat, treedef = jax.tree_util.tree_flatten_with_path(states)
+    keys = jax.random.split(key, len(flat))
+    leaves = []
+    for (path, x), k in zip(flat, keys):
+        if "/".join(_path_name(p) for p in path) in paths:
+            typed = jnp.issubdtype(x.dtype, jax.dtypes.prng_key)
+            lead = x.shape if typed else x.shape[:-1]
+            flat_keys = x.reshape((-1,) if typed else (-1, x.shape[-1]))
+            bits = jax.random.bits(k, (flat_keys.shape[0],), jnp.uint32)
+            x = jax.vmap(jax.random.fold_in)(flat_keys, bits).reshape(lead + (() if typed else x.shape[-1:]))
+        leaves.append(x)
+    return jax.tree_util.tree_unflatten(treedef, leaves)
+
+
+def mc_returns(trainer, agent_state, s0, a0, key, n: int):
+    """`n` episodes from the env state s0 (un-batched): first action a0, then a ~ pi; every env key redrawn
+    per episode (`redraw_env_keys`). Returns G, G_soft (per episode) and whether each ended by the time limit."""
     from tqc_jax.obs import flat_obs
 
     env, tqc = trainer.eval_env, trainer.agent
@@ -115,20 +161,13 @@ def _mc_returns(trainer, agent_state, s0, a0, key, n: int):
     alpha = jnp.exp(agent_state.log_alpha)
     k_env, k_act = jax.random.split(key)
     states = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (n,) + jnp.shape(x)), s0)
-    data_key = getattr(s0.data, "key", None)
-    if data_key is not None and hasattr(s0.data, "replace"):
-        fresh = jax.random.split(k_env, n)
-        if not jnp.issubdtype(data_key.dtype, jax.dtypes.prng_key) and jnp.issubdtype(fresh.dtype, jax.dtypes.prng_key):
-            fresh = jax.random.key_data(fresh)
-        states = states.replace(data=states.data.replace(key=fresh.astype(data_key.dtype)))
+    states = redraw_env_keys(states, k_env)
     zeros = jnp.zeros((n,), jnp.float32)
 
     def body(c, xs):
         s, alive, disc, g, g_soft, truncated = c
         t, k = xs
-        obs = flat_obs(s.obs)
-        mean, log_std = tqc.actor.apply(agent_state.actor_params, agent_state.obs_norm.normalize(obs))
-        a, log_prob = sample_action(mean, log_std, k)
+        a, log_prob = tqc.sample(agent_state, flat_obs(s.obs), k)
         first = t == 0
         a = jnp.where(first, jnp.broadcast_to(a0, a.shape), a)
         nxt = jax.vmap(env.step)(s, a)
@@ -153,7 +192,7 @@ def distribution_data(trainer, agent_state, episodes: int = 1000, seed: int = 0,
     s0, ep = jax.jit(lambda k: _episode(trainer, agent_state, k))(key_ep)
     ep = jax.device_get(ep)
     a0 = ep["action"][0]
-    g, g_soft, truncated = jax.device_get(jax.jit(lambda k: _mc_returns(trainer, agent_state, s0, a0, k, episodes))(key_mc))
+    g, g_soft, truncated = jax.device_get(jax.jit(lambda k: mc_returns(trainer, agent_state, s0, a0, k, episodes))(key_mc))
     c, n = cfg.n_critics, cfg.n_quantiles
     pooled = np.sort(np.asarray(ep["atoms"]).reshape(-1, c * n), axis=-1)  # (T, C N)
     length = int(np.sum(ep["alive"]))
@@ -179,6 +218,7 @@ def distribution_data(trainer, agent_state, episodes: int = 1000, seed: int = 0,
         "mc_soft_returns": np.asarray(g_soft, np.float64),
         "mc_truncated_fraction": float(np.mean(truncated)),
         "mc_episodes": episodes,
+        "env_keys_redrawn": env_key_paths(s0),
         "seed": seed,
     }
 
@@ -261,4 +301,4 @@ def plot_run_distribution(run_dir, out, episodes: int = 1000, seed: int = 0) -> 
 
 
 __all__ = ["DistributionError", "load_run", "distribution_data", "summary", "plot_distribution",
-           "plot_run_distribution"]
+           "plot_run_distribution", "mc_returns", "env_key_paths", "redraw_env_keys"]
