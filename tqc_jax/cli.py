@@ -19,10 +19,10 @@ import re
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Generic, Literal, Optional, Sequence, TypeVar
+from typing import Annotated, Generic, Literal, Optional, Sequence, TypeVar
 
+from tqc_jax.agents import registry
 from tqc_jax.config import (
-    ALGO_CONFIGS,
     BufferConfig,
     CheckpointConfig,
     HerConfig,
@@ -32,6 +32,7 @@ from tqc_jax.config import (
     TQCConfig,
     TrainConfig,
     agent_config_for,
+    algo_config_class,
 )
 from tqc_platform.errors import InputError
 
@@ -48,8 +49,9 @@ class TrainArgs(Generic[A]):
 
     env: str = "inverted_pendulum"
     """Env name (see `python -c "import envs; print(envs.list_envs())"`)."""
-    algo: Literal["tqc", "sac", "td3", "ddpg"] = "tqc"
-    """tqc, or a baseline on the same machinery; --agent.* then holds that algorithm's settings."""
+    algo: str = "tqc"
+    """A registered algorithm (`tqc_jax.agents.registry`): tqc, or a baseline on the same machinery;
+    --agent.* then holds that algorithm's settings. The parser's choices are the registry's names."""
     num_envs: Optional[int] = None
     """Shortcut for --loop.num-envs."""
     total_steps: Optional[int] = None
@@ -92,7 +94,7 @@ class TrainArgs(Generic[A]):
     process_id: Optional[int] = None
     """With --distributed: this process's index in [0, --num-processes)."""
     agent: A = field(default_factory=TQCConfig)
-    """The algorithm's settings: TQCConfig, SACConfig, TD3Config or DDPGConfig, chosen by --algo."""
+    """The algorithm's settings: the config class of --algo's registry entry (TQCConfig for tqc, ...)."""
     buffer: BufferConfig = field(default_factory=BufferConfig)
     her: HerConfig = field(default_factory=HerConfig)
     normalizer: NormalizerConfig = field(default_factory=NormalizerConfig)
@@ -113,6 +115,20 @@ class TrainArgs(Generic[A]):
         loop = dataclasses.replace(self.loop, **changes) if changes else self.loop
         return TrainConfig(env=self.env, algo=self.algo, agent=self.agent, buffer=self.buffer, her=self.her, normalizer=self.normalizer,
                            loop=loop, episode_length=self.episode_length)
+
+
+def train_args_type(agent_type: type) -> type:
+    """`TrainArgs[agent_type]` with `--algo` restricted to the algorithms registered now (tyro reads the
+    choices, for parsing and for --help, from this class)."""
+    import tyro
+
+    names = registry.names()
+    algo = Annotated[Literal[names], tyro.conf.arg(  # type: ignore[valid-type]
+        help=f"The algorithm: one of {', '.join(names)} (tqc_jax.agents.registry); --agent.* then holds its settings.")]
+    cls = dataclasses.make_dataclass("TrainArgs", [("algo", algo, field(default="tqc"))],
+                                     bases=(TrainArgs[agent_type],), frozen=True)
+    cls.__doc__ = TrainArgs.__doc__
+    return cls
 
 
 class CLIError(InputError):
@@ -190,7 +206,7 @@ def tyro_cli(cls, args: Sequence[str], prog: str, **kw):
 def check_agent_flags(argv: Sequence[str], algo: str) -> None:
     """--agent.X flags that the agent config of `algo` does not have, as one line naming them (tyro would say
     "Unrecognized options" in a box)."""
-    cls = ALGO_CONFIGS[algo]
+    cls = algo_config_class(algo)
     fields = {f.name for f in dataclasses.fields(cls)}
     for a in argv:
         if not a.startswith("--agent."):
@@ -289,15 +305,15 @@ def parse_train_args(argv: Sequence[str]) -> TrainArgs:
     else:
         cfg = presets.preset(peek.env or TrainArgs.env)
     if peek.algo and not peek.resume:
-        if peek.algo not in ALGO_CONFIGS:
-            raise CLIError(f"--algo {peek.algo!r} is not one of {', '.join(ALGO_CONFIGS)}")
+        if peek.algo not in registry.names():
+            raise CLIError(f"--algo {peek.algo!r} is not one of {', '.join(registry.names())}")
         # A baseline takes the preset's loop/buffer/HER/normaliser and the agent fields it shares with TQC.
         cfg = dataclasses.replace(cfg, algo=peek.algo, agent=agent_config_for(peek.algo, cfg.agent))
     elif peek.resume and peek.algo and peek.algo != cfg.algo:
         raise CLIError(f"--algo {peek.algo} does not match the resumed run's algo {cfg.algo!r}")
     check_agent_flags(argv, cfg.algo)
-    agent_type = ALGO_CONFIGS[cfg.algo]
-    args = tyro_cli(TrainArgs[agent_type], argv, "tqc-train", default=TrainArgs.from_config(cfg))
+    arg_type = train_args_type(algo_config_class(cfg.algo))
+    args = tyro_cli(arg_type, argv, "tqc-train", default=arg_type.from_config(cfg))
     import envs
 
     if args.host_env:
