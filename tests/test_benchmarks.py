@@ -7,6 +7,7 @@ import json
 import os
 import subprocess
 import sys
+import tarfile
 from pathlib import Path
 
 import pytest
@@ -234,3 +235,151 @@ def test_campaign_run_and_collect(tmp_path):
     bad = subprocess.run([sys.executable, str(BENCH / "campaign.py"), "run", "--out", tmp_path / "o2",
                           "FetchPush:zero"], capture_output=True, text=True, env=env_vars())
     assert bad.returncode == 2 and bad.stderr.strip() == "error: task 'FetchPush:zero': the seed count 'zero' is not an integer"
+
+
+def _metrics_file(path, rows):
+    path.write_text("".join(json.dumps(r) + "\n" for r in rows))
+    return path
+
+
+def test_campaign_curves_from_metrics_files(tmp_path):
+    # Hand-made history: chunks of 100 env steps; the chunks ending at 300 and 500 evaluate (and take longer);
+    # a final evaluation row without wall_time, as a run stopped by --max-minutes writes it. The logger's run_time
+    # runs 8 s behind the run's wall_time (compilation before the logger opened), so the final row is at 13 + 8 s.
+    rows = [{"step": 100, "time": 1000.0, "run_time": 2.0, "env_steps": 100, "wall_time": 10.0},
+            {"step": 200, "time": 1002.0, "run_time": 4.0, "env_steps": 200, "wall_time": 12.0},
+            {"step": 300, "time": 1005.0, "run_time": 7.0, "env_steps": 300, "wall_time": 15.0, "eval_success": 0.5},
+            {"step": 400, "time": 1007.0, "run_time": 9.0, "env_steps": 400, "wall_time": 17.0},
+            {"step": 500, "time": 1010.0, "run_time": 12.0, "env_steps": 500, "wall_time": 20.0, "eval_success": 0.96},
+            {"step": 500, "time": 1011.0, "run_time": 13.0, "eval_success": 0.97}]
+    push = _metrics_file(tmp_path / "push.jsonl", rows)
+    slow = _metrics_file(tmp_path / "slide.jsonl", [dict(r, eval_success=0.1) if "eval_success" in r else r for r in rows])
+    docs = tmp_path / "docs"
+    run("campaign.py", "curves", "--docs", docs, f"FetchPush (one seed)={push}", f"FetchSlide={slow}", toys=False)
+    md = (docs / "curves.md").read_text().splitlines()
+    # Threshold 0.95 first met at 500 env steps, 20 s; steady chunks (no evaluation): 200 - 100 and 400 - 300,
+    # 2 s each for 100 env steps: 50 env steps/s; the first chunk ended at 10 s; 3 evaluations, the last 0.97.
+    assert md[2] == "| FetchPush (one seed) | 0.95 | yes | 500 | 20.0 s | 0.970 | 500 | 21.0 s | 10.0 s | 50 | 3 |"
+    assert md[3] == "| FetchSlide | 0.8 | no | - | - | 0.100 | 500 | 21.0 s | 10.0 s | 50 | 3 |"
+    for name in ("FetchPush_one_seed.png", "FetchSlide.png", "curves.png"):
+        assert (docs / name).stat().st_size > 10_000, name
+    res = json.loads((docs / "curves.json").read_text())["results"]
+    assert res[0]["seeds"][0]["curve"]["clock"] == [15.0, 20.0, 21.0]
+    mod = _import_bench("campaign")
+    assert [mod.name_threshold(n) for n in ("FetchPickAndPlace (shared)", "PointMaze_Large", "PointMaze_UMaze", "ant")] \
+        == [0.90, 0.90, 0.95, None]
+    # Bad input: one line, exit 2, nothing written.
+    for spec, msg in ((str(push), "expected NAME=METRICS.jsonl"), (f"x={tmp_path / 'none.jsonl'}", "is not a file")):
+        bad = subprocess.run([sys.executable, str(BENCH / "campaign.py"), "curves", "--docs", str(tmp_path / "d2"), spec],
+                             capture_output=True, text=True, env=env_vars())
+        assert bad.returncode == 2 and msg in bad.stderr and len(bad.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "d2").exists()
+
+
+def test_campaign_task_names_and_refusals():
+    mod = _import_bench("campaign")
+    tqc, sac = mod.Task.parse("playground:CheetahRun:3:--algo tqc"), mod.Task.parse("playground:CheetahRun:3:--algo=sac")
+    assert (tqc.env, tqc.num_seeds, tqc.algo, sac.algo) == ("playground:CheetahRun", 3, "tqc", "sac")
+    assert mod._names([tqc, sac, mod.Task.parse("FetchPush:3"), mod.Task.parse("FetchPush")]) == [
+        "playground_CheetahRun-tqc", "playground_CheetahRun-sac", "FetchPush", "FetchPush-2"]
+    with pytest.raises(mod.CampaignError, match="--resume is set by the campaign.*continue a run with --resume-from"):
+        mod.Task.parse("FetchSlide:1:--resume runs/x")
+
+
+def _fake_run(run_dir, steps):
+    for s in steps:
+        (run_dir / "checkpoints" / str(s)).mkdir(parents=True)
+        (run_dir / "checkpoints" / str(s) / "state.bin").write_bytes(os.urandom(3000))  # incompressible
+    for d in ("policy", "tb"):
+        (run_dir / d).mkdir()
+        (run_dir / d / "x.bin").write_bytes(os.urandom(500))
+    (run_dir / "config.json").write_text("{}")
+    (run_dir / "metrics.jsonl").write_text('{"step": 1}\n')
+
+
+def test_campaign_archive_parts_carry_and_resume_unpack(tmp_path, monkeypatch):
+    mod = _import_bench("campaign")
+    runs, out = tmp_path / "runs", tmp_path / "out"
+    out.mkdir()
+    _fake_run(runs / "FetchSlide", [100, 200])
+    (runs / "PointMaze_UMaze").mkdir(parents=True)  # a run without checkpoints
+    (runs / "PointMaze_UMaze" / "metrics.jsonl").write_text('{"step": 1}\n')
+    monkeypatch.setattr(mod, "PART_BYTES", 1500)
+    with pytest.raises(mod.CampaignError, match="more than the 2 files left"):
+        mod.archive(runs, out, keep_checkpoints=True, max_parts=2)
+    with pytest.raises(mod.CampaignError, match="left of the output limit"):
+        mod.archive(runs, out, keep_checkpoints=True, max_parts=8, max_bytes=2000)
+    assert not list(out.iterdir())  # a refused archive writes nothing
+    parts = mod.archive(runs, out, keep_checkpoints=True, max_parts=8)
+    sizes = [p.stat().st_size for p in parts]  # ~4.5 kB of incompressible bytes (+ tar headers) in 1500-byte parts
+    assert [p.name for p in parts] == [f"runs.tgz.part{i:02d}" for i in range(len(parts))] and len(parts) >= 3
+    assert set(sizes[:-1]) == {1500} and 0 < sizes[-1] <= 1500
+    back = mod.unpack(out, tmp_path / "back") / "FetchSlide"
+    assert sorted(p.name for p in (back / "checkpoints").iterdir()) == ["200"]  # only the newest
+    assert (back / "checkpoints" / "200" / "state.bin").read_bytes() == (runs / "FetchSlide/checkpoints/200/state.bin").read_bytes()
+    # carry: only what a resume needs, from the parts as they came back
+    assert mod.main(["carry", "--from", str(out), "--to", str(tmp_path / "carry")]) == 0
+    carried = mod.unpack(tmp_path / "carry", tmp_path / "c") / "FetchSlide"
+    assert sorted(p.name for p in carried.rglob("*") if p.is_file()) == ["config.json", "metrics.jsonl", "state.bin"]
+    assert not (tmp_path / "c" / "runs" / "PointMaze_UMaze").exists()
+    # --resume-from: every archived run must match a task; the matching ones land in the runs dir
+    with pytest.raises(mod.CampaignError, match=r"run dirs \['FetchSlide'\] match no task"):
+        mod.unpack_for_resume(tmp_path / "carry", tmp_path / "r1", ["FetchPush"])
+    (tmp_path / "r2").mkdir()
+    assert mod.unpack_for_resume(tmp_path / "carry", tmp_path / "r2", ["FetchSlide", "FetchPush"]) == ["FetchSlide"]
+    assert mod.has_checkpoint(tmp_path / "r2" / "FetchSlide")
+    with pytest.raises(mod.CampaignError, match="hold no checkpoint"):
+        mod.unpack_for_resume(out, tmp_path / "r3", ["FetchSlide", "PointMaze_UMaze"])
+
+
+@pytest.mark.slow  # two campaign calls of a tiny PointMaze run (each compiles its programs)
+def test_campaign_continues_a_run_from_the_carried_archive(tmp_path):
+    # The queue's procedure for a task that needs several calls (benchmarks/QUEUE.md): call 1 with
+    # --keep-checkpoints; `carry` the parts that came back into a folder; call 2 with --resume-from it and the same
+    # task spec: the run continues from its checkpoint and its metrics go on from where call 1 stopped.
+    maze = ("PointMaze_UMaze:2:--num-envs 8 --total-steps {} --loop.learning-starts 200 --loop.batch-size 32 "
+            "--loop.grad-updates-per-step 1 --loop.steps-per-chunk 25 --loop.eval-every 400 --loop.num-eval-envs 4 "
+            "--agent.actor-hidden 16 --agent.critic-hidden 16 --buffer.capacity 4000 --log.no-tensorboard")
+    budget = ["--budget-s", 400, "--startup-s", 30, "--finish-s", 60, "--keep-checkpoints"]
+    run("campaign.py", "run", *budget, "--out", tmp_path / "c1", "--runs-dir", tmp_path / "r1", maze.format(800),
+        toys=False, timeout=600)
+    run("campaign.py", "carry", "--from", tmp_path / "c1", "--to", tmp_path / "carry", toys=False)
+    run("campaign.py", "run", *budget, "--resume-from", tmp_path / "carry", "--out", tmp_path / "c2",
+        "--runs-dir", tmp_path / "r2", maze.format(1200), toys=False, timeout=600)
+    plan = json.loads((tmp_path / "c2" / "campaign.json").read_text())
+    assert plan["tasks"][0]["resumed"] and "--resume" in plan["tasks"][0]["command"]
+    res = plan["results"][0]
+    for s in res["seeds"]:
+        assert s["curve"]["steps"] == [400, 800, 1200] and s["env_steps"] == 1200
+        assert s["curve"]["since_launch"][:2] == [None, None] and s["curve"]["since_launch"][2] > 0  # call 1's rows
+    rows = [json.loads(line) for line in (tmp_path / "r2/PointMaze_UMaze/seed_0/metrics.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in rows] == sorted(r["step"] for r in rows) and rows[-1]["step"] == 1200
+    # The archive of call 2 holds the continued run (newest checkpoint only) for a third call.
+    back = _import_bench("campaign").unpack(tmp_path / "c2", tmp_path / "back") / "PointMaze_UMaze"
+    assert sorted(p.name for p in (back / "checkpoints").iterdir()) == ["1200"]
+    run("campaign.py", "collect", "--from", tmp_path / "c2", "--docs", tmp_path / "docs", "--policies",
+        tmp_path / "policies", toys=False)
+    assert (tmp_path / "policies" / "PointMaze_UMaze" / "actor.npz").is_file()
+    assert (tmp_path / "docs" / "PointMaze_UMaze.png").is_file() and (tmp_path / "docs" / "campaign.png").is_file()
+
+
+def test_campaign_pack_leaves_out_finished_runs_checkpoints(tmp_path):
+    # A grid folder: one finished cell (summary at its config's total_steps), one stopped cell. `pack` keeps the
+    # stopped cell's newest checkpoint only, and every cell's other files.
+    mod = _import_bench("campaign")
+    grid = tmp_path / "grid" / "ant" / "cells"
+    for cell, steps, total in (("tqc", 5000, 5000), ("sac", 2000, 5000)):
+        _fake_run(grid / cell, [steps // 2, steps])
+        (grid / cell / "config.json").write_text(json.dumps({"train": {"loop": {"total_steps": total}}}))
+        (grid / cell / "summary.json").write_text(json.dumps({"env_steps": steps}))
+    assert mod.finished(grid / "tqc") and not mod.finished(grid / "sac")
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "grid.log").write_text("log\n")
+    assert mod.main(["pack", str(tmp_path / "grid"), "--name", "grid", "--keep-checkpoints", "--out", str(out)]) == 0
+    assert sorted(p.name for p in out.iterdir()) == ["grid.log", "grid.tgz"]
+    with tarfile.open(out / "grid.tgz") as tar:
+        names = set(tar.getnames())
+    assert "grid/ant/cells/sac/checkpoints/2000/state.bin" in names and "grid/ant/cells/tqc/summary.json" in names
+    assert not any("/sac/checkpoints/1000" in n or "/tqc/checkpoints/" in n for n in names)
+    assert "grid/ant/cells/tqc/policy/x.bin" in names  # a finished cell keeps its policy and logs
