@@ -654,8 +654,12 @@ def carry(args) -> int:
     tmp = Path(tempfile.mkdtemp(prefix="campaign_carry_"))
     try:
         runs = unpack(src, tmp)
-        kept = [p.name for p in sorted(runs.iterdir()) if p.is_dir() and has_checkpoint(p)]
-        left = [p.name for p in sorted(runs.iterdir()) if p.is_dir() and p.name not in kept]
+        unknown = sorted(set(args.only or []) - {p.name for p in runs.iterdir() if p.is_dir()})
+        if unknown:
+            raise CampaignError(f"--only {' '.join(unknown)}: no such run dir in {src}")
+        kept = [p.name for p in sorted(runs.iterdir())
+                if p.is_dir() and has_checkpoint(p) and (not args.only or p.name in args.only)]
+        left = [p.name for p in sorted(runs.iterdir()) if p.is_dir() and p.name not in kept]  # no checkpoint / --only
         if not kept:
             raise CampaignError(f"--from {src}: no run dir there holds a checkpoint (was the call run with "
                                 "--keep-checkpoints?)")
@@ -678,7 +682,7 @@ def carry(args) -> int:
         shutil.rmtree(tmp, ignore_errors=True)
     size = (dest / "runs.tgz").stat().st_size
     print(f"{dest / 'runs.tgz'}: {size / 2**20:.1f} MiB, run dirs to resume: {', '.join(kept)}"
-          + (f" (left out, no checkpoint: {', '.join(left)})" if left else ""))
+          + (f" (left out: {', '.join(left)})" if left else ""))
     try:
         wheels = [ROOT / w for w in args.wheels]
         total = travel_bytes([dest.resolve()] + [w for w in wheels if w.exists()])
@@ -818,6 +822,7 @@ def main(argv=None) -> int:
     k = sub.add_parser("carry", help="a call's run archive cut down to what --resume-from needs, for carrying")
     k.add_argument("--from", required=True, help="the folder holding the call's runs.tgz(.partNN)")
     k.add_argument("--to", required=True, help="a git-ignored folder to carry, e.g. .carry (gets runs.tgz)")
+    k.add_argument("--only", nargs="*", default=None, help="only these task names (e.g. leave out a finished task)")
     k.add_argument("--wheels", nargs="*", default=[".whl"], help="what else the call carries (for the size check)")
     v = sub.add_parser("curves", help="figures and a table from metrics.jsonl files alone")
     v.add_argument("metrics", nargs="*", help="NAME=METRICS.jsonl; NAME starting with an env name gets its threshold")

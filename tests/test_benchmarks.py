@@ -322,6 +322,9 @@ def test_campaign_archive_parts_carry_and_resume_unpack(tmp_path, monkeypatch):
     carried = mod.unpack(tmp_path / "carry", tmp_path / "c") / "FetchSlide"
     assert sorted(p.name for p in carried.rglob("*") if p.is_file()) == ["config.json", "metrics.jsonl", "state.bin"]
     assert not (tmp_path / "c" / "runs" / "PointMaze_UMaze").exists()
+    with pytest.raises(mod.CampaignError, match="--only FetchPush: no such run dir"):
+        mod.carry(mod.argparse.Namespace(**{"from": str(out), "to": str(tmp_path / "carry2"), "only": ["FetchPush"],
+                                            "wheels": []}))
     # --resume-from: every archived run must match a task; the matching ones land in the runs dir
     with pytest.raises(mod.CampaignError, match=r"run dirs \['FetchSlide'\] match no task"):
         mod.unpack_for_resume(tmp_path / "carry", tmp_path / "r1", ["FetchPush"])
