@@ -70,9 +70,10 @@ def test_time_to_solve_here_and_other_checkout(tmp_path):
     out = tmp_path / "tts.json"
     train = ["--", *TINY_AGENT, *TINY_LOOP, "--loop.num-envs", "4", "--loop.batch-size", "32",
              "--loop.grad-updates-per-step", "1", "--loop.eval-every", "100", "--total-steps", "100000"]
-    # Threshold 0: the first evaluation reaches it, so the stop is deterministic.
-    run("time_to_solve.py", "--env", "toy_point_goal", "--threshold", 0.0, "--max-minutes", 2,
-        "--run-dir", tmp_path / "new", "--out", out, *train)
+    # Threshold 0: the first evaluation reaches it, so the stop is deterministic. --max-minutes only guards
+    # against a hung run (it is counted from the start, compilation included, and a slow machine must not hit it).
+    run("time_to_solve.py", "--env", "toy_point_goal", "--threshold", 0.0, "--max-minutes", 9,
+        "--run-dir", tmp_path / "new", "--out", out, *train, timeout=600)
     # An "older checkout": a scripts/train.py of its own (here this one's CLI with the toy envs registered).
     old = tmp_path / "oldrev"
     (old / "scripts").mkdir(parents=True)
@@ -81,8 +82,8 @@ def test_time_to_solve_here_and_other_checkout(tmp_path):
         "from envs.registry import register\nregister('toy_point_goal', 'toy_envs', 'PointGoalEnv')\n"
         "from tqc_jax.cli import train_main\nsys.exit(train_main())\n")
     (old / "REVISION").write_text("fake0001\n")
-    run("time_to_solve.py", "--env", "toy_point_goal", "--threshold", 0.0, "--max-minutes", 2, "--code", old,
-        "--run-dir", tmp_path / "old", "--out", out, *train)
+    run("time_to_solve.py", "--env", "toy_point_goal", "--threshold", 0.0, "--max-minutes", 9, "--code", old,
+        "--run-dir", tmp_path / "old", "--out", out, *train, timeout=600)
     rows = json.loads(out.read_text())
     assert len(rows) == 2
     for row in rows:
@@ -105,8 +106,11 @@ def test_time_to_solve_rejects_unknown_env_threshold(tmp_path):
 
 
 def test_sweep_presets(tmp_path):
-    run("sweep_presets.py", "--envs", "toy_point_goal", "--points", "4x32x1", "4x16x4", "--minutes-per-point", 0.5,
-        "--eval-every", 100, "--max-env-steps", 300, "--out", tmp_path / "s.json", "--", *TINY_AGENT, *TINY_LOOP)
+    # --max-env-steps ends each point; the time limit per point is far above what it takes, so a slow machine
+    # does not stop a point early.
+    run("sweep_presets.py", "--envs", "toy_point_goal", "--points", "4x32x1", "4x16x4", "--minutes-per-point", 8,
+        "--eval-every", 100, "--max-env-steps", 300, "--out", tmp_path / "s.json", "--", *TINY_AGENT, *TINY_LOOP,
+        timeout=600)
     res = json.loads((tmp_path / "s.json").read_text())
     rows = res["envs"]["toy_point_goal"]
     assert [(r["num_envs"], r["batch_size"], r["updates_per_step"], r["utd"]) for r in rows] == [(4, 32, 1, 8.0), (4, 16, 4, 16.0)]
@@ -207,14 +211,15 @@ def test_profile_compile_from_checks_the_configuration(tmp_path):
 
 def test_campaign_run_and_collect(tmp_path):
     # Two tasks at once (one with 2 vmapped seeds) within a budget, then the tables, figure and an
-    # original-env check from what came back.
+    # original-env check from what came back. Both tasks end at their --total-steps: the budget (and so each
+    # task's --max-minutes) only guards against a hung run, far above what a slow machine needs.
     maze = ("PointMaze_UMaze:2:--num-envs 8 --total-steps 800 --loop.learning-starts 200 --loop.batch-size 32 "
             "--loop.grad-updates-per-step 1 --loop.steps-per-chunk 25 --loop.eval-every 400 --loop.num-eval-envs 4 "
             "--agent.actor-hidden 16 --agent.critic-hidden 16 --buffer.capacity 4000 --log.no-tensorboard")
     pend = "inverted_pendulum:1:--total-steps 400 --loop.eval-every 200 --log.no-tensorboard"
     out = tmp_path / "out"
-    run("campaign.py", "run", "--budget-s", 400, "--startup-s", 30, "--finish-s", 60, "--out", out,
-        "--runs-dir", tmp_path / "runs", maze, pend, toys=False, timeout=600)
+    run("campaign.py", "run", "--budget-s", 1500, "--startup-s", 30, "--finish-s", 60, "--out", out,
+        "--runs-dir", tmp_path / "runs", maze, pend, toys=False, timeout=1800)
     files = sorted(p.name for p in out.iterdir())
     assert files == ["PointMaze_UMaze.log", "campaign.json", "campaign.log", "inverted_pendulum.log", "runs.tgz"]
     plan = json.loads((out / "campaign.json").read_text())

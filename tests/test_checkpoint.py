@@ -304,9 +304,13 @@ def test_sigkill_mid_write_leaves_the_last_checkpoint_usable(tmp_path):
                             env=dict(os.environ, JAX_PLATFORMS="cpu"))
     try:
         assert proc.stdout.readline() == b"saved 1\n", proc.stderr.read().decode()[-2000:]
-        deadline = time.monotonic() + 60
+        # Driven by the bytes the writer has put on disk, polled every millisecond (the 80 MB left to write take
+        # far longer than that on any disk); the deadline only guards against a hung writer.
+        deadline = time.monotonic() + 600
         while _tmp_bytes(d) < kill_after_bytes and time.monotonic() < deadline and proc.poll() is None:
             time.sleep(0.001)
+        if proc.poll() is not None:
+            pytest.fail(f"the writer exited ({proc.returncode}) before 40 MB of step 2 were seen: {os.listdir(d)}")
         proc.send_signal(signal.SIGKILL)
         proc.wait()
     finally:

@@ -72,30 +72,42 @@ def test_resume_continues_to_the_same_result(finished_run, tmp_path):
 
 
 def test_kill_and_resume(tmp_path):
+    # SIGKILL lands wherever the run is 0.3 s after its second checkpoint (a chunk, a checkpoint write, a log
+    # line): the outcome must not depend on where, so the resume target is counted from the newest finished
+    # checkpoint found after the kill, not from a step the run was expected to have reached by then.
+    from tqc_jax.checkpoint import Checkpointer
+
     d = tmp_path / "killed"
     code = ("import sys; sys.path.insert(0, %r); import conftest; from tqc_jax.cli import train_main; "
             "sys.exit(train_main(sys.argv[1:]))") % str(Path(__file__).parent)
-    cmd = [sys.executable, "-c", code] + TINY + ["--total-steps", "100000", "--run-dir", str(d), "--checkpoint.every", "100"]
+    cmd = [sys.executable, "-c", code] + TINY + ["--total-steps", "10000000", "--run-dir", str(d), "--checkpoint.every", "100"]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        deadline = time.time() + 240
-        while time.time() < deadline:
+        deadline = time.monotonic() + 900  # only a guard against a hung run: the test waits for the files
+        while time.monotonic() < deadline and proc.poll() is None:
             ck = d / "checkpoints"
             if ck.is_dir() and len([p for p in ck.iterdir() if p.name.isdigit()]) >= 2:
                 break
             time.sleep(0.2)
         else:
-            pytest.fail("no checkpoint appeared")
-        time.sleep(0.3)  # likely in the middle of the next chunk or write
+            pytest.fail(f"no second checkpoint appeared (exit status {proc.poll()})")
+        time.sleep(0.3)
         proc.send_signal(signal.SIGKILL)
     finally:
+        if proc.poll() is None:
+            proc.kill()
         proc.wait()
     assert proc.returncode == -signal.SIGKILL
-    assert run_cli("--resume", str(d), "--total-steps", "800") == 0
+    with Checkpointer(d / "checkpoints") as ck:
+        latest = ck.latest_step()
+    assert latest is not None and latest >= 200
+    target = latest + 300
+    assert run_cli("--resume", str(d), "--total-steps", str(target)) == 0
     rows = [json.loads(line) for line in (d / "metrics.jsonl").read_text().splitlines()]
-    assert rows[-1]["step"] == 800
+    assert rows[-1]["step"] == target
     steps = [r["step"] for r in rows]
     assert steps == sorted(set(steps)), "metrics stay monotone after a resume"
+    assert steps[-3:] == [latest + 100, latest + 200, target]
 
 
 @pytest.mark.parametrize(
@@ -190,11 +202,16 @@ def test_ctrl_c_stops_after_the_chunk_and_saves(tmp_path):
             "sys.exit(train_main(sys.argv[1:]))") % str(Path(__file__).parent)
     cmd = [sys.executable, "-c", code] + TINY + ["--total-steps", "10000000", "--run-dir", str(d)]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    deadline = time.time() + 240
-    while time.time() < deadline and not (d / "metrics.jsonl").is_file():
+    # SIGINT once the first chunk is logged (the handler is in place from the first chunk on), whatever the
+    # time that takes; the deadlines only guard against a hung run.
+    deadline = time.monotonic() + 900
+    while time.monotonic() < deadline and proc.poll() is None and not (d / "metrics.jsonl").is_file():
         time.sleep(0.2)
+    if not (d / "metrics.jsonl").is_file():
+        proc.kill()
+        pytest.fail(f"no chunk was logged (exit status {proc.wait()}): {proc.stderr.read()[-2000:]}")
     proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=240)
+    _, err = proc.communicate(timeout=900)
     assert proc.returncode == 0, err
     assert "stopping after this chunk" in err
     summary = json.loads((d / "summary.json").read_text())["summary"]

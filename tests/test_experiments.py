@@ -138,17 +138,50 @@ def test_grid_smoke(tmp_path):
     assert sum("already finished" in line for line in lines) == 2 and not again["remaining"]
 
 
+class TestClock:
+    """The grid's budget clock in a test: it stands still, and moves only when the test moves it."""
+
+    __test__ = False  # not a test class
+
+    def __init__(self):
+        self.now = 0.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
 def test_grid_stops_on_its_budget_and_resumes(tmp_path):
+    # The budget (--max-minutes 1) is measured with a clock that moves only when a log line says so: two
+    # minutes pass at the first cell's first evaluation (its first chunk of 2), so the budget is spent exactly
+    # there, whatever the speed of the machine.
     g = GridConfig(env="toy_counting", algos=("tqc", "sac"), num_seeds=2, bias_episodes=2, tail_tol=0.2,
-                   out_dir=tmp_path / "grid", max_minutes=1e-6)
-    first = run_grid(g, BASE, log=lambda s: None)
+                   out_dir=tmp_path / "grid", max_minutes=1.0)
+    clock = TestClock()
+
+    def log_and_tick(when):
+        def log(line):
+            lines.append(line)
+            if line.startswith(when):
+                clock.now += 120.0
+        return log
+
+    lines = []
+    first = run_grid(g, BASE, log=log_and_tick("[tqc N=5 d=1 Nc=2] step 100 "), clock=clock)
     assert first["cells"] == [] and first["remaining"] == ["tqc N=5 d=1 Nc=2", "sac"]
+    assert any("stopped by the grid's time budget at env step 100" in line for line in lines)
     cell = tmp_path / "grid" / "cells" / "tqc_N=5_d=1_Nc=2"
     assert (cell / "checkpoints" / "100").is_dir()  # stopped after its first chunk (of 2), checkpointed
     assert json.loads((cell / "summary.json").read_text())["env_steps"] == 100
+    # Resumed with a new budget that is spent when the first cell finishes: the next cell is not started.
+    lines = []
+    second = run_grid(g, BASE, log=log_and_tick("[tqc N=5 d=1 Nc=2] done in"), clock=clock)
+    assert any("resuming from its checkpoint" in line for line in lines)
+    assert any("[sac] not started: the grid's time budget is spent" in line for line in lines)
+    assert [c["label"] for c in second["cells"]] == ["tqc N=5 d=1 Nc=2"] and second["remaining"] == ["sac"]
+    assert not (tmp_path / "grid" / "cells" / "sac").exists()
     lines = []
     res = run_grid(dataclasses.replace(g, max_minutes=None), BASE, log=lines.append)
-    assert any("resuming from its checkpoint" in line for line in lines)
+    assert any("[tqc N=5 d=1 Nc=2] already finished" in line for line in lines)
     assert [c["label"] for c in res["cells"]] == ["tqc N=5 d=1 Nc=2", "sac"] and not res["remaining"]
     for c in res["cells"]:  # the resumed cell's curves and bias curves cover the whole run
         assert c["curve"]["steps"] == [100, 200] and c["bias"]["steps"] == [100, 200]

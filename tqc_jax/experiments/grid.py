@@ -22,7 +22,7 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Dict, List, Literal, Optional, Sequence, Tuple
+from typing import Any, Callable, Dict, List, Literal, Optional, Sequence, Tuple
 
 from tqc_jax.config import (ALGO_CONFIGS, CheckpointConfig, ConfigError, LogConfig, TQCConfig, TrainConfig,
                             agent_config_for)
@@ -185,9 +185,11 @@ def cell_state(grid: GridConfig, cell: Cell) -> str:
     return "broken"
 
 
-def run_cell(cell: Cell, grid: GridConfig, log=print, deadline: Optional[float] = None) -> Optional[Dict[str, Any]]:
+def run_cell(cell: Cell, grid: GridConfig, log=print, deadline: Optional[float] = None,
+             clock: Callable[[], float] = time.monotonic) -> Optional[Dict[str, Any]]:
     """Trains (or resumes) one cell's K seeds in its run directory; returns its results entry, or None when the
-    grid's time budget stopped it first (its checkpoint is kept; the next call resumes it)."""
+    grid's time budget stopped it first (its checkpoint is kept; the next call resumes it). The budget is checked
+    after every chunk: `clock() > deadline` stops the cell there."""
     from tqc_jax.experiments.overestimation import BiasProbe
     from tqc_jax.runs import RunSpec, build_program, train_run
 
@@ -219,7 +221,7 @@ def run_cell(cell: Cell, grid: GridConfig, log=print, deadline: Optional[float] 
                 if "soft_bias_mean" in stats[0]:
                     line += " | soft " + " ".join(f"{st['soft_bias_mean']:.2f}" for st in stats)
             log(line + f" | {time.monotonic() - t0:.0f} s")
-        if deadline is not None and time.time() > deadline:
+        if deadline is not None and clock() > deadline:
             stopped["by_budget"] = True
             return True
         return False
@@ -265,10 +267,13 @@ def cell_entry(cell: Cell, grid: GridConfig, histories, program, wall_time_s: fl
     return entry
 
 
-def run_grid(grid: GridConfig, base: Optional[TrainConfig] = None, log=print) -> Dict[str, Any]:
+def run_grid(grid: GridConfig, base: Optional[TrainConfig] = None, log=print,
+             clock: Callable[[], float] = time.monotonic) -> Dict[str, Any]:
     """Runs every cell in order (finished cells are kept, a checkpointed one resumes), rewriting OUT_DIR's
     results and figures after each; returns the results. With `max_minutes`, the cell running when the
-    budget ends is checkpointed and the grid stops; the next call continues it."""
+    budget ends is checkpointed and the grid stops; the next call continues it. `clock` (seconds) is what the
+    budget is measured with: the budget starts at the first `clock()` and is checked before each cell and after
+    each chunk (tests pass a clock they advance themselves)."""
     import jax
 
     from tqc_jax.config import to_dict
@@ -290,7 +295,7 @@ def run_grid(grid: GridConfig, base: Optional[TrainConfig] = None, log=print) ->
     }
     log(f"grid on {cfg0.env}: {len(todo)} cells x {grid.num_seeds} seeds: " + "; ".join(c.label for c in todo))
     t0 = time.monotonic()
-    deadline = time.time() + 60 * grid.max_minutes if grid.max_minutes is not None else None
+    deadline = clock() + 60 * grid.max_minutes if grid.max_minutes is not None else None
     for cell in todo:
         state = cell_state(grid, cell)
         if state == "done" and cell.label in previous:
@@ -299,11 +304,11 @@ def run_grid(grid: GridConfig, base: Optional[TrainConfig] = None, log=print) ->
         elif state == "done":
             raise ConfigError(f"grid cell {cell.label!r}: {cell_dir(grid, cell)} is finished but {results_path} has no "
                               "entry for it (another grid's output?); use another --out-dir")
-        elif deadline is not None and time.time() > deadline:
+        elif deadline is not None and clock() > deadline:
             log(f"[{cell.label}] not started: the grid's time budget is spent")
             break
         else:
-            entry = run_cell(cell, grid, log, deadline)
+            entry = run_cell(cell, grid, log, deadline, clock)
             if entry is None:
                 break
             log(f"[{cell.label}] done in {entry['wall_time_s']:.0f} s: final {entry['metric']} "
