@@ -209,6 +209,7 @@ def test_profile_compile_from_checks_the_configuration(tmp_path):
         mod.use_compile_times(dict(res, batch_size=16), str(tmp_path / "c.json"))
 
 
+@pytest.mark.slow  # trains MJX inverted_pendulum and PointMaze_UMaze, then evaluates in the original env
 def test_campaign_run_and_collect(tmp_path):
     # Two tasks at once (one with 2 vmapped seeds) within a budget, then the tables, figure and an
     # original-env check from what came back. Both tasks end at their --total-steps: the budget (and so each

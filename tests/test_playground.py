@@ -158,6 +158,7 @@ def test_matches_playground_step_for_step_across_time_limits(suite):
     assert crossed == {"terminated": 0, "truncated": 2 * 2}  # 60 steps: each env truncated at 25 and 50
 
 
+@pytest.mark.slow  # compiles Playground's CartpoleBalance again (the time-limit comparison is the smoke test)
 def test_matches_playground_step_for_step_across_terminations(suite):
     reference = TerminatesWhenTipped(suite.load("CartpoleBalance", config_overrides={"impl": "jax"}))
     ours = playground.PlaygroundTask(reference, "tipping_cartpole", episode_length=30)
@@ -165,6 +166,7 @@ def test_matches_playground_step_for_step_across_terminations(suite):
     assert crossed["terminated"] >= 2 and crossed["truncated"] >= 1, crossed
 
 
+@pytest.mark.slow  # compiles CartpoleBalance with action repeats (4 MJX programs)
 def test_action_repeat_sums_rewards_and_stops_at_termination(suite):
     raw = suite.load("CartpoleBalance", config_overrides={"impl": "jax"})
     ours = envs.make("playground:CartpoleBalance", action_repeat=3)
@@ -212,6 +214,7 @@ def test_presets_resolve_on_the_cli(suite):
     assert (cfg.loop.total_steps, cfg.agent.critic_lr, cfg.agent.critic_layer_norm) == (10_000_000, 1e-3, True)
 
 
+@pytest.mark.slow  # compiles the training chunk and evaluation over MJX CartpoleBalance
 def test_tiny_training_run_on_the_cli(suite, tmp_path):
     d = tmp_path / "run"
     argv = [
