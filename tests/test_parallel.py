@@ -19,7 +19,7 @@ import pytest
 
 import toy_envs
 from tqc_platform import configure_cpu_xla_flags
-from tqc_jax.cli import CLIError, EXIT_BAD_INPUT, maybe_initialize_distributed, parse_train_args, train_main
+from tqc_jax.cli import EXIT_BAD_INPUT, maybe_initialize_distributed, parse_train_args, train_main
 from tqc_jax.config import BufferConfig, LoopConfig, NormalizerConfig, TQCConfig, TrainConfig
 from tqc_jax.parallel import DataParallelTrainer, parse_devices, resolve_devices
 from tqc_jax.programs import Trainer
@@ -91,8 +91,8 @@ def test_devices_values_and_errors():
 def test_cli_devices_on_one_device(tmp_path, capsys):
     base = ["--env", "toy_point_goal", "--run-dir", str(tmp_path / "r")]
     assert parse_train_args(base).devices == "1"  # the default: the single-device path
-    with pytest.raises(CLIError, match="only 1 cpu device"):
-        parse_train_args(base + ["--devices", "2"])
+    assert train_main(base + ["--devices", "2"]) == EXIT_BAD_INPUT  # checked where the program is built
+    assert capsys.readouterr().err.strip() == "error: --devices 2: only 1 cpu device(s) are visible"
     assert train_main(base + ["--devices", "two"]) == EXIT_BAD_INPUT
     assert capsys.readouterr().err.strip() == "error: --devices must be a positive integer or 'all', got 'two'"
     assert not (tmp_path / "r").exists()
