@@ -254,8 +254,28 @@ for algo in ("sac", "td3"):
         s = shards(leaf)
         assert np.array_equal(s[0], s[1]), algo
 
-# 4. learning: the counting env that terminates at step 5 (gamma 0.9, reward 1): Q(t=0) = 4.0951 and
-#    Q(t=4) = 1. The 2-device run learns the same values as the 1-device run (same code, one device).
+print("OK")
+"""
+
+
+def test_two_devices_trainer(tmp_path):
+    """Two fake CPU devices: bad input, exact collectives, carry shardings and shapes, params identical on both
+    devices, normaliser statistics over every env."""
+    run_two_devices(TRAINER_SCRIPT, tmp_path)
+
+
+LEARNING_SCRIPT = r"""
+import conftest  # noqa: F401 - registers the toy envs
+import jax, jax.numpy as jnp, numpy as np
+import toy_envs
+from tqc_jax.config import LoopConfig, TQCConfig, TrainConfig
+from tqc_jax.parallel import DataParallelTrainer
+
+assert jax.device_count() == 2, jax.devices()
+devs = jax.devices()
+
+# The counting env that terminates at step 5 (gamma 0.9, reward 1): Q(t=0) = 4.0951 and Q(t=4) = 1.
+# The 2-device run learns the same values as the 1-device run (same code, one device).
 agent = TQCConfig(n_quantiles=5, n_critics=2, drop_per_critic=0, actor_hidden=(32, 32), critic_hidden=(32, 32),
                   gamma=0.9, tau=0.05, critic_lr=1e-3, actor_lr=1e-3, alpha_lr=1e-9, init_alpha=1e-4)
 ccfg = TrainConfig(env="counting", agent=agent, loop=LoopConfig(
@@ -276,11 +296,10 @@ print("OK")
 """
 
 
-def test_two_devices_trainer(tmp_path):
-    """Two fake CPU devices: bad input, exact collectives, carry shardings and shapes, params identical on both
-    devices, normaliser statistics over every env, and the 2-device run learning the known Q values like
-    the 1-device run."""
-    run_two_devices(TRAINER_SCRIPT, tmp_path)
+@pytest.mark.slow  # a learning test: 2000 env steps of 4 updates each, on one and on two devices
+def test_two_devices_learn_the_known_q_values(tmp_path):
+    """The 2-device run learns the counting env's known Q values like the 1-device run."""
+    run_two_devices(LEARNING_SCRIPT, tmp_path)
 
 
 CLI_SCRIPT = r"""
