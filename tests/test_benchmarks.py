@@ -25,7 +25,7 @@ def env_vars():
     return env
 
 
-def run(script, *args, toys=True, timeout=300):
+def run(script, *args, toys=True, timeout=900):  # timeout: only a guard against a hung script
     cmd = [sys.executable] + ([str(ROOT / "tests" / "run_with_toys.py")] if toys else []) + [str(BENCH / script)]
     proc = subprocess.run(cmd + [str(a) for a in args], capture_output=True, text=True, timeout=timeout,
                           env=env_vars(), cwd=str(ROOT))
@@ -73,7 +73,7 @@ def test_time_to_solve_here_and_other_checkout(tmp_path):
     # Threshold 0: the first evaluation reaches it, so the stop is deterministic. --max-minutes only guards
     # against a hung run (it is counted from the start, compilation included, and a slow machine must not hit it).
     run("time_to_solve.py", "--env", "toy_point_goal", "--threshold", 0.0, "--max-minutes", 9,
-        "--run-dir", tmp_path / "new", "--out", out, *train, timeout=600)
+        "--run-dir", tmp_path / "new", "--out", out, *train)
     # An "older checkout": a scripts/train.py of its own (here this one's CLI with the toy envs registered).
     old = tmp_path / "oldrev"
     (old / "scripts").mkdir(parents=True)
@@ -83,7 +83,7 @@ def test_time_to_solve_here_and_other_checkout(tmp_path):
         "from tqc_jax.cli import train_main\nsys.exit(train_main())\n")
     (old / "REVISION").write_text("fake0001\n")
     run("time_to_solve.py", "--env", "toy_point_goal", "--threshold", 0.0, "--max-minutes", 9, "--code", old,
-        "--run-dir", tmp_path / "old", "--out", out, *train, timeout=600)
+        "--run-dir", tmp_path / "old", "--out", out, *train)
     rows = json.loads(out.read_text())
     assert len(rows) == 2
     for row in rows:
@@ -100,7 +100,7 @@ def test_time_to_solve_here_and_other_checkout(tmp_path):
 
 def test_time_to_solve_rejects_unknown_env_threshold(tmp_path):
     proc = subprocess.run([sys.executable, str(BENCH / "time_to_solve.py"), "--env", "inverted_pendulum",
-                           "--out", str(tmp_path / "x.json")], capture_output=True, text=True, env=env_vars(), timeout=120)
+                           "--out", str(tmp_path / "x.json")], capture_output=True, text=True, env=env_vars(), timeout=300)
     assert proc.returncode == 2 and "--threshold is needed for inverted_pendulum" in proc.stderr
     assert not (tmp_path / "x.json").exists()
 
@@ -109,8 +109,7 @@ def test_sweep_presets(tmp_path):
     # --max-env-steps ends each point; the time limit per point is far above what it takes, so a slow machine
     # does not stop a point early.
     run("sweep_presets.py", "--envs", "toy_point_goal", "--points", "4x32x1", "4x16x4", "--minutes-per-point", 8,
-        "--eval-every", 100, "--max-env-steps", 300, "--out", tmp_path / "s.json", "--", *TINY_AGENT, *TINY_LOOP,
-        timeout=600)
+        "--eval-every", 100, "--max-env-steps", 300, "--out", tmp_path / "s.json", "--", *TINY_AGENT, *TINY_LOOP)
     res = json.loads((tmp_path / "s.json").read_text())
     rows = res["envs"]["toy_point_goal"]
     assert [(r["num_envs"], r["batch_size"], r["updates_per_step"], r["utd"]) for r in rows] == [(4, 32, 1, 8.0), (4, 16, 4, 16.0)]
@@ -122,13 +121,13 @@ def test_sweep_presets(tmp_path):
 
 def test_sweep_rejects_bad_point(tmp_path):
     proc = subprocess.run([sys.executable, str(BENCH / "sweep_presets.py"), "--points", "2048x4096"],
-                          capture_output=True, text=True, env=env_vars(), timeout=120)
+                          capture_output=True, text=True, env=env_vars(), timeout=300)
     assert proc.returncode == 2 and "is not NUM_ENVSxBATCHxUPDATES" in proc.stderr
     proc = subprocess.run([sys.executable, str(BENCH / "sweep_presets.py"), "--", "--loop.batch_size", "8"],
-                          capture_output=True, text=True, env=env_vars(), timeout=120)
+                          capture_output=True, text=True, env=env_vars(), timeout=300)
     assert proc.returncode == 2 and "--loop.batch-size after -- is set by this script itself" in proc.stderr
     proc = subprocess.run([sys.executable, str(BENCH / "time_to_solve.py"), "--", "--max-minutes", "3"],
-                          capture_output=True, text=True, env=env_vars(), timeout=120)
+                          capture_output=True, text=True, env=env_vars(), timeout=300)
     assert proc.returncode == 2 and "--max-minutes after -- is not a config flag" in proc.stderr
 
 
@@ -230,7 +229,7 @@ def test_campaign_run_and_collect(tmp_path):
     assert all(s["compile_chunk_s"] > 0 and s["curve"]["steps"] == [400, 800] for s in maze_res["seeds"])
     assert pend_res["metric"] == "eval_return" and pend_res["threshold"] is None
     run("campaign.py", "collect", "--from", out, "--docs", tmp_path / "docs", "--original-episodes", 2,
-        toys=False, timeout=600)
+        toys=False)
     md = (tmp_path / "docs" / "campaign.md").read_text()
     assert "| PointMaze_UMaze | 2 | 0.95 |" in md and "original env success" in md
     assert (tmp_path / "docs" / "campaign.png").is_file()

@@ -281,7 +281,7 @@ def test_compile_times_are_logged(finished_run):
 
 def test_importing_mjx_prints_no_warp_lines():
     code = "import envs; envs.make('inverted_pendulum'); import mujoco.mjx; print('ok')"
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300,
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=900,
                          env=dict(os.environ, PYTHONPATH=str(Path(__file__).parents[1])))
     assert out.returncode == 0, out.stderr[-2000:]
     assert "warp" not in (out.stdout + out.stderr).lower() and out.stdout.strip().endswith("ok")

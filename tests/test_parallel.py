@@ -45,7 +45,7 @@ def two_device_env() -> dict:
     return env
 
 
-def run_two_devices(script: str, tmp_path: Path, timeout: int = 400) -> str:
+def run_two_devices(script: str, tmp_path: Path, timeout: int = 1200) -> str:  # a guard against a hang
     path = tmp_path / "two_devices.py"
     path.write_text(textwrap.dedent(script))
     out = subprocess.run([sys.executable, str(path), str(tmp_path)], env=two_device_env(), capture_output=True,

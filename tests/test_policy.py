@@ -139,7 +139,7 @@ policy = mod.load_policy({str(path)!r})
 obs = dict(np.load({str(tmp_path / "obs.npz")!r}))
 print(json.dumps(policy(obs).tolist()))
 """
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-2000:]
     np.testing.assert_allclose(np.array(json.loads(out.stdout)), agent_action(trainer, state, obs), atol=1e-5, rtol=0)
 
