@@ -26,7 +26,7 @@ def env_vars():
     return env
 
 
-def run(script, *args, toys=True, timeout=300):
+def run(script, *args, toys=True, timeout=900):  # timeout: only a guard against a hung script
     cmd = [sys.executable] + ([str(ROOT / "tests" / "run_with_toys.py")] if toys else []) + [str(BENCH / script)]
     proc = subprocess.run(cmd + [str(a) for a in args], capture_output=True, text=True, timeout=timeout,
                           env=env_vars(), cwd=str(ROOT))
@@ -71,8 +71,9 @@ def test_time_to_solve_here_and_other_checkout(tmp_path):
     out = tmp_path / "tts.json"
     train = ["--", *TINY_AGENT, *TINY_LOOP, "--loop.num-envs", "4", "--loop.batch-size", "32",
              "--loop.grad-updates-per-step", "1", "--loop.eval-every", "100", "--total-steps", "100000"]
-    # Threshold 0: the first evaluation reaches it, so the stop is deterministic.
-    run("time_to_solve.py", "--env", "toy_point_goal", "--threshold", 0.0, "--max-minutes", 2,
+    # Threshold 0: the first evaluation reaches it, so the stop is deterministic. --max-minutes only guards
+    # against a hung run (it is counted from the start, compilation included, and a slow machine must not hit it).
+    run("time_to_solve.py", "--env", "toy_point_goal", "--threshold", 0.0, "--max-minutes", 9,
         "--run-dir", tmp_path / "new", "--out", out, *train)
     # An "older checkout": a scripts/train.py of its own (here this one's CLI with the toy envs registered).
     old = tmp_path / "oldrev"
@@ -82,7 +83,7 @@ def test_time_to_solve_here_and_other_checkout(tmp_path):
         "from envs.registry import register\nregister('toy_point_goal', 'toy_envs', 'PointGoalEnv')\n"
         "from tqc_jax.cli import train_main\nsys.exit(train_main())\n")
     (old / "REVISION").write_text("fake0001\n")
-    run("time_to_solve.py", "--env", "toy_point_goal", "--threshold", 0.0, "--max-minutes", 2, "--code", old,
+    run("time_to_solve.py", "--env", "toy_point_goal", "--threshold", 0.0, "--max-minutes", 9, "--code", old,
         "--run-dir", tmp_path / "old", "--out", out, *train)
     rows = json.loads(out.read_text())
     assert len(rows) == 2
@@ -100,13 +101,15 @@ def test_time_to_solve_here_and_other_checkout(tmp_path):
 
 def test_time_to_solve_rejects_unknown_env_threshold(tmp_path):
     proc = subprocess.run([sys.executable, str(BENCH / "time_to_solve.py"), "--env", "inverted_pendulum",
-                           "--out", str(tmp_path / "x.json")], capture_output=True, text=True, env=env_vars(), timeout=120)
+                           "--out", str(tmp_path / "x.json")], capture_output=True, text=True, env=env_vars(), timeout=300)
     assert proc.returncode == 2 and "--threshold is needed for inverted_pendulum" in proc.stderr
     assert not (tmp_path / "x.json").exists()
 
 
 def test_sweep_presets(tmp_path):
-    run("sweep_presets.py", "--envs", "toy_point_goal", "--points", "4x32x1", "4x16x4", "--minutes-per-point", 0.5,
+    # --max-env-steps ends each point; the time limit per point is far above what it takes, so a slow machine
+    # does not stop a point early.
+    run("sweep_presets.py", "--envs", "toy_point_goal", "--points", "4x32x1", "4x16x4", "--minutes-per-point", 8,
         "--eval-every", 100, "--max-env-steps", 300, "--out", tmp_path / "s.json", "--", *TINY_AGENT, *TINY_LOOP)
     res = json.loads((tmp_path / "s.json").read_text())
     rows = res["envs"]["toy_point_goal"]
@@ -119,13 +122,13 @@ def test_sweep_presets(tmp_path):
 
 def test_sweep_rejects_bad_point(tmp_path):
     proc = subprocess.run([sys.executable, str(BENCH / "sweep_presets.py"), "--points", "2048x4096"],
-                          capture_output=True, text=True, env=env_vars(), timeout=120)
+                          capture_output=True, text=True, env=env_vars(), timeout=300)
     assert proc.returncode == 2 and "is not NUM_ENVSxBATCHxUPDATES" in proc.stderr
     proc = subprocess.run([sys.executable, str(BENCH / "sweep_presets.py"), "--", "--loop.batch_size", "8"],
-                          capture_output=True, text=True, env=env_vars(), timeout=120)
+                          capture_output=True, text=True, env=env_vars(), timeout=300)
     assert proc.returncode == 2 and "--loop.batch-size after -- is set by this script itself" in proc.stderr
     proc = subprocess.run([sys.executable, str(BENCH / "time_to_solve.py"), "--", "--max-minutes", "3"],
-                          capture_output=True, text=True, env=env_vars(), timeout=120)
+                          capture_output=True, text=True, env=env_vars(), timeout=300)
     assert proc.returncode == 2 and "--max-minutes after -- is not a config flag" in proc.stderr
 
 
@@ -206,16 +209,18 @@ def test_profile_compile_from_checks_the_configuration(tmp_path):
         mod.use_compile_times(dict(res, batch_size=16), str(tmp_path / "c.json"))
 
 
+@pytest.mark.slow  # trains MJX inverted_pendulum and PointMaze_UMaze, then evaluates in the original env
 def test_campaign_run_and_collect(tmp_path):
     # Two tasks at once (one with 2 vmapped seeds) within a budget, then the tables, figure and an
-    # original-env check from what came back.
+    # original-env check from what came back. Both tasks end at their --total-steps: the budget (and so each
+    # task's --max-minutes) only guards against a hung run, far above what a slow machine needs.
     maze = ("PointMaze_UMaze:2:--num-envs 8 --total-steps 800 --loop.learning-starts 200 --loop.batch-size 32 "
             "--loop.grad-updates-per-step 1 --loop.steps-per-chunk 25 --loop.eval-every 400 --loop.num-eval-envs 4 "
             "--agent.actor-hidden 16 --agent.critic-hidden 16 --buffer.capacity 4000 --log.no-tensorboard")
     pend = "inverted_pendulum:1:--total-steps 400 --loop.eval-every 200 --log.no-tensorboard"
     out = tmp_path / "out"
-    run("campaign.py", "run", "--budget-s", 400, "--startup-s", 30, "--finish-s", 60, "--out", out,
-        "--runs-dir", tmp_path / "runs", maze, pend, toys=False, timeout=600)
+    run("campaign.py", "run", "--budget-s", 1500, "--startup-s", 30, "--finish-s", 60, "--out", out,
+        "--runs-dir", tmp_path / "runs", maze, pend, toys=False, timeout=1800)
     files = sorted(p.name for p in out.iterdir())
     assert files == ["PointMaze_UMaze.log", "campaign.json", "campaign.log", "inverted_pendulum.log", "runs.tgz"]
     plan = json.loads((out / "campaign.json").read_text())
@@ -225,7 +230,7 @@ def test_campaign_run_and_collect(tmp_path):
     assert all(s["compile_chunk_s"] > 0 and s["curve"]["steps"] == [400, 800] for s in maze_res["seeds"])
     assert pend_res["metric"] == "eval_return" and pend_res["threshold"] is None
     run("campaign.py", "collect", "--from", out, "--docs", tmp_path / "docs", "--original-episodes", 2,
-        toys=False, timeout=600)
+        toys=False)
     md = (tmp_path / "docs" / "campaign.md").read_text()
     assert "| PointMaze_UMaze | 2 | 0.95 |" in md and "original env success" in md
     assert (tmp_path / "docs" / "campaign.png").is_file()
