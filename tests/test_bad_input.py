@@ -12,7 +12,8 @@ from pathlib import Path
 
 import pytest
 
-from tqc_jax.cli import EXIT_BAD_INPUT, evaluate_main, parse_train_args, run_spec, train_main, tyro_message
+from tqc_jax.cli import EXIT_BAD_INPUT, evaluate_main, parse_train_args, run_spec, train_main
+from tqc_jax.cliutil import tyro_message
 from tqc_platform.errors import InputError, InputValueError
 
 HERE = Path(__file__).resolve().parent

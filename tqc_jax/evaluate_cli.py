@@ -324,7 +324,7 @@ def evaluate(args: EvalArgs) -> int:
 
 
 def main(argv) -> int:
-    from tqc_jax.cli import report_input_error, tyro_cli
+    from tqc_jax.cliutil import report_input_error, tyro_cli
     from tqc_jax.policy import PolicyError  # a ValueError only: policy.py imports nothing of this package
 
     try:

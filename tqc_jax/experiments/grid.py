@@ -372,7 +372,7 @@ def check_cells(grid: GridConfig, todo: List[Cell]) -> None:
 def main(argv: Optional[Sequence[str]] = None) -> int:
     """The grid's command line. Bad input (`tqc_platform.errors.InputError`) is one line and exit status 2, before
     anything is written; anything else keeps its traceback."""
-    from tqc_jax.cli import report_input_error, tyro_cli
+    from tqc_jax.cliutil import report_input_error, tyro_cli
     from tqc_jax.runs import check_can_create
     from tqc_platform.errors import InputError
 
