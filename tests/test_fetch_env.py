@@ -1,29 +1,36 @@
 """Fetch fidelity against the original Gymnasium-Robotics ``Fetch*-v4`` envs (C MuJoCo 3.11, float64).
 
-What is compared, and the tolerances (measured numbers and their causes are in docs/ENV_FETCH.md):
+What is compared, and why each bound is what it is (the measured values, on two instruction sets, are in
+docs/ENV_FETCH.md "Measured effects"; ``pytest -s`` prints every one as a ``fidelity ...`` line):
 
 * Reset: our random reset states, loaded into the original env (qpos, qvel, goal, ``mj_forward``), give the
-  original's observation to float32 rounding (<= 1e-5; measured <= 2e-7).
-* Random actions, 50 steps from those states, 12 episodes per task. Until the hand first moves the object
-  every observation block agrees: positions <= 2 mm (measured <= 1e-3 m; the gripper <= 1e-4 m without
-  table contact), velocities (x dt) <= 1e-2 (measured <= 5e-3), Euler angles <= 0.05 rad; the gripper
-  within 1 cm over the whole episode (measured <= 3e-3 m). After the hand moves the object, contact-rich
-  motion is chaotic in C MuJoCo itself (a 1 mm shift of the object changes a pushed block's end point by
-  centimetres), so it is compared statistically in the scripted episodes.
+  original's observation to float32 rounding (<= 1e-5).
+* Random actions, 50 steps from those states, B = 32 episodes per task. One to one while neither side's
+  object has been moved by the hand and before C reports a contact our model does not have (the arm
+  hitting the head: robot meshes are visual only in ours): per observation block and episode the max
+  error; the median over episodes within a quarter of the block's tolerance and the 90th percentile within
+  it (positions 2 mm, finger positions 4 mm, velocities x dt 1e-2, Euler angles 0.05 rad; printed next to
+  what C MuJoCo alone does on our model, the yardstick). The fingers' contacts with the table
+  (where the window does not end: in Push and Slide the fingers start on it) make single steps jump, so no
+  single episode decides. Over whole episodes, contact included, the gripper's per-episode error: median
+  over episodes <= 2 mm, and median over the episodes in which the hand moved the object <= 1 cm.
 * Scripted closed-loop episodes (reach, push, strike, grasp-and-carry): Reach and PickAndPlace per episode
-  (gripper <= 2 mm, object <= 5 mm, identical success); Push and Slide against C MuJoCo's own spread under a
-  1 mm object shift, and on mean object travel (within 15 %).
-* Rewards and success: identical at every paired step whose goal distance is further than 4 mm from the
+  (gripper <= 2 mm, object <= 5 mm, identical success); Push and Slide, chaotic in C MuJoCo itself (a
+  1 mm shift of the object moves a pushed block's end point by centimetres), in distribution: median end
+  point error <= 3 x C's own spread under that shift + what our model edits alone do in C, mean object
+  travel within 15 %, success rates |z| < 4.
+* Rewards and success: identical at every one-to-one step whose goal distance is further than 4 mm from the
   5 cm threshold; ``compute_reward``/success equal the original's on random goal pairs (sparse and dense,
   broadcasting).
 * Statistics: reset distributions (n = 2048 each side) and random-policy success (per-episode fraction of
-  successful steps, n = 12 ours vs 32 original: a sanity check, |z| < 4) agree within sampling noise.
+  successful steps, n = 32 each side: a sanity check, |z| < 4) agree within sampling noise.
 * Robustness: every env (sparse and dense) jit-resets; 100 random steps without NaN/Inf; info keys and
   shapes identical after reset and step (the scan carry).
 
 MJX compiles take 30-60 s per function on this CPU, so each task compiles two functions (batched reset,
 batched 50-step rollout with random or scripted actions) in one module-scoped fixture; a persistent
-compilation cache lets the Dense variants reuse the reset compile.
+compilation cache lets the Dense variants reuse the reset compile. Those tests are ``slow``; the smoke tier
+keeps the ones without an MJX step (model, reset sampling, rewards, registry).
 """
 
 from __future__ import annotations
@@ -42,20 +49,39 @@ import pytest
 
 from envs.fetch import TASKS, make_fetch
 from envs.fetch import model as fm
-from envs.fetch.original import original_env, run_episode
+from envs.fetch.original import load_state, original_env, run_episode
 from envs.fetch.scripted import scripted_policy
 
-B = 12  # episodes per batched rollout (all fidelity pairs)
+B = 32  # episodes per batched rollout (all fidelity pairs): enough for medians and 90th percentiles
 T = 50  # steps per compiled rollout call (one episode)
 N_EXTRA_CALLS = 0  # further rollout calls from fresh resets, for the random-policy statistics
 N_ORIG_EPISODES = 32  # random-policy episodes of the original env
 N_RESETS = 2048  # reset-distribution sample size, each side
 
-POS_TOL = 2e-3  # positions (gripper, object, fingers) until the hand first moves the object
-GRIP_TOL_EPISODE = 1e-2  # gripper position over the whole episode, contact with the object included
-VEL_TOL = 1e-2  # velocities are x dt = 0.04 in the observation
-ROT_TOL = 0.05
-OBS_TOL_RESET = 1e-5
+# Tolerances. Measured values are the worst task, native (Xeon, AVX-512) / --xla_cpu_max_isa=AVX2 / SSE4_2;
+# docs/ENV_FETCH.md "Measured effects" has every value and its cause.
+# One to one (`comparison_steps`), per block the max error of each episode: the median over episodes must be
+# within a quarter of the block's tolerance (the typical episode: float32 and solver differences), the 90th
+# percentile within it (fingers hitting the table make single steps jump: no one episode decides).
+POS_TOL = 2e-3  # hand and object (m): 90th pct 6.0e-4 / 5.9e-4 / 5.1e-4, median <= 2.1e-4: margin >= 2.3x
+# Finger positions (m), at table impacts: 90th pct 3.1e-4 / 7.5e-4 / 1.0e-3 (PickAndPlace). C MuJoCo alone on
+# our model at the env's 4/8 iterations is off by 9.8e-4 (90th pct) and 2.1e-3 (worst) there: twice the worst.
+FINGER_TOL = 4e-3
+VEL_TOL = 1e-2  # velocities x dt (dt = 0.04 s): 90th pct <= 2.6e-3, median <= 4.4e-4: margin >= 3.9x
+ROT_TOL = 0.05  # object Euler angles (rad): <= 2.6e-5 (Slide's puck)
+# The gripper over whole episodes, contact included (the hand's geometry differs: palm box, E3), median over
+# episodes: <= 3.2e-4 (6.3x); median over the episodes in which the hand moved the object: <= 1.3e-3 (7.5x).
+GRIP_TOL_EPISODE = POS_TOL
+GRIP_TOL_TOUCHED = 1e-2
+OBS_TOL_RESET = 1e-5  # a float32 state loaded into C: <= 1.8e-7
+PICK_TOL = 5e-3  # scripted grasp and carry, final object position, every episode: <= 1.8e-3 (2.8x)
+# Scripted push / strike: the median end-point error may exceed 3 x C's own spread by what our model edits
+# alone move the end point in C MuJoCo (benchmarks/fetch_fidelity.py, 64 episodes, docs/ENV_FETCH.md
+# section 3): Push 3.35 cm (edited model at the env's 4/8 iterations), Slide 6.2 cm (the puck's geometry,
+# E4, at 100/50 iterations: at 4/8 C itself leaves the puck unconverged). Measured 4.1 cm vs 9.1 cm (Push,
+# SSE4_2) and 4.0 cm vs 9.7 cm (Slide): margin >= 2.2x.
+SCRIPTED_EXTRA = {"Push": 0.035, "Slide": 0.06}
+TRAVEL_RTOL = 0.15  # scripted push / strike, mean object travel, relative (+ 5 mm): Push 8.8 mm of 4.3 cm (4.8x)
 MOVED = 1e-3  # the object counts as disturbed once it is this far from where it started
 
 warnings.filterwarnings("ignore", module="gymnasium")
@@ -69,16 +95,45 @@ jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
 # ----------------------------------------------------------------------------------------------------
 # The original env (C MuJoCo)
 # ----------------------------------------------------------------------------------------------------
+def unmodelled_geoms(model) -> np.ndarray:
+    """Per geom of the original model, whether our model lacks its contacts: the robot meshes (visual only
+    in ours, edit E1 of docs/ENV_FETCH.md; the palm mesh is a box in ours, E3)."""
+    return np.array([
+        model.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH and model.body(model.geom_bodyid[g]).name.startswith("robot0:")
+        for g in range(model.ngeom)
+    ])
+
+
+def unmodelled_contact(model, data, unmodelled) -> bool:
+    """Whether C MuJoCo reports a contact of an `unmodelled_geoms` geom with anything but the floor (the
+    base's floor contact is a box in ours, E2). In random episodes: the upper arm hitting the head."""
+    floor = model.geom("floor0").id
+    for c in data.contact[: data.ncon]:
+        if floor not in (c.geom1, c.geom2) and (unmodelled[c.geom1] or unmodelled[c.geom2]):
+            return True
+    return False
+
+
 def original_rollout(orig, task, qpos, qvel, goal, actions):
-    """Observations (T+1, D), rewards (T,), successes (T,) and goal distances (T,) of the original env."""
-    obs, rewards, successes = run_episode(orig, task, qpos, qvel, goal, actions, steps=len(actions))
+    """Observations (T+1, D), rewards, successes, goal distances and `unmodelled_contact` (T,) of the
+    original env, from a given state with given actions."""
+    o = load_state(orig, qpos, qvel, goal)
+    geoms = unmodelled_geoms(orig.model)
+    obs, rewards, successes, unmodelled = [o], [], [], []
+    for a in actions:
+        o, r, _, _, info = orig.step(np.asarray(a, np.float32))
+        obs.append(o)
+        rewards.append(r)
+        successes.append(float(info["is_success"]))
+        unmodelled.append(unmodelled_contact(orig.model, orig.data, geoms))
     stack = lambda k: np.stack([o[k] for o in obs])  # noqa: E731
     return {
         "observation": stack("observation"),
         "achieved_goal": stack("achieved_goal"),
-        "reward": rewards,
-        "is_success": successes,
+        "reward": np.array(rewards),
+        "is_success": np.array(successes),
         "dist": np.array([np.linalg.norm(o["achieved_goal"] - o["desired_goal"]) for o in obs[1:]]),
+        "unmodelled_contact": np.array(unmodelled),
     }
 
 
@@ -118,14 +173,27 @@ def _rollout_fn(env):
     return jax.jit(jax.vmap(one, in_axes=(0, 1, 0), out_axes=(0, 1)))
 
 
+def report(label: str, value: float, bound: float) -> bool:
+    """Prints a measured value next to its bound (``pytest -s`` shows the lines that docs/ENV_FETCH.md
+    quotes) and returns whether it holds."""
+    margin = bound / value if value > 0 else float("inf")
+    print(f"\nfidelity {label}: {value:.3g} (bound {bound:.3g}, margin {margin:.1f}x)", end="")
+    return value <= bound
+
+
 def _obs_np(obs):
     return {k: np.asarray(v) for k, v in obs.items()}
 
 
 @pytest.fixture(scope="module", params=list(TASKS))
 def run(request):
-    """Everything the per-task tests look at, computed once: our rollouts and the original's."""
-    task = request.param
+    """Everything the per-task tests look at, computed once per task (`compute_run`)."""
+    return compute_run(request.param)
+
+
+def compute_run(task: str) -> dict:
+    """Our rollouts and the original's: random actions from our reset states, and scripted episodes from
+    fresh ones (the original also with the object moved 1 mm: C MuJoCo's own sensitivity)."""
     times = {}
     t0 = time.time()
     env = make_fetch(task)
@@ -173,6 +241,12 @@ def run(request):
     q0, v0 = np.asarray(s0.data.qpos), np.asarray(s0.data.qvel)
     goals = np.asarray(s0.obs["desired_goal"])
     orig_runs = [original_rollout(orig, task, q0[b], v0[b], goals[b], acts[:T, b]) for b in range(B)]
+    # The yardstick for those: C MuJoCo itself on our edited model at the env's iterations (printed only).
+    edited = original_env(task)
+    edited.model = fm.mjx_model(task, env.solver_iterations, env.ls_iterations)
+    fm.reset_mocap_welds(edited.model)
+    edited.data = mujoco.MjData(edited.model)
+    edited_runs = [original_rollout(edited, task, q0[b], v0[b], goals[b], acts[:T, b]) for b in range(B)]
     orig_frac, orig_at_reset = original_random_policy(orig, N_ORIG_EPISODES, seed=50_000)
     q_sc, v_sc = np.asarray(s_sc.data.qpos), np.asarray(s_sc.data.qvel)
     g_sc = np.asarray(s_sc.obs["desired_goal"])
@@ -203,6 +277,7 @@ def run(request):
         "reward": np.asarray(rew1),
         "is_success": np.asarray(suc1),
         "orig_runs": orig_runs,
+        "edited_runs": edited_runs,
         "frac_ours": np.concatenate(fracs),
         "frac_orig": orig_frac,
         "orig_at_reset": orig_at_reset,
@@ -233,21 +308,22 @@ def _blocks(task):
 
 
 def _errors(task, ours, theirs):
-    """Max abs error per observation block; Euler angles compared modulo 2 pi."""
+    """Per observation block, the max abs error of each episode (over steps and components) of (T+1, B, D)
+    observations; Euler angles compared modulo 2 pi."""
     out = {}
     for name, sl in _blocks(task).items():
         diff = ours[..., sl] - theirs[..., sl]
         if name == "object_rot":
             diff = (diff + np.pi) % (2 * np.pi) - np.pi
-        out[name] = float(np.abs(diff).max())
+        out[name] = np.abs(diff).max(axis=(0, 2))
     return out
 
 
 _TOL_BY_BLOCK = {
     "grip_pos": "pos",
-    "object_pos": "obj",
+    "object_pos": "pos",
     "object_rel_pos": "pos",
-    "gripper_state": "pos",
+    "gripper_state": "finger",
     "object_rot": "rot",
     "object_velp": "vel",
     "object_velr": "vel",
@@ -264,52 +340,82 @@ def test_reset_observation_matches_original(run):
     """Our reset state loaded into the original gives our observation (and the goal/achieved goal)."""
     ours, orig_runs = run["ours"], run["orig_runs"]
     theirs = np.stack([r["observation"][0] for r in orig_runs])
-    err = np.abs(ours["observation"][0] - theirs).max()
-    print(f"\n{run['task']} reset observation error {err:.2e}")
-    assert err <= OBS_TOL_RESET, f"{run['task']}: reset observation error {err:.2e}"
+    err = float(np.abs(ours["observation"][0] - theirs).max())
+    assert report(f"{run['task']} reset observation, max", err, OBS_TOL_RESET)
     ag = np.stack([r["achieved_goal"][0] for r in orig_runs])
     assert np.abs(ours["achieved_goal"][0] - ag).max() <= OBS_TOL_RESET
 
 
-def _undisturbed_steps(task, theirs):
-    """Per episode, the number of leading observations before the original's object first moved > 1 mm."""
-    if not fm.task_spec(task).has_object:
-        return np.full(theirs.shape[1], theirs.shape[0])
-    moved = np.linalg.norm(theirs[..., 3:6] - theirs[:1, :, 3:6], axis=-1) > MOVED
-    # the first touch precedes the first millimetre of motion by up to two steps
-    return np.where(moved.any(0), np.maximum(moved.argmax(0) - 2, 0), theirs.shape[0])
+def _first_move(obj):
+    """Per episode, the index of the first observation whose object (T+1, B, 3) is > `MOVED` from its start
+    (T+1 where it never is)."""
+    moved = np.linalg.norm(obj - obj[:1], axis=-1) > MOVED
+    return np.where(moved.any(0), moved.argmax(0), obj.shape[0])
+
+
+def comparison_steps(task, ours, orig_runs):
+    """Per episode, the number of leading observations compared one to one: while neither simulation's
+    object has been moved by the hand (less two steps: the first touch precedes the first millimetre of
+    motion by up to two), and before C MuJoCo reports a contact our model does not have
+    (`unmodelled_contact`; less one step, since contacts within a step's substeps are not seen)."""
+    theirs = np.stack([r["observation"] for r in orig_runs], axis=1)
+    n = np.full(theirs.shape[1], theirs.shape[0])
+    if fm.task_spec(task).has_object:
+        first = np.minimum(_first_move(theirs[..., 3:6]), _first_move(ours[..., 3:6]))
+        n = np.where(first < theirs.shape[0], np.maximum(first - 2, 0), n)
+    hit = np.stack([r["unmodelled_contact"] for r in orig_runs], axis=1)  # (T, B): after step t + 1
+    return np.where(hit.any(0), np.minimum(n, hit.argmax(0)), n)
 
 
 @pytest.mark.slow
 def test_trajectories_track_original(run):
-    """Same reset state, same 50 random actions: each observation block within its tolerance until the
-    hand first moves the object (after that, contact-rich motion is chaotic in C MuJoCo itself, see
-    `test_scripted_contact_rich_episodes`); the gripper within 1 cm over the whole episode."""
+    """Same reset state, same 50 random actions. One to one over `comparison_steps` (before the hand moves
+    the object and before an unmodelled contact): every observation block within its tolerance. Over whole
+    episodes, contact included: the gripper's error per episode, median over all episodes and median over
+    the episodes in which the hand moved the object (the contact part is chaotic, so no single episode
+    decides; the worst is printed)."""
     task = run["task"]
     ours = run["ours"]["observation"]
     theirs = np.stack([r["observation"] for r in run["orig_runs"]], axis=1)  # (T+1, B, D)
-    n = _undisturbed_steps(task, theirs)
+    n = comparison_steps(task, ours, run["orig_runs"])
     window = np.arange(T + 1)[:, None] < n[None, :]
     assert window.mean() > 0.5, f"{task}: the random actions disturbed the object too early to compare"
-    errs = _errors(task, np.where(window[..., None], ours, 0.0), np.where(window[..., None], theirs, 0.0))
-    tol = {"pos": POS_TOL, "obj": POS_TOL, "vel": VEL_TOL, "rot": ROT_TOL}
-    bad = {k: v for k, v in errs.items() if v > tol[_TOL_BY_BLOCK[k]]}
-    grip_episode = float(np.linalg.norm(ours[..., :3] - theirs[..., :3], axis=-1).max())
-    summary = ", ".join(f"{k} {v:.2e}" for k, v in errs.items())
-    print(f"\n{task} max errors over {int(window.sum())} undisturbed steps of {B} episodes: {summary}; "
-          f"gripper over whole episodes {grip_episode:.2e}")
-    assert not bad, f"{task}: errors above tolerance: {bad} (all: {summary})"
-    assert grip_episode <= GRIP_TOL_EPISODE, f"{task}: gripper error {grip_episode:.2e} over whole episodes"
+    per_episode = _errors(task, np.where(window[..., None], ours, 0.0), np.where(window[..., None], theirs, 0.0))
+    tol = {"pos": POS_TOL, "finger": FINGER_TOL, "vel": VEL_TOL, "rot": ROT_TOL}
+    # C MuJoCo on our edited model vs the original, over its own one-to-one window: what the model edits and
+    # the env's solver iterations alone do (the yardstick docs/ENV_FETCH.md quotes; not asserted).
+    edited = np.stack([r["observation"] for r in run["edited_runs"]], axis=1)
+    w_ed = np.arange(T + 1)[:, None] < comparison_steps(task, edited, run["orig_runs"])[None, :]
+    yardstick = _errors(task, np.where(w_ed[..., None], edited, 0.0), np.where(w_ed[..., None], theirs, 0.0))
+    print(f"\n{task}: {int(window.sum())} of {window.size} observations compared one to one", end="")
+    ok = []
+    for k, err in per_episode.items():
+        bound = tol[_TOL_BY_BLOCK[k]]
+        ok.append(report(f"{task} {k}, per-episode max, median over episodes", float(np.median(err)), bound / 4))
+        ok.append(report(f"{task} {k}, per-episode max, 90th percentile", float(np.quantile(err, 0.9)), bound))
+        y = yardstick[k]
+        print(f"\n  {task} {k}: worst episode {err.max():.2e} (not bounded); C on our model: median "
+              f"{np.median(y):.2e}, 90th percentile {np.quantile(y, 0.9):.2e}, worst {y.max():.2e}", end="")
+    grip = np.linalg.norm(ours[..., :3] - theirs[..., :3], axis=-1).max(0)  # per episode, whole episode
+    ok.append(report(f"{task} gripper over whole episodes, median over {B} episodes", float(np.median(grip)), GRIP_TOL_EPISODE))
+    if fm.task_spec(task).has_object:
+        touched = np.minimum(_first_move(theirs[..., 3:6]), _first_move(ours[..., 3:6])) <= T
+        if touched.sum() >= 3:
+            ok.append(report(f"{task} gripper over whole episodes, median over the {touched.sum()} where the hand moved the object",
+                             float(np.median(grip[touched])), GRIP_TOL_TOUCHED))
+    print(f"\n  {task} gripper over whole episodes, worst episode {grip.max():.2e} m (not bounded)", end="")
+    assert all(ok), f"{task}: a trajectory statistic is above its bound (the lines above)"
 
 
 @pytest.mark.slow
 def test_scripted_contact_rich_episodes(run):
-    """Closed-loop scripted episodes (reach, push, strike, pick and place) from 16 fresh reset states.
+    """Closed-loop scripted episodes (reach, push, strike, pick and place) from B fresh reset states.
 
-    Reach and PickAndPlace (a firm grasp) are deterministic enough to compare per episode. Pushing and
-    striking are chaotic: in C MuJoCo a 1 mm shift of the object's start changes the final object position
-    by centimetres, so ours is compared with that spread (median of final object errors <= 3 x the median
-    C-vs-C spread + 5 mm), and on mean object travel.
+    Reach (no contact) and PickAndPlace (a firm grasp: C's own end point does not move when the object
+    starts 1 mm elsewhere) are compared per episode. Pushing and striking are chaotic: in C MuJoCo a 1 mm
+    shift of the object's start changes the final object position by centimetres, so ours is compared in
+    distribution: the median end-point error against that spread plus what our model edits alone do in C
+    (`SCRIPTED_EXTRA`), the mean object travel, and the success rate.
     """
     task = run["task"]
     ours = run["scripted_ours"]
@@ -319,7 +425,7 @@ def test_scripted_contact_rich_episodes(run):
     grip = np.linalg.norm(ours[..., :3] - theirs[..., :3], axis=-1).max(0)
     if task == "Reach":
         assert succ_theirs.all() and succ_ours.all()
-        assert grip.max() <= POS_TOL, grip.max()
+        assert report("Reach scripted gripper, max over episodes", float(grip.max()), POS_TOL)
         return
     final = np.linalg.norm(ours[-1, :, 3:6] - theirs[-1, :, 3:6], axis=-1)
     travel_ours = np.linalg.norm(ours[-1, :, 3:6] - ours[0, :, 3:6], axis=-1)
@@ -329,30 +435,38 @@ def test_scripted_contact_rich_episodes(run):
     print(f"\n{task} scripted: final object error median {np.median(final):.4f} max {final.max():.4f}; "
           f"C vs C(+1 mm) median {np.median(spread):.4f} max {spread.max():.4f}; travel ours "
           f"{travel_ours.mean():.3f} original {travel_theirs.mean():.3f}; success ours {succ_ours.mean():.2f} "
-          f"original {succ_theirs.mean():.2f}")
+          f"original {succ_theirs.mean():.2f}", end="")
     if task == "PickAndPlace":
-        assert final.max() <= 5e-3, final
+        assert report("PickAndPlace scripted final object error, max over episodes", float(final.max()), PICK_TOL)
         np.testing.assert_array_equal(succ_ours, succ_theirs)
         assert succ_theirs.mean() > 0.5  # the script does grasp and carry
         return
-    # Slide: the hand strikes a sphere, not the cylinder; C MuJoCo on our model ends a median 4 cm from the
-    # original after these strikes (docs/ENV_FETCH.md), hence the extra allowance.
-    extra = 0.06 if task == "Slide" else 5e-3
-    assert np.median(final) <= 3 * np.median(spread) + extra, (np.median(final), np.median(spread))
-    assert abs(travel_ours.mean() - travel_theirs.mean()) <= 0.15 * travel_theirs.mean() + 5e-3
+    ok = [
+        report(f"{task} scripted final object error, median", float(np.median(final)),
+               3 * float(np.median(spread)) + SCRIPTED_EXTRA[task]),
+        report(f"{task} scripted mean object travel, |ours - original|", abs(travel_ours.mean() - travel_theirs.mean()),
+               TRAVEL_RTOL * travel_theirs.mean() + 5e-3),
+    ]
+    p1, p2 = succ_ours.mean(), succ_theirs.mean()
+    pool = (p1 + p2) / 2
+    z = abs(p1 - p2) / np.sqrt(max(pool * (1 - pool), 1.0 / B) * 2 / B)
+    ok.append(report(f"{task} scripted success rate, |z| ({p1:.2f} vs {p2:.2f})", float(z), 4.0))
     assert travel_theirs.mean() > 0.05  # the script does move the object
+    assert all(ok), f"{task}: a scripted-episode statistic is above its bound (the lines above)"
 
 
 @pytest.mark.slow
 def test_rewards_and_success_match_original_away_from_threshold(run):
+    """Identical rewards and successes at every step compared one to one (`comparison_steps`) whose goal
+    distance is further than 2 x POS_TOL from the threshold: there the achieved goals agree within POS_TOL
+    per axis, so the distances within sqrt(3) x POS_TOL, and both sides of the threshold are the same."""
     task, env = run["task"], run["env"]
     thr, tol = env.distance_threshold, 2 * POS_TOL
     r_orig = np.stack([r["reward"] for r in run["orig_runs"]], axis=1)
     s_orig = np.stack([r["is_success"] for r in run["orig_runs"]], axis=1)
     d_orig = np.stack([r["dist"] for r in run["orig_runs"]], axis=1)
-    theirs = np.stack([r["observation"] for r in run["orig_runs"]], axis=1)
-    undisturbed = np.arange(1, T + 1)[:, None] < _undisturbed_steps(task, theirs)[None, :]
-    clear = (np.abs(d_orig - thr) > tol) & undisturbed
+    compared = np.arange(1, T + 1)[:, None] < comparison_steps(task, run["ours"]["observation"], run["orig_runs"])[None, :]
+    clear = (np.abs(d_orig - thr) > tol) & compared
     assert clear.mean() > 0.5
     np.testing.assert_array_equal(run["reward"][clear], r_orig[clear])
     np.testing.assert_array_equal(run["is_success"][clear], s_orig[clear])
@@ -384,8 +498,8 @@ def test_random_policy_success_rate_matches_original(run):
     a, b = run["frac_ours"], run["frac_orig"]
     se = np.sqrt(a.var(ddof=1) / a.size + b.var(ddof=1) / b.size + 1e-12)
     z = (a.mean() - b.mean()) / se
-    print(f"\n{run['task']} random-policy success fraction: ours {a.mean():.3f} (n={a.size}), original {b.mean():.3f} (n={b.size}), z={z:.2f}")
-    assert abs(z) < 4, f"{run['task']}: ours {a.mean():.3f} vs original {b.mean():.3f}, z = {z:.2f}"
+    assert report(f"{run['task']} random-policy success fraction, |z| (ours {a.mean():.3f}, n={a.size}; original "
+                  f"{b.mean():.3f}, n={b.size})", float(abs(z)), 4.0)
 
 
 @pytest.mark.slow
@@ -409,7 +523,8 @@ def test_dense_variant_jit_resets(run):
 # ----------------------------------------------------------------------------------------------------
 # Cheap checks (no MJX stepping)
 # ----------------------------------------------------------------------------------------------------
-@pytest.mark.parametrize("task", list(TASKS))
+# Push (an object, the table-top goal) in the smoke tier; every task in the slow tier.
+@pytest.mark.parametrize("task", [pytest.param(t, marks=() if t == "Push" else pytest.mark.slow) for t in TASKS])
 def test_reset_distribution_matches_original(task):
     """Object xy and goal, as sampled by ours and by the original (n = 2048 each): ranges, moments, success."""
     env = make_fetch(task)
