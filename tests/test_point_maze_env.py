@@ -1,20 +1,27 @@
 """PointMaze fidelity against the original Gymnasium-Robotics `PointMaze_*-v3` (C MuJoCo 3.11).
 
-Tolerances (measured numbers and their derivation are in docs/ENV_POINTMAZE.md):
+Tolerances (the constants below; the measured values, native and under ``--xla_cpu_max_isa=SSE4_2``, and
+their derivation are in docs/ENV_POINTMAZE.md section 7; ``pytest -s`` prints each as a ``fidelity ...`` line):
 
 * The analytic model in float64 reproduces C MuJoCo to <= 1e-5 m over 300-step trajectories full of
-  wall contacts (measured: 0 to 2e-6; the rest is MuJoCo's Newton tolerance). This is the test that
-  the physics is *the same*: run in a subprocess with JAX_ENABLE_X64=1.
+  wall contacts (the rest is MuJoCo's Newton tolerance). This is the test that the physics is *the same*:
+  run in a subprocess with JAX_ENABLE_X64=1.
 * In float32 (what the env runs), free motion stays within 1e-5 m of C over 300 steps. At contacts the
   soft wall amplifies float32 rounding (a ~25x velocity gain per impact, and a contact that starts one
   step earlier or later), so errors grow with the number of impacts: we check the median and the
   upper quartile of the per-trajectory maximum (tighter for a single push held into a wall or
-  corner), plus a loose bound on the worst trajectory (rare grazing corner hits reach a few cm).
+  corner), and the share of trajectories that went another way (> 1 cm off, rare grazing corner hits).
+  The worst trajectory is printed, not bounded: where it ends after a divergence says nothing about the
+  physics (the float64 test does), and the never-inside-a-wall test bounds what a divergence may do.
 * Statistics (reset distribution, random-policy success) agree within sampling noise (|z| < 4).
+
+UMaze's trajectory and reset checks run in the smoke tier; the other maps, the random-policy sweeps, the
+float64 subprocess, the 8-env jit sweep, the long wall rollouts and the MJX back end are ``slow``.
 """
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import subprocess
@@ -34,6 +41,21 @@ from envs.point_maze.maps import layout
 T = 300  # steps per compared trajectory
 B = 32  # trajectories per (map, regime)
 REGIMES = ("random", "drive", "hold")
+
+# Tolerances. Measured values (the worst map and regime, native Xeon AVX-512 / --xla_cpu_max_isa=SSE4_2) and
+# the reasons: docs/ENV_POINTMAZE.md section 7.
+FREE_TOL = 1e-5  # float32 vs C before the first wall contact, max over trajectories: 2.7e-6 / 2.4e-6 (3.7x)
+HOLD_TOL = (1e-5, 1e-4)  # one push held into a wall, per-trajectory max: median 2.4e-6 (4.2x), p75 3.5e-6
+IMPACT_TOL = (5e-4, 2e-3)  # random and drive (many impacts): median 6.2e-5 (8.1x), upper quartile 2.4e-4 (8.5x)
+# At most 4 of 32 trajectories on another path (> 1 cm off): measured 1 of 32 (Large, drive), 0 elsewhere.
+DIVERGED, DIVERGED_SHARE = 1e-2, 0.125
+F64_TOL = 1e-5  # float64 vs C, max over every trajectory: 5.1e-8 (MuJoCo's Newton tolerance; 197x)
+STEP_TOL = 1e-6  # one step from identical states: 5.6e-8 (17.7x)
+REWARD_ULPS = 4.0  # dense reward exp(-d), float32 vs float64: relative error <= 4 eps32 (1 + d); 0.90 (4.4x)
+MJX_FREE_TOL = 1e-5  # physics="mjx" in free motion, 40 steps: 9.1e-7 / 6.7e-7 (11x)
+# Deepest ball-wall penetration: a physics bound (about one step's travel, 0.074; see
+# test_never_inside_walls_and_broad_phase_is_complete), not a comparison: 0.056 (Large) on both.
+PENETRATION_BOUND = 0.08
 
 warnings.filterwarnings("ignore", module="gymnasium")
 
@@ -79,17 +101,23 @@ def trajectory_cases(maze: str, seed: int = 0):
     return cases
 
 
-@pytest.fixture(scope="module")
-def reference():
-    """C trajectories for every map and regime: {maze: {regime: (q0, acts, obs, ncon)}}."""
-    ref = {}
-    for maze in MAZES:
-        env = original_env(maze)
-        ref[maze] = {}
-        for regime, (q0, acts) in trajectory_cases(maze).items():
-            runs = [original_trajectory(env, q, [0.0, 0.0], a) for q, a in zip(q0, acts)]
-            ref[maze][regime] = (q0, acts, np.array([r[0] for r in runs]), np.array([r[1] for r in runs]))
-    return ref
+@functools.lru_cache(maxsize=None)
+def reference(maze: str) -> dict:
+    """C trajectories for one map, computed once per process: {regime: (q0, acts, obs, ncon)}."""
+    env = original_env(maze)
+    out = {}
+    for regime, (q0, acts) in trajectory_cases(maze).items():
+        runs = [original_trajectory(env, q, [0.0, 0.0], a) for q, a in zip(q0, acts)]
+        out[regime] = (q0, acts, np.array([r[0] for r in runs]), np.array([r[1] for r in runs]))
+    return out
+
+
+def report(label: str, value: float, bound: float) -> bool:
+    """Prints a measured value next to its bound (``pytest -s`` shows the lines that docs/ENV_POINTMAZE.md
+    quotes) and returns whether it holds."""
+    margin = bound / value if value > 0 else float("inf")
+    print(f"\nfidelity {label}: {value:.3g} (bound {bound:.3g}, margin {margin:.1f}x)", end="")
+    return value <= bound
 
 
 def analytic_rollout(maze: str):
@@ -158,27 +186,34 @@ def test_constants_match_c_mujoco():
     np.testing.assert_allclose(r_, (1 - imp) / imp / physics.MASS, rtol=1e-9)
 
 
-@pytest.mark.parametrize("maze", MAZES)
-def test_trajectories_float32(reference, maze):
+# UMaze in the smoke tier; every map in the slow tier.
+MAZE_PARAMS = [pytest.param(m, marks=() if m == "UMaze" else pytest.mark.slow) for m in MAZES]
+
+
+@pytest.mark.parametrize("maze", MAZE_PARAMS)
+def test_trajectories_float32(maze):
     """The env's own float32 physics vs C: free motion, steady pushes, and contact-rich runs."""
     roll = analytic_rollout(maze)
+    ok = True
     for regime in REGIMES:
-        q0, acts, obs, ncon = reference[maze][regime]
+        q0, acts, obs, ncon = reference(maze)[regime]
         ours = np.asarray(roll(jnp.asarray(q0, jnp.float32), jnp.asarray(acts, jnp.float32)))
         per_traj, free = _errors(ours, obs, ncon)
-        assert free <= 1e-5, (regime, free)
         assert ncon.max() >= 1  # every regime does hit walls
-        if regime == "hold":  # one push into a wall/corner, held: impact, slide, rest
-            assert np.median(per_traj) <= 1e-5 and np.quantile(per_traj, 0.75) <= 1e-4, (regime, np.sort(per_traj))
-        else:  # many impacts: float32 rounding amplified by the stiff contact
-            assert np.median(per_traj) <= 5e-4 and np.quantile(per_traj, 0.75) <= 2e-3, (regime, np.sort(per_traj))
-        assert per_traj.max() <= 0.2, (regime, per_traj.max())  # rare corner events reach a few cm
+        ok &= report(f"{maze}/{regime} free motion, max", free, FREE_TOL)
+        med, q75 = HOLD_TOL if regime == "hold" else IMPACT_TOL
+        ok &= report(f"{maze}/{regime} per-trajectory max, median", float(np.median(per_traj)), med)
+        ok &= report(f"{maze}/{regime} per-trajectory max, upper quartile", float(np.quantile(per_traj, 0.75)), q75)
+        ok &= report(f"{maze}/{regime} share diverged > {DIVERGED:g} m", float((per_traj > DIVERGED).mean()), DIVERGED_SHARE)
+        print(f"\n  {maze}/{regime} worst trajectory {per_traj.max():.3g} m (not bounded: see the module docstring)", end="")
+    assert ok, f"{maze}: a float32 trajectory statistic is above its bound (the lines above)"
 
 
-def test_trajectories_float64_match_exactly(reference, tmp_path):
+@pytest.mark.slow
+def test_trajectories_float64_match_exactly(tmp_path):
     """Same model in float64 (subprocess with JAX_ENABLE_X64=1): the algorithm is MuJoCo's step."""
     path = tmp_path / "cases.npz"
-    arrays = {f"{m}|{r}|{i}": v for m in MAZES for r in REGIMES for i, v in enumerate(reference[m][r][:3])}
+    arrays = {f"{m}|{r}|{i}": v for m in MAZES for r in REGIMES for i, v in enumerate(reference(m)[r][:3])}
     np.savez(path, **arrays)
     env = dict(os.environ, JAX_ENABLE_X64="1")
     out = subprocess.run(
@@ -186,8 +221,10 @@ def test_trajectories_float64_match_exactly(reference, tmp_path):
     )
     assert out.returncode == 0, out.stderr[-3000:]
     errors = json.loads(out.stdout.strip().splitlines()[-1])
+    ok = True
     for key, err in errors.items():
-        assert err <= 1e-5, (key, err)
+        ok &= report(f"{key} float64, max", err, F64_TOL)
+    assert ok, errors
 
 
 def _x64_worker(path: str) -> None:
@@ -219,6 +256,7 @@ def test_identical_states_give_identical_observations(umaze):
     acts = np.random.default_rng(0).uniform(-1, 1, (32, 2)).astype(np.float32)
     nxt = step(states, jnp.asarray(acts))
     orig = original_env("UMaze")
+    err = 0.0
     for k in range(32):
         qpos = np.asarray(states.data.qpos[k], np.float64)
         goal = np.asarray(states.data.goal[k], np.float64)
@@ -229,10 +267,10 @@ def test_identical_states_give_identical_observations(umaze):
         for name in obs0:
             np.testing.assert_array_equal(np.asarray(states.obs[name][k]), obs0[name].astype(np.float32))
         obs1, rew, term, trunc, info = orig.step(acts[k].astype(np.float64))
-        for name in obs1:
-            np.testing.assert_allclose(np.asarray(nxt.obs[name][k]), obs1[name], atol=1e-6)
+        err = max(err, max(float(np.abs(np.asarray(nxt.obs[name][k]) - obs1[name]).max()) for name in obs1))
         assert float(nxt.reward[k]) == rew and float(nxt.info["is_success"][k]) == float(info["success"])
         assert float(nxt.terminated[k]) == float(term) == 0.0
+    assert report("UMaze one step from identical states, max obs error", err, STEP_TOL)
 
 
 @pytest.mark.parametrize("reward_type", ["sparse", "dense"])
@@ -257,7 +295,9 @@ def test_compute_reward_and_success_match_original(reward_type):
         np.testing.assert_array_equal(r_ours[clear], r_orig[clear])
         assert set(np.unique(r_ours)) == {0.0, 1.0}
     else:
-        np.testing.assert_allclose(r_ours, r_orig, rtol=1e-6)
+        # exp(-d): its relative error is d's absolute error, a few float32 ulps of d (up to 8.5 here)
+        ulps = np.abs(r_ours / r_orig - 1) / (np.finfo(np.float32).eps * (1 + d64))
+        assert report("dense reward, relative error in float32 ulps of (1 + d)", float(ulps.max()), REWARD_ULPS)
     s_ours = np.asarray(ours.compute_success(ach, des))
     np.testing.assert_array_equal(s_ours[clear], (d64 <= 0.45)[clear].astype(np.float32))
     # Termination: zero in the (default) continuing task; success in the episodic one.
@@ -273,7 +313,7 @@ def test_compute_reward_and_success_match_original(reward_type):
     assert ours.compute_reward(ach[0], des[0]).dtype == jnp.float32
 
 
-@pytest.mark.parametrize("maze", MAZES)
+@pytest.mark.parametrize("maze", MAZE_PARAMS)
 def test_reset_distribution(maze):
     """Goal cell uniform over free cells, noise U(+-0.25), reset cell uniform over the cells whose centre
     is > 0.5 from the goal; the same in the original (checked on fewer samples)."""
@@ -347,6 +387,7 @@ def random_policy_ours():
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("maze,n_orig", [("UMaze", 400), ("Open", 400), ("Medium", 200), ("Large", 150)])
 def test_random_policy_success_rate(random_policy_ours, maze, n_orig):
     """Uniform random actions for one full episode: final and ever success rates, ours vs the original."""
@@ -367,7 +408,7 @@ def test_random_policy_success_rate(random_policy_ours, maze, n_orig):
         p1, p2 = ours.mean(), theirs.mean()
         p = (p1 * len(ours) + p2 * len(theirs)) / (len(ours) + len(theirs))
         se = np.sqrt(max(p * (1 - p), 1e-3) * (1 / len(ours) + 1 / len(theirs)))
-        assert abs(p1 - p2) / se < 4, (maze, p1, p2)
+        assert report(f"{maze} random-policy success rate, |z| ({p1:.3f} vs {p2:.3f})", abs(p1 - p2) / se, 4.0)
 
 
 def test_reset_target_redraws_goal_like_the_original():
@@ -410,6 +451,7 @@ def test_reset_target_redraws_goal_like_the_original():
 # ----------------------------------------------------------------------------------------------------
 # Every env: jit, NaN-free, stable info, invariants
 # ----------------------------------------------------------------------------------------------------
+@pytest.mark.slow
 @pytest.mark.parametrize("name", [f"PointMaze_{m}{d}" for m in MAZES for d in ("", "Dense")])
 def test_every_env_jits_and_runs_100_random_steps(name):
     env = envs.make(name)
@@ -455,6 +497,7 @@ def _box_distances(p, lay):
     return outside + inside
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("maze", MAZES)
 def test_never_inside_walls_and_broad_phase_is_complete(maze):
     """Long rollouts with sticky random pushes: the ball never enters a wall (penetration stays under
@@ -483,7 +526,7 @@ def test_never_inside_walls_and_broad_phase_is_complete(maze):
     # and the contact starts within 0.004 of the wall and stops the ball within about a step: the deepest
     # penetration is about 0.07 (0.063 measured over 512k steps of Large), well short of the 0.1 that
     # would put the centre inside a wall cell (which the 3-box broad phase relies on).
-    assert dist.min() > -0.08, dist.min()
+    assert report(f"{maze} deepest penetration", float(-dist.min()), PENETRATION_BOUND)
     i, j = lay.xy_cell(pos[:, 0], pos[:, 1])
     assert (i >= 0).all() and (j >= 0).all() and (i < lay.shape[0]).all() and (j < lay.shape[1]).all()
     assert not lay.walls[i.astype(int), j.astype(int)].any()
@@ -518,6 +561,7 @@ def test_override_validation():
     assert envs.VectorEnv(env, 2).episode_length == 50
 
 
+@pytest.mark.slow
 def test_mjx_backend_model_and_free_motion():
     """physics="mjx": the MjSpec-built model equals the original's, and free motion matches C. (At wall
     contacts MJX does not match C; docs/ENV_POINTMAZE.md has the numbers and the cause.)"""
@@ -539,7 +583,7 @@ def test_mjx_backend_model_and_free_motion():
     traj = roll(st)
     ref, ncon = original_trajectory(orig, [-1.7, 0.4], [1.0, 1.0], acts)
     assert ncon.max() == 0
-    np.testing.assert_allclose(np.asarray(traj.obs["observation"]), ref, atol=1e-5)
+    assert report("MJX backend free motion, max obs error", float(np.abs(np.asarray(traj.obs["observation"]) - ref).max()), MJX_FREE_TOL)
     assert set(traj.info) == {"is_success"}
 
 
