@@ -123,6 +123,10 @@ def compare_with_playground(ours, reference, episode_length, num_envs=2, num_ste
     key, k = jax.random.split(key)  # VectorEnv's key schedule: one split per reset and per step
     ref = [ref_reset(k_i) for k_i in jax.random.split(k, num_envs)]
     steps, returns, crossed = [0] * num_envs, [0.0] * num_envs, {"terminated": 0, "truncated": 0}
+    # Ours and Playground run the same MJX code in one process; only the batching (VectorEnv's vmap vs one
+    # env) changes XLA's fused code, hence the last float32 bits. Worst |ours - ref| / (atol + rtol |ref|)
+    # over these 60 steps: 6.5e-3 native (Xeon, AVX-512), 6.1e-3 with --xla_cpu_max_isa=SSE4_2 (margin > 150x);
+    # returns (rtol 1e-4): 1.5e-3 of the bound on both.
     close = dict(rtol=1e-5, atol=1e-5)
     for t in range(num_steps):
         vstate, tr = vec_step(vstate, actions[t])
@@ -179,6 +183,7 @@ def test_action_repeat_sums_rewards_and_stops_at_termination(suite):
         for _ in range(3):
             ref = ref_step(ref, a)
             total += float(ref.reward)
+        # As in compare_with_playground: summed rewards use 4e-3 of rtol 1e-5, native and SSE4_2 alike.
         np.testing.assert_allclose(state.obs, ref.obs, rtol=1e-5, atol=1e-5)
         np.testing.assert_allclose(state.reward, total, rtol=1e-5)
         assert float(state.terminated) == 0.0

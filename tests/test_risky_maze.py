@@ -68,6 +68,8 @@ def test_reward_is_progress_minus_time_cost():
     env = make_risky_maze(gust_prob=0.0)
     x1, v1 = free_motion(0.0, 0.0, 1.0)
     s = env.step(env.init_state(jnp.array([0.0, -1.0])), jnp.array([1.0, 0.0]))
+    # float32 env vs the float64 reference over 5 Euler steps of free motion (no contact, nothing chaotic):
+    # worst |err| / (atol + rtol |ref|) 2.2e-3, reward error 5.7e-8, native and with --xla_cpu_max_isa=SSE4_2.
     np.testing.assert_allclose(s.obs, [x1, -1.0, v1, 0.0], rtol=1e-5, atol=1e-6)
     assert float(s.reward) == pytest.approx(x1 - 0.25, abs=1e-5)
     assert float(s.terminated) == 0.0 and float(s.info["is_success"]) == 0.0 and float(s.truncated) == 0.0
