@@ -35,7 +35,6 @@ keeps the ones without an MJX step (model, reset sampling, rewards, registry).
 
 from __future__ import annotations
 
-import tempfile
 import time
 import warnings
 
@@ -85,11 +84,6 @@ TRAVEL_RTOL = 0.15  # scripted push / strike, mean object travel, relative (+ 5 
 MOVED = 1e-3  # the object counts as disturbed once it is this far from where it started
 
 warnings.filterwarnings("ignore", module="gymnasium")
-
-_cache_dir = tempfile.mkdtemp(prefix="fetch_jax_cache_")
-jax.config.update("jax_compilation_cache_dir", _cache_dir)
-jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
 
 
 # ----------------------------------------------------------------------------------------------------
