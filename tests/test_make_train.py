@@ -1,0 +1,90 @@
+"""`tqc_jax.make_train`: one jitted function, the same run as `Trainer` (params, training metrics), seeds differ."""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import tqc_jax
+from tqc_jax import driver
+from tqc_jax.config import BufferConfig, HerConfig, LoopConfig, NormalizerConfig, SACConfig, TQCConfig, TrainConfig
+from tqc_jax.programs import Trainer
+from tqc_jax.train import eval_key, eval_schedule
+
+SEED = 3
+TIMING = ("wall_time", "sps")
+
+
+def toy_cfg(algo):
+    agent = (TQCConfig(n_quantiles=5, n_critics=2, drop_per_critic=1, actor_hidden=(16,), critic_hidden=(16,))
+             if algo == "tqc" else SACConfig(actor_hidden=(16,), critic_hidden=(16,)))
+    # 4 chunks of 100 env steps, warm-up for the first (no updates) and part of the second, evaluations after
+    # chunks 2 and 4
+    return TrainConfig(env="toy_point_goal", algo=algo, agent=agent, her=HerConfig("future", 4),
+                       normalizer=NormalizerConfig(enabled=True), buffer=BufferConfig(capacity=800),
+                       loop=LoopConfig(num_envs=4, total_steps=400, learning_starts=120, batch_size=32,
+                                       grad_updates_per_step=2, steps_per_chunk=25, eval_every=200, num_eval_envs=4,
+                                       seed=SEED))
+
+
+def leaves(tree):
+    return [np.asarray(x) for x in jax.tree_util.tree_leaves(jax.device_get(tree))]
+
+
+@pytest.mark.parametrize("algo", ["tqc", pytest.param("sac", marks=pytest.mark.slow)])
+def test_make_train_is_the_trainer_run(algo):
+    cfg = toy_cfg(algo)
+    train = jax.jit(tqc_jax.make_train(cfg))
+    carry, hist = train(jax.random.PRNGKey(SEED))
+    hist = jax.device_get(hist)
+
+    trainer = Trainer(cfg)
+    ref_carry, ref_hist = driver.run(trainer)
+    ref_hist = ref_hist[0]
+
+    # the same parameters, optimiser states, normaliser, buffer and keys, bit for bit
+    for a, b in zip(leaves(carry), leaves(ref_carry)):
+        np.testing.assert_array_equal(a, b)
+    assert len(ref_hist) == trainer.loop.num_chunks == 4
+    np.testing.assert_array_equal(hist["env_steps"], [100, 200, 300, 400])
+    assert list(eval_schedule(trainer.loop)) == [False, True, False, True]
+    evaluated = [driver.has_eval(m) for m in ref_hist]
+    assert evaluated == [False, True, False, True]
+    for i, m in enumerate(ref_hist):
+        for k, v in m.items():
+            if k in TIMING or k.startswith("eval_"):
+                continue
+            assert float(hist[k][i]) == v, (k, i)
+        # what the driver leaves out of a chunk's record is NaN in the history, and nothing else is
+        for k, v in hist.items():
+            if k not in m:
+                assert math.isnan(v[i]), (k, i)
+    assert set(hist) == {k for m in ref_hist for k in m if k not in TIMING}
+    assert "critic_loss" not in ref_hist[0] and math.isnan(hist["critic_loss"][0])  # warm-up: no updates
+    assert "critic_loss" in ref_hist[1]
+
+    # the evaluations are the loop's, with the keys of train(key): the same episodes as `Loop.evaluate`
+    ev = jax.jit(trainer.loop.evaluate)(ref_carry.agent, eval_key(jax.random.PRNGKey(SEED), 400))
+    for k, v in jax.device_get(ev).items():
+        assert hist[k][3] == v, k
+    for k in ev:
+        assert math.isnan(hist[k][0]) and math.isnan(hist[k][2]) and not math.isnan(hist[k][1])
+
+    # another seed (the same compiled function): other parameters and other training metrics
+    other, other_hist = train(jax.random.PRNGKey(SEED + 1))
+    assert any(not np.array_equal(x, y) for x, y in zip(leaves(other.agent), leaves(carry.agent)))
+    assert not np.array_equal(np.asarray(other_hist["train_reward"]), np.asarray(hist["train_reward"]))
+
+
+@pytest.mark.slow
+def test_vmapped_seeds_differ():
+    cfg = toy_cfg("tqc")
+    train = tqc_jax.make_train(cfg)
+    carry, hist = jax.jit(jax.vmap(train))(jnp.stack([jax.random.PRNGKey(0), jax.random.PRNGKey(1)]))
+    params = jax.device_get(carry.agent.actor_params)
+    a = leaves(jax.tree_util.tree_map(lambda x: x[0], params))
+    b = leaves(jax.tree_util.tree_map(lambda x: x[1], params))
+    assert any(not np.array_equal(x, y) for x, y in zip(a, b))
+    assert not np.array_equal(np.asarray(hist["train_reward"][0]), np.asarray(hist["train_reward"][1]))

@@ -1,0 +1,79 @@
+"""Read this first: the whole training algorithm as one pure function, `make_train(cfg) -> train(key)`.
+
+    train = jax.jit(tqc_jax.make_train(cfg))
+    carry, history = train(jax.random.PRNGKey(0))   # history["eval_return"]: (num_chunks,)
+
+`train(key)` is a full run on the device: `Loop.init(key)` (agent, vector env, empty replay buffer), then a
+`lax.scan` over the run's `num_chunks` chunks. Each chunk is `Loop.chunk`: `steps_per_chunk` iterations of
+
+    action  = uniform random (first `learning_starts` env steps) or a ~ pi(.|obs)     `Loop.act`
+    env     = vector env step, auto-reset of finished episodes (true final obs kept)  `envs.VectorEnv`
+    buffer  = insert the transition (terminated and truncated kept apart)             `Loop.learn`
+    agent   = G gradient updates on (G, B) batches, HER-relabeled for goal envs       `agent.update_many`
+
+and, on the evaluation schedule the host driver uses (every `eval_every` env steps and after the last chunk),
+`Loop.evaluate`: `num_eval_envs` deterministic episodes. Nothing here re-implements the loop: this module
+only strings its pieces together. The algorithm itself is the agent of `cfg.algo` (`tqc_jax.agents`).
+
+Returns the final `TrainCarry` and the metrics history: one (num_chunks,) array per metric, the names the
+driver logs (`Loop.summarize`'s training metrics, the evaluation metrics, `env_steps`). Where the driver
+leaves a metric out of a chunk's record, the history holds NaN: update metrics during warm-up, episode
+metrics of chunks where no episode ended, evaluation metrics of chunks not evaluated.
+
+Same config and key PRNGKey(seed): the same parameters and training metrics as `Trainer` (`tqc_jax.programs`)
+with that seed (tests/test_make_train.py). Evaluations differ in their keys only: the host programs draw them
+from the integer seed (`loop.eval_key(seed, step)`), `train(key)` from its key (`eval_key(key, step)`), so
+that it is a function of its key alone. What `make_train` leaves to the programs, the driver and the run
+directory (`scripts/train.py`): checkpoints and resume, progress, the non-finite guard, wall-clock metrics,
+vmapped seeds (`jax.vmap(train)` works too) and devices.
+"""
+
+from __future__ import annotations
+
+from typing import Dict, Tuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from tqc_jax.config import TrainConfig
+from tqc_jax.driver import ChunkReport
+from tqc_jax.loop import EVAL_KEY_OFFSET, Loop, TrainCarry
+
+
+def eval_key(key: jax.Array, step) -> jax.Array:
+    """The evaluation key of `train(key)` after env step `step`."""
+    return jax.random.fold_in(jax.random.fold_in(key, EVAL_KEY_OFFSET), step)
+
+
+def eval_schedule(loop: Loop) -> np.ndarray:
+    """(num_chunks,) bool: the chunks after which the host driver evaluates (`driver.ChunkReport.eval_due`)."""
+    report = ChunkReport({}, loop.cfg.loop.eval_every, 0, loop.total_env_steps)
+    return np.array([report.eval_due((i + 1) * loop.env_steps_per_chunk) for i in range(loop.num_chunks)])
+
+
+def make_train(cfg: TrainConfig, env=None, agent_factory=None):
+    """`train(key) -> (final TrainCarry, {metric: (num_chunks,) array})` for `cfg`: pure and jittable (see
+    the module docstring). `env` / `agent_factory` replace the env of `cfg.env` / the agent of `cfg.algo`, as
+    in `Loop`."""
+    loop = Loop(cfg, env=env, agent_factory=agent_factory)
+    steps = jnp.arange(1, loop.num_chunks + 1, dtype=jnp.int32) * loop.env_steps_per_chunk  # after each chunk
+    do_eval = jnp.asarray(eval_schedule(loop))
+    eval_shapes = jax.eval_shape(loop.evaluate, jax.eval_shape(loop.init_agent, jax.random.PRNGKey(0)),
+                                 jax.random.PRNGKey(0))
+
+    def train(key: jax.Array) -> Tuple[TrainCarry, Dict[str, jax.Array]]:
+        def chunk(carry, xs):
+            step, evaluate = xs
+            carry, metrics = loop.chunk(carry)
+            ev = jax.lax.cond(evaluate, lambda a: loop.evaluate(a, eval_key(key, step)),
+                              lambda a: {k: jnp.full(s.shape, jnp.nan, s.dtype) for k, s in eval_shapes.items()},
+                              carry.agent)
+            return carry, {**metrics, **ev, "env_steps": step}
+
+        return jax.lax.scan(chunk, loop.init(key), (steps, do_eval))
+
+    return train
+
+
+__all__ = ["make_train", "eval_key", "eval_schedule"]
