@@ -119,8 +119,8 @@ def test_mc_returns_redraw_every_env_key_wherever_it_lives():
                                                           actor_hidden=(8,), critic_hidden=(8,)),
                       loop=LoopConfig(num_envs=2, total_steps=10, learning_starts=0, batch_size=4))
     trainer = Trainer(cfg, env=NoisyRewardEnv())
-    agent_state = trainer.agent.init(jax.random.PRNGKey(0))
-    s0 = trainer.eval_env.reset(jax.random.PRNGKey(1))
+    agent_state = trainer.loop.agent.init(jax.random.PRNGKey(0))
+    s0 = trainer.loop.eval_env.reset(jax.random.PRNGKey(1))
     assert env_key_paths(s0) == ["data/sampler/rng", "info/noise_key"]
     g, g_soft, truncated = jax.jit(lambda k: mc_returns(trainer, agent_state, s0, jnp.zeros(1), k, 16))(
         jax.random.PRNGKey(2))

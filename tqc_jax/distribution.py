@@ -34,6 +34,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from tqc_jax.evaluation import rollout
 from tqc_jax.logger import save_png_atomic
 from tqc_platform.errors import InputValueError
 
@@ -92,19 +93,17 @@ def _episode(trainer, agent_state, key):
     and whether the step belongs to the episode; plus the reset state."""
     from tqc_jax.obs import flat_obs
 
-    env, tqc = trainer.eval_env, trainer.agent
+    env, tqc = trainer.loop.eval_env, trainer.loop.agent
     s0 = env.reset(key)
 
-    def body(c, _):
-        s, alive = c
-        obs = flat_obs(s.obs)[None]
-        a = tqc.act(agent_state, obs, deterministic=True)
-        atoms = tqc.critic_atoms(agent_state, obs, a)[:, 0]
-        nxt = env.step(s, a[0])
-        done = jnp.maximum(nxt.terminated, nxt.truncated)
-        return (nxt, alive * (1.0 - done)), {"atoms": atoms, "alive": alive, "reward": nxt.reward, "action": a[0]}
+    def act(s, t, x):
+        return tqc.act(agent_state, flat_obs(s.obs)[None], deterministic=True)[0], None
 
-    _, out = jax.lax.scan(body, (s0, jnp.ones((), jnp.float32)), None, length=env.episode_length)
+    def record(acc, step):
+        atoms = tqc.critic_atoms(agent_state, flat_obs(step.state.obs)[None], step.action[None])[:, 0]
+        return acc, {"atoms": atoms, "alive": step.alive, "reward": step.next.reward, "action": step.action}
+
+    _, out, _ = rollout(env.step, s0, act, record, None, env.episode_length)
     return s0, out
 
 
@@ -157,7 +156,7 @@ def mc_returns(trainer, agent_state, s0, a0, key, n: int):
     per episode (`redraw_env_keys`). Returns G, G_soft (per episode) and whether each ended by the time limit."""
     from tqc_jax.obs import flat_obs
 
-    env, tqc = trainer.eval_env, trainer.agent
+    env, tqc = trainer.loop.eval_env, trainer.loop.agent
     gamma = float(tqc.cfg.gamma)
     alpha = jnp.exp(agent_state.log_alpha)
     k_env, k_act = jax.random.split(key)
@@ -165,22 +164,21 @@ def mc_returns(trainer, agent_state, s0, a0, key, n: int):
     states = redraw_env_keys(states, k_env)
     zeros = jnp.zeros((n,), jnp.float32)
 
-    def body(c, xs):
-        s, alive, disc, g, g_soft, truncated = c
-        t, k = xs
+    def act(s, t, k):  # aux: log pi(a | s)
         a, log_prob = tqc.sample(agent_state, flat_obs(s.obs), k)
-        first = t == 0
-        a = jnp.where(first, jnp.broadcast_to(a0, a.shape), a)
-        nxt = jax.vmap(env.step)(s, a)
-        g = g + alive * disc * nxt.reward
-        g_soft = g_soft + alive * disc * (nxt.reward - jnp.where(first, 0.0, alpha * log_prob))
-        done = jnp.maximum(nxt.terminated, nxt.truncated)
-        truncated = jnp.where((alive > 0) & (done > 0), (nxt.terminated == 0).astype(jnp.float32), truncated)
-        return (nxt, alive * (1.0 - done), disc * gamma, g, g_soft, truncated), None
+        return jnp.where(t == 0, jnp.broadcast_to(a0, a.shape), a), log_prob
 
-    steps = jnp.arange(env.episode_length)
-    init = (states, zeros + 1.0, jnp.ones((), jnp.float32), zeros, zeros, zeros)
-    (_, alive, _, g, g_soft, truncated), _ = jax.lax.scan(body, init, (steps, jax.random.split(k_act, env.episode_length)))
+    def record(acc, step):
+        disc, g, g_soft, truncated = acc
+        r, first = step.next.reward, step.t == 0
+        g = g + step.alive * disc * r
+        g_soft = g_soft + step.alive * disc * (r - jnp.where(first, 0.0, alpha * step.aux))
+        truncated = jnp.where(step.ending, (step.next.terminated == 0).astype(jnp.float32), truncated)
+        return (disc * gamma, g, g_soft, truncated), None
+
+    init = (jnp.ones((), jnp.float32), zeros, zeros, zeros)
+    (_, g, g_soft, truncated), _, alive = rollout(jax.vmap(env.step), states, act, record, init, env.episode_length,
+                                                  xs=jax.random.split(k_act, env.episode_length))
     return g, g_soft, jnp.maximum(truncated, alive)
 
 
@@ -188,7 +186,7 @@ def distribution_data(trainer, agent_state, episodes: int = 1000, seed: int = 0,
     """The numbers behind the figure (NumPy arrays and floats; see the module docstring)."""
     if not isinstance(episodes, int) or episodes <= 0:
         raise DistributionError(f"the number of Monte-Carlo episodes must be a positive integer, got {episodes!r}")
-    cfg = trainer.agent.cfg
+    cfg = trainer.loop.agent.cfg
     key_ep, key_mc = jax.random.split(jax.random.PRNGKey(seed))
     s0, ep = jax.jit(lambda k: _episode(trainer, agent_state, k))(key_ep)
     ep = jax.device_get(ep)
@@ -201,7 +199,7 @@ def distribution_data(trainer, agent_state, episodes: int = 1000, seed: int = 0,
     gamma = float(cfg.gamma)
     rewards = np.asarray(ep["reward"])[:length]
     return {
-        "env": trainer.cfg.env,
+        "env": trainer.loop.cfg.env,
         "n_critics": c,
         "n_quantiles": n,
         "drop_per_critic": cfg.drop_per_critic,
@@ -292,8 +290,8 @@ def plot_run_distribution(run_dir, out, episodes: int = 1000, seed: int = 0) -> 
         raise DistributionError(f"--plot-distribution {out}: the figure is written as PNG; give a .png path")
     trainer, agent_state, stored = load_run(run_dir)
     data = distribution_data(trainer, agent_state, episodes=episodes, seed=seed)
-    risk = getattr(trainer.agent.cfg, "risk_alpha", 1.0)
-    title = f"{Path(run_dir).name}: {trainer.cfg.env}, TQC N={data['n_quantiles']} C={data['n_critics']} " \
+    risk = getattr(trainer.loop.agent.cfg, "risk_alpha", 1.0)
+    title = f"{Path(run_dir).name}: {trainer.loop.cfg.env}, TQC N={data['n_quantiles']} C={data['n_critics']} " \
             f"d={data['drop_per_critic']}, risk_alpha={risk}"
     plot_distribution(data, out, title=title)
     record = dict(_jsonable(data), summary=summary(data), run=str(run_dir))

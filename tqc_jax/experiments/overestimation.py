@@ -29,6 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from tqc_jax.evaluation import rollout
 from tqc_jax.networks import sample_action
 from tqc_jax.obs import flat_obs
 
@@ -75,25 +76,23 @@ def rollout_with_q(loop, agent_state, key: jax.Array, n: int) -> Dict[str, jax.A
     k_reset, k_pi = jax.random.split(key)
     state = jax.vmap(env.reset)(jax.random.split(k_reset, n))
     soft = hasattr(agent_state, "log_alpha")  # SAC / TQC: a temperature and a stochastic actor
+    # step t's key for a~: the second half of split(k), k = the first half of the previous step's split
+    _, step_keys = jax.lax.scan(lambda k, _: tuple(jax.random.split(k)), k_pi, None, length=env.episode_length)
 
-    def body(c, _):
-        s, alive, k = c
-        k, k_step = jax.random.split(k)
-        obs = flat_obs(s.obs)
-        action = agent.act(agent_state, obs, deterministic=True)
-        q = agent.q_estimates(agent_state, obs, action)
-        s2 = jax.vmap(env.step)(s, action)
-        out = {"reward": s2.reward, "terminated": s2.terminated, "alive": alive}
-        out.update({f"q_{k}": v for k, v in q.items()})
+    def act(s, t, k):  # aux: the step's key for a~
+        return agent.act(agent_state, flat_obs(s.obs), deterministic=True), k
+
+    def record(acc, step):
+        obs = flat_obs(step.state.obs)
+        out = {"reward": step.next.reward, "terminated": step.next.terminated, "alive": step.alive}
+        out.update({f"q_{k}": v for k, v in agent.q_estimates(agent_state, obs, step.action).items()})
         if soft:
             mean, log_std = agent.actor.apply(agent_state.actor_params, agent_state.obs_norm.normalize(obs))
-            _, log_prob = sample_action(mean, log_std, k_step)
+            _, log_prob = sample_action(mean, log_std, step.aux)
             out["entropy_bonus"] = -jnp.exp(agent_state.log_alpha) * log_prob  # alpha (-log pi(a~|s))
-        done = jnp.maximum(s2.terminated, s2.truncated)
-        return (s2, alive * (1.0 - done), k), out
+        return acc, out
 
-    init = (state, jnp.ones((n,), jnp.float32), k_pi)
-    _, out = jax.lax.scan(body, init, None, length=env.episode_length)
+    _, out, _ = rollout(jax.vmap(env.step), state, act, record, None, env.episode_length, xs=step_keys)
     return out
 
 

@@ -16,6 +16,7 @@ import numpy as np
 
 import envs
 from envs.risky_maze import ENTRANCE_X, GOAL, GOAL_THRESHOLD, START, WINDY_X, WINDY_Y_MAX, route
+from tqc_jax import evaluation
 from tqc_jax.logger import save_png_atomic
 from tqc_jax.stats import mean_std
 
@@ -35,22 +36,19 @@ def rollout(env: envs.TimeLimit, act: Callable[[jax.Array], jax.Array], key: jax
     position `xy` (T + 1, n, 2), NaN after the episode's end (row 0 is the reset position)."""
     state = jax.vmap(env.reset)(jax.random.split(key, n))
     zeros = jnp.zeros((n,), jnp.float32)
-    flags = ("gust", "is_success", "visited_windy", "visited_top")
+    flags = ("gust", "visited_windy", "visited_top")
 
-    def body(c, _):
-        s, alive, ret, length, last = c
-        s = jax.vmap(env.step)(s, act(s.obs))
-        done = jnp.maximum(s.terminated, s.truncated)
-        ret = ret + alive * s.reward
-        length = length + alive
-        ending = (alive > 0) & (done > 0)
-        last = {k: jnp.where(ending, s.info[k], last[k]) for k in flags}
-        xy = jnp.where(alive[:, None] > 0, s.obs[:, :2], jnp.nan)
-        return (s, alive * (1.0 - done), ret, length, last), xy
+    def record(acc, step):
+        sums, last = acc
+        last = {k: jnp.where(step.ending, step.next.info[k], last[k]) for k in flags}
+        xy = jnp.where(step.alive[:, None] > 0, step.next.obs[:, :2], jnp.nan)
+        return (evaluation.episode_sums(sums, step), last), xy
 
-    init = (state, zeros + 1.0, zeros, zeros, {k: zeros for k in flags})
-    (_, _, ret, length, last), xy = jax.lax.scan(body, init, None, length=env.episode_length)
-    out = {"return": ret, "length": length, "xy": jnp.concatenate([state.obs[None, :, :2], xy], axis=0)}
+    ((ret, length, success), last), xy, _ = evaluation.rollout(
+        jax.vmap(env.step), state, lambda s, t, x: (act(s.obs), None), record,
+        ((zeros, zeros, zeros), {k: zeros for k in flags}), env.episode_length)
+    out = {"return": ret, "length": length, "is_success": success,
+           "xy": jnp.concatenate([state.obs[None, :, :2], xy], axis=0)}
     out.update(last)
     return out
 
