@@ -147,7 +147,7 @@ def test_resume_to_fewer_or_the_same_steps_is_refused_and_touches_nothing(stoppe
 
 def test_truncated_checkpoint_is_one_line_without_event_loop_tracebacks(stopped_run, tmp_path):
     # Truncating the state's data file fails one read while orbax has others in flight; those finish after orbax
-    # closed its event loop (each used to print "RuntimeError: Event loop is closed", in most tries here).
+    # closed its event loop; uncollected, each prints "RuntimeError: Event loop is closed" (checkpoint.py keeps them quiet).
     d = copy_of(stopped_run, tmp_path)
     data = sorted((d / "checkpoints" / "200" / "state" / "d").iterdir())
     assert data

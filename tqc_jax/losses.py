@@ -103,7 +103,7 @@ def actor_loss(alpha: jax.Array, log_prob: jax.Array, atoms: jax.Array, drop_per
 
     Q is the mean of **all** atoms of all current critics (`drop_per_critic=0`, the authors' code). With
     `drop_per_critic=d > 0` the actor sees the same truncated pool as the target (the largest d*C atoms
-    dropped, by `truncation`), a variant from our brief. With `risk_alpha < 1` Q is `cvar(atoms, risk_alpha)`
+    dropped, by `truncation`), a variant of this project. With `risk_alpha < 1` Q is `cvar(atoms, risk_alpha)`
     instead, the mean of the lowest risk_alpha fraction of the pooled atoms (a risk-averse actor); it does not
     combine with `drop_per_critic > 0` (ValueError). atoms (B, C, N), log_prob (B,).
     """

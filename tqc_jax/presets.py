@@ -1,6 +1,6 @@
 """Tuned starting configurations per env. `--env NAME` picks one; every field can still be overridden.
 
-Each preset records why it departs from the brief's defaults (`TQCConfig()`/`LoopConfig()`).
+Each preset records why it departs from the defaults (`TQCConfig()`/`LoopConfig()`).
 """
 
 from __future__ import annotations
@@ -125,7 +125,7 @@ for _name in [n for n in PRESETS if n.startswith(("Fetch", "PointMaze"))]:
 
 
 def preset(env: str) -> TrainConfig:
-    """The preset for `env`, or the brief's defaults with `env` set when there is none."""
+    """The preset for `env`, or the defaults with `env` set when there is none."""
     if env in PRESETS:
         return PRESETS[env]
     return TrainConfig(env=env)
