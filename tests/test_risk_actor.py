@@ -68,8 +68,8 @@ def test_bad_risk_alpha_through_the_cli(capsys, tmp_path):
 
 
 # ------------------------------------------------------------------------------------- bit identity
-def legacy_actor_loss(alpha, log_prob, atoms, drop_per_critic=0):
-    """`losses.actor_loss` exactly as it was before risk_alpha existed (main at 36cc274)."""
+def mean_actor_loss(alpha, log_prob, atoms, drop_per_critic=0):
+    """The mean-of-atoms actor loss with no risk_alpha branch: what `losses.actor_loss` must equal at risk_alpha 1."""
     if drop_per_critic:
         q = jnp.mean(losses.truncated_target_atoms(atoms, drop_per_critic), axis=-1)
     else:
@@ -79,8 +79,8 @@ def legacy_actor_loss(alpha, log_prob, atoms, drop_per_critic=0):
 
 @pytest.mark.parametrize("actor_drop", [0, 1])
 def test_risk_alpha_1_is_bit_identical_to_the_mean_actor(monkeypatch, actor_drop):
-    """Three chunks (100 HER updates) with risk_alpha = 1.0 give exactly the carry of today's update (the
-    pre-risk actor loss patched in), and of a config that does not name risk_alpha at all."""
+    """Three chunks (100 HER updates) with risk_alpha = 1.0 give exactly the carry of the update with
+    `mean_actor_loss` patched in, and of a config that does not name risk_alpha at all."""
     c = cfg(1.0)
     c = c.replace(agent=dataclasses.replace(c.agent, actor_drop_per_critic=actor_drop))
     new, m_new = run_chunks(Trainer(c))
@@ -91,7 +91,7 @@ def test_risk_alpha_1_is_bit_identical_to_the_mean_actor(monkeypatch, actor_drop
 
     def patched(alpha, log_prob, atoms, drop_per_critic=0, truncation="sort", risk_alpha=1.0):
         assert risk_alpha == 1.0 and truncation == "sort"
-        return legacy_actor_loss(alpha, log_prob, atoms, drop_per_critic)
+        return mean_actor_loss(alpha, log_prob, atoms, drop_per_critic)
 
     monkeypatch.setattr(tqc_jax.agents.tqc.losses, "actor_loss", patched)
     old, m_old = run_chunks(Trainer(c))
