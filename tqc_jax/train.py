@@ -21,9 +21,9 @@ leaves a metric out of a chunk's record, the history holds NaN: update metrics d
 metrics of chunks where no episode ended, evaluation metrics of chunks not evaluated.
 
 Same config and key PRNGKey(seed): the same parameters and training metrics as `Trainer` (`tqc_jax.programs`)
-with that seed, bit for bit (tests/test_make_train.py). Evaluations differ in their keys only: the host programs draw them
-from the integer seed (`loop.eval_key(seed, step)`), `train(key)` from its key (`eval_key(key, step)`), so
-that it is a function of its key alone. What `make_train` leaves to the programs, the driver and the run
+with that seed, bit for bit (tests/test_make_train.py). Evaluations differ in their keys only: the host
+programs draw them from the integer seed (`loop.eval_key(seed, step)`), `train(key)` from its key
+(`eval_key(key, step)`), so that it is a function of its key alone. What `make_train` leaves to the programs, the driver and the run
 directory (`scripts/train.py`): checkpoints and resume, progress, the non-finite guard, wall-clock metrics,
 vmapped seeds and devices. (`jax.vmap(train)` over keys works too; there the loop's `lax.cond`s on the step
 counter (warm-up) and on finished episodes (auto-reset) become selects that compute both branches, which
