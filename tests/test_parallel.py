@@ -103,15 +103,22 @@ def test_distributed_flags_call_jax_distributed_initialize(monkeypatch, capsys, 
     calls = []
     monkeypatch.setattr(jax.distributed, "initialize", lambda **kw: calls.append(kw))
     assert maybe_initialize_distributed(["--env", "x"]) is False and calls == []
-    assert maybe_initialize_distributed(["--distributed"]) is True and calls == [{}]  # all from the cluster env
+    # all from the cluster env; JAX's own time-out a minute after the watchdog's (tqc_jax.distributed.initialize)
+    assert maybe_initialize_distributed(["--distributed"]) is True and calls == [{"initialization_timeout": 360}]
     assert maybe_initialize_distributed(["--distributed", "--coordinator-address", "10.0.0.1:1234",
-                                         "--num-processes", "2", "--process-id", "1"]) is True
-    assert calls[-1] == {"coordinator_address": "10.0.0.1:1234", "num_processes": 2, "process_id": 1}
+                                         "--num-processes", "2", "--process-id", "1", "--distributed-timeout", "5"])
+    assert calls[-1] == {"coordinator_address": "10.0.0.1:1234", "num_processes": 2, "process_id": 1,
+                         "initialization_timeout": 65}
     n = len(calls)
     for argv, message in (
         (["--num-processes", "2"], "error: --num-processes needs --distributed"),
+        (["--distributed-timeout", "5"], "error: --distributed-timeout needs --distributed"),
         (["--distributed", "--num-processes", "2", "--process-id", "2"], "error: --process-id must be in [0, 2), got 2"),
+        (["--distributed", "--process-id", "-1"], "error: --process-id must be non-negative, got -1"),
         (["--distributed", "--num-processes", "zero"], "error: --num-processes must be an integer, got 'zero'"),
+        (["--distributed", "--distributed-timeout", "0"],
+         "error: --distributed-timeout must be a positive number of seconds, got 0"),
+        (["--distributed", "--coordinator-address", "host0"], "error: --coordinator-address must be HOST:PORT, got 'host0'"),
     ):
         assert train_main(argv + ["--run-dir", str(tmp_path / "r")]) == EXIT_BAD_INPUT
         assert capsys.readouterr().err.strip() == message
@@ -123,7 +130,7 @@ def test_distributed_flags_call_jax_distributed_initialize(monkeypatch, capsys, 
     monkeypatch.setattr(jax.distributed, "initialize", fail)
     assert train_main(["--distributed", "--run-dir", str(tmp_path / "r")]) == EXIT_BAD_INPUT
     assert capsys.readouterr().err.strip() == (
-        "error: --distributed: jax.distributed.initialize failed (RuntimeError: no cluster)")
+        "error: --distributed: jax.distributed.initialize failed: RuntimeError: no cluster")
     assert not (tmp_path / "r").exists()
 
 

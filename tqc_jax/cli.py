@@ -15,6 +15,7 @@ import dataclasses
 import difflib
 import io
 import json
+import os
 import re
 import sys
 from dataclasses import dataclass, field
@@ -83,14 +84,19 @@ class TrainArgs(Generic[A]):
     executables instead of compiling them: a directory, "off", or "auto" ($TQC_JAX_COMPILE_CACHE if set, where
     "off" disables it; else ~/.cache/tqc-jax/xla)."""
     distributed: bool = False
-    """Multi-host: call jax.distributed.initialize() before anything else (every process runs the same
-    command); --devices all then spans every host's devices. Unset options come from the cluster env."""
+    """Multi-process (multi-host): call jax.distributed.initialize() before anything else; every process runs
+    the same command and --devices all then spans every process's devices. Unset options come from the
+    cluster env (SLURM, Open MPI, ...). Process 0 writes the run's files; checkpoints are written by every
+    process (its shards), so RUN_DIR must be on a filesystem every host sees (docs/MULTIHOST.md)."""
     coordinator_address: Optional[str] = None
     """With --distributed: host:port of process 0's coordinator."""
     num_processes: Optional[int] = None
     """With --distributed: the number of processes (hosts)."""
     process_id: Optional[int] = None
     """With --distributed: this process's index in [0, --num-processes)."""
+    distributed_timeout: int = 300
+    """With --distributed: seconds to wait for the coordinator and every other process to connect before
+    giving up with an error."""
     agent: A = field(default_factory=TQCConfig)
     """The algorithm's settings: TQCConfig, SACConfig, TD3Config or DDPGConfig, chosen by --algo."""
     buffer: BufferConfig = field(default_factory=BufferConfig)
@@ -215,6 +221,7 @@ def _peek(argv: Sequence[str]) -> argparse.Namespace:
     p.add_argument("--coordinator-address", "--coordinator_address", default=None)
     p.add_argument("--num-processes", "--num_processes", default=None)
     p.add_argument("--process-id", "--process_id", default=None)
+    p.add_argument("--distributed-timeout", "--distributed_timeout", default=None)
     ns, _ = p.parse_known_args(list(argv))
     return ns
 
@@ -230,24 +237,23 @@ def _int_option(flag: str, value) -> Optional[int]:
 
 def maybe_initialize_distributed(argv: Sequence[str]) -> bool:
     """`--distributed`: `jax.distributed.initialize` with the --coordinator-address / --num-processes /
-    --process-id given (the rest from the cluster env), before anything else uses JAX. Returns whether it ran."""
+    --process-id given (the rest from the cluster env), waiting at most --distributed-timeout seconds for the
+    other processes, before anything else uses JAX (`tqc_jax.distributed.initialize`). Returns whether it ran."""
     peek = _peek(argv)
     given = [f for f, v in (("--coordinator-address", peek.coordinator_address), ("--num-processes", peek.num_processes),
-                            ("--process-id", peek.process_id)) if v is not None]
+                            ("--process-id", peek.process_id), ("--distributed-timeout", peek.distributed_timeout))
+             if v is not None]
     if not peek.distributed:
         if given:
             raise CLIError(f"{given[0]} needs --distributed")
         return False
-    from tqc_jax.parallel import initialize_distributed
+    from tqc_jax import distributed
 
     num_processes = _int_option("--num-processes", peek.num_processes)
     process_id = _int_option("--process-id", peek.process_id)
-    try:
-        initialize_distributed(peek.coordinator_address, num_processes, process_id)
-    except ValueError as e:
-        raise CLIError(str(e)) from None
-    except Exception as e:  # noqa: BLE001 - no cluster found, coordinator unreachable, ...
-        raise CLIError(f"--distributed: jax.distributed.initialize failed ({type(e).__name__}: {e})") from None
+    timeout = _int_option("--distributed-timeout", peek.distributed_timeout)
+    distributed.initialize(peek.coordinator_address, num_processes, process_id,
+                           distributed.DEFAULT_TIMEOUT_S if timeout is None else timeout)
     return True
 
 
@@ -335,7 +341,10 @@ def setup_compile_cache(value: str) -> Optional[str]:
         path = enable_compile_cache(path)
     except ValueError as e:
         raise CLIError(str(e)) from None
-    print(f"compilation cache: {path}", flush=True)
+    from tqc_jax import distributed
+
+    if distributed.is_primary():  # in a multi-process run only process 0 prints
+        print(f"compilation cache: {path}", flush=True)
     return path
 
 
@@ -371,17 +380,41 @@ def train_main(argv: Optional[Sequence[str]] = None) -> int:
     from tqc_jax.driver import NonFiniteError
 
     argv = sys.argv[1:] if argv is None else list(argv)
+    multi = False
     try:
-        maybe_initialize_distributed(argv)  # before anything else touches a JAX backend
-        args = parse_train_args(argv)
+        multi = maybe_initialize_distributed(argv)  # before anything else touches a JAX backend
+        if multi:
+            from tqc_jax import distributed
+
+            # A command line one process cannot parse (a path only its host lacks, ...) stops every process.
+            args = distributed.agree(lambda: parse_train_args(argv), "parsing its command line")
+        else:
+            args = parse_train_args(argv)
         setup_compile_cache(args.compile_cache)
         run_training(args, argv)
     except NonFiniteError as e:
         print(f"error: {e}; training stopped, the last good checkpoint is kept", file=sys.stderr)
         return EXIT_NON_FINITE
     except InputError as e:  # anything else is a bug: its traceback stays
-        return report_input_error(e)
+        status = report_input_error(e)
+        if multi:
+            leave_alone_if_others_go_on(e, status)
+        return status
     return 0
+
+
+def leave_alone_if_others_go_on(e: BaseException, status: int) -> None:
+    """After a bad-input error of a multi-process run that only this process raised: exit now, without
+    `jax.distributed`'s shutdown barrier (which would keep this process waiting for the others for up to
+    `shutdown_timeout` while they wait for it in their next collective). With this process gone, the
+    others' collectives fail or the coordinator reports the missing process within its heartbeat timeout
+    (100 s). An error every process raised (`tqc_jax.distributed.agree`) exits normally."""
+    from tqc_jax import distributed
+
+    if not distributed.raised_everywhere(e):
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(status)
 
 
 def evaluate_main(argv: Optional[Sequence[str]] = None) -> int:

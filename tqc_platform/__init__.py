@@ -4,7 +4,9 @@
 * `import_mjx`: imports `mujoco.mjx` without its "Failed to import warp" lines (MJX then uses its JAX
   implementation, which is what we want; every other line it prints is kept);
 * `enable_compile_cache`: JAX's persistent compilation cache in a directory, so a second run of the same
-  program on the same machine loads its executables instead of compiling them.
+  program on the same machine loads its executables instead of compiling them;
+* `configure_cpu_collectives`: cross-process collectives for the CPU backend (gloo), which a multi-process
+  run on CPUs needs (`tqc_jax.distributed`; GPUs reduce through NCCL regardless).
 
 The CPU flag:
 
@@ -151,3 +153,29 @@ def enable_compile_cache(path: str) -> str:
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
     return path
+
+
+# ------------------------------------------------------------------------------------ CPU collectives
+CPU_COLLECTIVES_ENV = "JAX_CPU_COLLECTIVES_IMPLEMENTATION"
+
+
+def configure_cpu_collectives(environ: Optional[Mapping[str, str]] = None) -> Optional[str]:
+    """Makes the CPU backend reduce across processes through gloo, before `jax.distributed.initialize`.
+
+    Without cross-process CPU collectives a jitted program over several processes' CPU devices fails when it
+    first reduces. jax 0.10 already defaults to gloo; older versions default to none (or have only the boolean
+    ``jax_cpu_enable_gloo_collectives``), and an option a version lacks is left alone. A choice the user made
+    through ``$JAX_CPU_COLLECTIVES_IMPLEMENTATION`` (e.g. mpi) is kept. Returns the implementation in use (None
+    where this jax has no such option)."""
+    import jax
+
+    environ = os.environ if environ is None else environ
+    name = "jax_cpu_collectives_implementation"
+    if hasattr(jax.config, name):
+        if CPU_COLLECTIVES_ENV not in environ and getattr(jax.config, name) in (None, "", "none"):
+            jax.config.update(name, "gloo")
+        return getattr(jax.config, name)
+    if hasattr(jax.config, "jax_cpu_enable_gloo_collectives"):  # pragma: no cover - jax < 0.4.33
+        jax.config.update("jax_cpu_enable_gloo_collectives", True)
+        return "gloo"
+    return None  # pragma: no cover
