@@ -14,6 +14,16 @@ item is committed, so a process killed mid-write leaves the earlier checkpoints 
 `latest_step` only counts finished ``<S>`` folders. Saving copies the carry to the host first
 (`jax.device_get`) and writes synchronously, so the carry may be donated to the next chunk as soon
 as `save` returns.
+
+Multi-process runs (`tqc_jax.distributed`; a carry whose arrays span other processes' devices): every
+process calls `save` and `restore` with the same arguments. Orbax writes each array's shards from the
+process that holds them (a replicated array once) and process 0 writes the JSON items and renames the
+folder; the directory must be one that every process sees. No process reads another's shards: the manifest
+holds the CRC-32 of a replicated leaf (this process's copy) and, for a leaf sharded over processes, one
+CRC-32 per shard (``shards``: start index, shape, crc32; gathered from every process), which each process
+checks on the shards it restores. A checkpoint restores in either layout (one process with N devices, or
+N devices over several processes): a whole-leaf checksum is checked on a sharded leaf by gathering it, and
+per-shard checksums on a whole array by slicing it.
 """
 
 from __future__ import annotations
@@ -199,9 +209,11 @@ class Checkpointer:
         return f"Checkpointer({str(self.directory)!r}, keep={self.keep}, save_buffer={self.save_buffer})"
 
     def _write_manager(self) -> ocp.CheckpointManager:
-        """The manager that saves: it creates the folder and removes tmp folders left by killed writes."""
+        """The manager that saves: it creates the folder and removes tmp folders left by killed writes
+        (in a multi-process run process 0 does, and orbax makes the others wait for it)."""
         if self._writer is None:
-            self.directory.mkdir(parents=True, exist_ok=True)
+            if jax.process_index() == 0:
+                self.directory.mkdir(parents=True, exist_ok=True)
             self._writer = ocp.CheckpointManager(self.directory, options=_manager_options(self.keep, writer=True))
         return self._writer
 
@@ -259,20 +271,25 @@ class Checkpointer:
         tree = carry if self.save_buffer else carry.replace(buffer=None)
         paths, leaves, _ = _flatten(tree)
         specs = [_leaf_spec(x) for x in leaves]
-        host = jax.device_get([jax.random.key_data(x) if _is_prng_key(x) else x for x in leaves])
-        host = [np.asarray(x) for x in host]
+        data = [jax.random.key_data(x) if _is_prng_key(x) else x for x in leaves]
+        if _spans_processes(data):  # each process writes its shards; no host holds the whole carry
+            host = data
+            checksums = _global_checksums(data)
+        else:
+            host = [np.asarray(x) for x in jax.device_get(data)]
+            checksums = [{"crc32": _crc(x)} for x in host]
         manifest = {
             "format": FORMAT_VERSION,
             "step": step,
             "has_buffer": self.save_buffer,
             "agent_treedef": _static_layout(carry.agent),
             "leaves": {
-                _path_str(p): _manifest_entry(s, d, x, leaf)
-                for p, (s, d), x, leaf in zip(paths, specs, host, leaves)
+                _path_str(p): _manifest_entry(s, d, c, leaf)
+                for p, (s, d), c, leaf in zip(paths, specs, checksums, leaves)
             },
         }
         # orbax refuses zero-size arrays; they carry no data, so the manifest alone describes them.
-        stored = [(p, x) for p, x in zip(paths, host) if x.size > 0]
+        stored = [(p, x) for p, x in zip(paths, host) if np.prod(np.shape(x)) > 0]
         state = _nest([p for p, _ in stored], [x for _, x in stored])
         manager = self._write_manager()
         manager.save(
@@ -356,8 +373,8 @@ class Checkpointer:
                                   f"(checkpoint {manifest.get('agent_treedef')!r}): a different config?")
 
         to_read = [(p, x) for p, x in zip(paths, leaves) if int(np.prod(stored[_path_str(p)]["shape"])) > 0]
-        targets = [np.empty(tuple(stored[_path_str(p)]["shape"]), np.dtype(_storage_dtype(stored[_path_str(p)]["dtype"])))
-                   for p, _ in to_read]
+        multi = _spans_processes(leaves)  # read straight into the template's shardings, each process its shards
+        targets = [_restore_target(stored[_path_str(p)], x, multi) for p, x in to_read]
         restored = {}
         if to_read:
             out = manager.restore(
@@ -373,11 +390,12 @@ class Checkpointer:
             if int(np.prod(shape)) == 0:
                 value = np.zeros(shape, dtype)
             else:
-                value = np.asarray(_get(restored, p))
-                if value.shape != shape or value.dtype != dtype:
+                value = _get(restored, p)
+                value = value if multi else np.asarray(value)
+                if tuple(value.shape) != shape or np.dtype(value.dtype) != dtype:
                     raise CheckpointError(f"{where}: {_path_str(p)} was read as {value.dtype}{list(value.shape)}, "
                                           f"the manifest says {dtype}{list(shape)}")
-            if _crc(value) != spec["crc32"]:
+            if not checksum_ok(value, spec):
                 raise CheckpointError(f"{where}: {_path_str(p)} is damaged (checksum mismatch)")
             new_leaves.append(_to_device(value, x, spec))
         carry = jax.tree_util.tree_unflatten(treedef, new_leaves)
@@ -419,18 +437,98 @@ def _check_layout(where: Path, paths, leaves, stored: Dict[str, Any]) -> None:
                                   f"{dtype}{list(shape)} in the template: a different config or env?")
 
 
-def _manifest_entry(shape, dtype: str, host: np.ndarray, leaf) -> Dict[str, Any]:
-    entry = {"shape": list(shape), "dtype": dtype, "crc32": _crc(host)}
+def _manifest_entry(shape, dtype: str, checksum: Dict[str, Any], leaf) -> Dict[str, Any]:
+    entry = {"shape": list(shape), "dtype": dtype, **checksum}
     if _is_prng_key(leaf):
         entry["impl"] = str(jax.random.key_impl(leaf))
     return entry
 
 
-def _to_device(value: np.ndarray, like, spec: Dict[str, Any]):
-    """Puts a restored host array where the template leaf lives (a jax.Array's sharding, or the default device)."""
+def _to_device(value, like, spec: Dict[str, Any]):
+    """Puts a restored host array where the template leaf lives (a jax.Array's sharding, or the default device);
+    an array restored into its sharding already (multi-process) stays where it is."""
     if isinstance(like, np.ndarray):
         return value
     sharding = getattr(like, "sharding", None)
     if "impl" in spec:
         value = jax.random.wrap_key_data(value, impl=spec["impl"])
+    if isinstance(value, jax.Array) and not value.is_fully_addressable:
+        return value
     return jax.device_put(value, sharding) if sharding is not None else jax.device_put(value)
+
+
+# ------------------------------------------------------------------------------ multi-process layout
+def _spans_processes(leaves) -> bool:
+    """Whether some leaf lives (partly) on another process's devices: the multi-process save/restore."""
+    for x in leaves:
+        sharding = getattr(x, "sharding", None)
+        if sharding is not None and not sharding.is_fully_addressable:
+            return True
+    return False
+
+
+def _starts(index) -> List[int]:
+    return [int(sl.start or 0) for sl in index]
+
+
+def _global_checksums(arrays) -> List[Dict[str, Any]]:
+    """Per leaf: {"crc32"} of a replicated (or process-local) array from this process's copy, or {"shards":
+    [{"start", "shape", "crc32"}, ...]} of one sharded over processes, every shard's CRC computed by the
+    process holding it and gathered from all (a collective: every process calls it with the same leaves)."""
+    from tqc_jax import distributed
+
+    out: List[Optional[Dict[str, Any]]] = []
+    mine = []  # [leaf, start, shape, crc] of the shards this process holds (one replica each)
+    for i, x in enumerate(arrays):
+        if x.sharding.is_fully_replicated or x.sharding.is_fully_addressable:
+            local = x.addressable_data(0) if x.sharding.is_fully_replicated else x
+            out.append({"crc32": _crc(np.asarray(local))})
+            continue
+        out.append(None)
+        for shard in x.addressable_shards:
+            if shard.replica_id == 0:
+                data = np.asarray(shard.data)
+                mine.append([i, _starts(shard.index), list(data.shape), _crc(data)])
+    if any(entry is None for entry in out):
+        gathered = [s for everyone in distributed.allgather_json(mine) for s in everyone]
+        for i in range(len(out)):
+            if out[i] is None:
+                shards = sorted(({"start": st, "shape": sh, "crc32": c} for j, st, sh, c in gathered if j == i),
+                                key=lambda e: e["start"])
+                out[i] = {"shards": shards}
+    return out  # type: ignore[return-value]
+
+
+def _restore_target(spec: Dict[str, Any], like, multi: bool):
+    """What orbax reads a stored leaf into: a host array, or (multi-process) the template leaf's sharding."""
+    shape, dtype = tuple(spec["shape"]), np.dtype(_storage_dtype(spec["dtype"]))
+    if multi:
+        return jax.ShapeDtypeStruct(shape, dtype, sharding=like.sharding)
+    return np.empty(shape, dtype)
+
+
+def checksum_ok(value, spec: Dict[str, Any]) -> bool:
+    """The stored CRC-32(s) of a leaf against what was read (a host array, or a multi-process jax.Array of
+    which this process checks the shards it holds)."""
+    sharded = isinstance(value, jax.Array) and not value.sharding.is_fully_addressable
+    if "crc32" in spec:
+        if not sharded:
+            return _crc(np.asarray(value)) == spec["crc32"]
+        if value.sharding.is_fully_replicated:
+            return _crc(np.asarray(value.addressable_data(0))) == spec["crc32"]
+        from jax.experimental import multihost_utils  # saved by one process, restored over several
+
+        return _crc(np.asarray(multihost_utils.process_allgather(value, tiled=True))) == spec["crc32"]
+    stored = {tuple(e["start"]): e for e in spec["shards"]}
+    if not sharded:  # saved over several processes, restored by one: check the saved shards' slices
+        whole = np.asarray(value)
+        return all(_crc(whole[tuple(slice(a, a + n) for a, n in zip(e["start"], e["shape"]))]) == e["crc32"]
+                   for e in spec["shards"])
+    for shard in value.addressable_shards:
+        if shard.replica_id != 0:
+            continue
+        data = np.asarray(shard.data)
+        entry = stored.get(tuple(_starts(shard.index)))
+        if entry is None or list(data.shape) != entry["shape"] or _crc(data) != entry["crc32"]:
+            return False
+    return True

@@ -25,8 +25,9 @@ is the single-device update on a global batch of the same size drawn as n equal 
 uniform over its own envs' entries, instead of uniform over all entries), and the env streams use other
 keys, so results agree in distribution, not in the bits.
 
-Checkpoints hold the whole carry (gathered to the host) and are restored sharded (`restore_template`); the
-per-device keys have a leading device axis, so a run resumes only on as many devices as it was trained on.
+Checkpoints hold the whole carry (gathered to the host; in a multi-process run each process writes its own
+shards) and are restored sharded (`restore_template`); the per-device keys have a leading device axis, so a
+run resumes only on as many devices as it was trained on.
 
 Metrics: update metrics are averaged over devices; episode metrics are gathered over all envs before the
 chunk summary (inside `Loop.chunk`), so the host driver (`tqc_jax.driver`) is the same as for one device.
@@ -36,13 +37,26 @@ Seeds x devices: with `num_seeds=K` every leaf of the carry but `vec_step` gets 
 sharded) and each device runs `vmap` of its local chunk over the K seeds; seed i uses the keys of the
 single-seed data-parallel run with seed base + i.
 
-Multi-host: call `jax.distributed.initialize` (`initialize_distributed`, the CLI's `--distributed`) before
-anything else touches JAX; `jax.devices()` then lists every host's devices and the same code runs on the
-global mesh (every process runs the same program). Not testable on one machine.
+Multi-process (multi-host): after `jax.distributed.initialize` (`tqc_jax.distributed.initialize`, the CLI's
+`--distributed`) `jax.devices()` lists every process's devices and the same program runs on the global mesh,
+every process running it and holding its own devices' shards: its envs and buffer slice, and a copy of the
+replicated agent. Host reads of replicated values (metrics, the step counter, the agent to export) use this
+process's copy; only checkpoints touch the sharded env and buffer state (each process writes and checks its
+own shards: `tqc_jax.checkpoint`). The env is built with this process's devices first
+(`distributed.local_devices_first`: MJX puts a model on `jax.devices()[0]`, another process's device), and
+`device()` is this process's first device of the mesh. The numbers are those of one process with as many
+devices (same mesh, same programs); tested bit for bit with two CPU processes against one process with two
+fake CPU devices (`tests/test_multihost.py`).
+
+Communication: every update all-reduces the gradients of the actor, the critics and the temperature plus
+the update metrics; every vector step the normaliser's statistics (`allreduce_volume` counts them from the
+agent's param shapes; the CLI prints it at the start of a multi-device run; docs/BENCHMARKS.md turns it
+into an updates/s ceiling per interconnect).
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Optional, Sequence, Union
 
 import jax
@@ -52,6 +66,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
 from envs import VecState
 from tqc_jax import buffer as rb
+from tqc_jax import distributed
 from tqc_jax.config import TrainConfig
 from tqc_jax.loop import Loop, TrainCarry
 from tqc_jax.programs import Program, seed_axes, seed_list
@@ -142,7 +157,8 @@ class DataParallelTrainer(Program):
         # A pmean over one device is the identity, but XLA fuses around it differently (last-bit differences in
         # the params), so with one device the collectives are left out: that run is bit-identical to `Trainer`.
         self.axis_name = AXIS if n > 1 else None
-        self.loop = Loop(cfg, env=env, agent_factory=agent_factory, axis_name=self.axis_name, num_shards=n)
+        with distributed.local_devices_first():  # the env's model on this process's device (multi-process)
+            self.loop = Loop(cfg, env=env, agent_factory=agent_factory, axis_name=self.axis_name, num_shards=n)
         self.seeds = seed_list(cfg.loop.seed if base_seed is None else base_seed, num_seeds)
         self.batched = num_seeds > 1
         self.mesh = Mesh(np.asarray(self.devices), (AXIS,))
@@ -154,7 +170,10 @@ class DataParallelTrainer(Program):
         local_chunk = self._local_chunk
         if self.batched:
             local_chunk = jax.vmap(local_chunk, in_axes=(seed_axes(),), out_axes=(seed_axes(), 0))
-        self.chunk = jax.jit(shard_map(local_chunk, self.mesh, (self.specs,), (self.specs, P())), donate_argnums=0)
+        # The carry's shardings spelled out for jit too: XLA would give zero-size leaves (MJX's empty per-env
+        # arrays, e.g. act [num_envs, 0]) a replicated output sharding, which the next call then refuses.
+        self.chunk = jax.jit(shard_map(local_chunk, self.mesh, (self.specs,), (self.specs, P())), donate_argnums=0,
+                             in_shardings=(self.shardings,), out_shardings=(self.shardings, self.replicated))
         one = carry_specs(False)
         self._local_init_fn = shard_map(self._local_init, self.mesh, (P(AXIS),), (one.env, one.buffer))
         init = jax.vmap(self._init_one, out_axes=seed_axes()) if self.batched else self._init_one
@@ -166,7 +185,12 @@ class DataParallelTrainer(Program):
         return self.n_devices
 
     def device(self):
-        return self.devices[0]
+        """This process's first device of the mesh (whose memory `check_fits` reads)."""
+        me = jax.process_index()
+        return next(d for d in self.devices if d.process_index == me)
+
+    def communication(self) -> "AllReduceVolume":
+        return allreduce_volume(self.loop)
 
     def describe(self) -> str:
         seeds = f", {self.num_runs} seeds vmapped on each" if self.batched else ""
@@ -213,15 +237,55 @@ class DataParallelTrainer(Program):
         return carry, metrics
 
 
-def initialize_distributed(coordinator_address: Optional[str] = None, num_processes: Optional[int] = None,
-                           process_id: Optional[int] = None) -> None:
-    """`jax.distributed.initialize` with the given settings; those left None come from the cluster environment
-    (SLURM, Open MPI, Kubernetes/GKE, ...) as jax detects it. Must run before anything uses a JAX backend."""
-    if num_processes is not None and num_processes < 1:
-        raise ValueError(f"--num-processes must be a positive integer, got {num_processes}")
-    if process_id is not None and (process_id < 0 or (num_processes is not None and process_id >= num_processes)):
-        raise ValueError(f"--process-id must be in [0, {num_processes}), got {process_id}"
-                         if num_processes is not None else f"--process-id must be non-negative, got {process_id}")
-    kwargs = {k: v for k, v in (("coordinator_address", coordinator_address), ("num_processes", num_processes),
-                                ("process_id", process_id)) if v is not None}
-    jax.distributed.initialize(**kwargs)
+@dataclass(frozen=True)
+class AllReduceVolume:
+    """What a data-parallel run all-reduces over the devices (counts of float32 values, per device)."""
+
+    actor: int
+    """Actor gradient values, all-reduced (pmean) every update."""
+    critics: int
+    """Critic ensemble gradient values (every critic), every update."""
+    alpha: int
+    """Temperature gradient (1 with a learned alpha, 0 for TD3/DDPG), every update."""
+    metrics: int
+    """Update metrics (scalars), every update."""
+    normaliser: int
+    """Normaliser statistics (count, sum, M2 of D values: 2 D + 1; 0 when disabled), every vector step."""
+    updates_per_step: int
+    itemsize: int = 4
+
+    @property
+    def per_update(self) -> int:
+        """Values all-reduced per gradient update."""
+        return self.actor + self.critics + self.alpha + self.metrics
+
+    @property
+    def bytes_per_update(self) -> int:
+        return self.per_update * self.itemsize
+
+    @property
+    def bytes_per_vector_step(self) -> int:
+        return (self.updates_per_step * self.per_update + self.normaliser) * self.itemsize
+
+    def describe(self) -> str:
+        alpha = f" + alpha {self.alpha}" if self.alpha else ""
+        norm = f" + normaliser {self.normaliser} values" if self.normaliser else ""
+        return (f"all-reduce per update: {self.bytes_per_update / 1e6:.3f} MB (gradients of actor {self.actor:,} + "
+                f"critics {self.critics:,}{alpha} float32 values, {self.metrics} metrics); per vector step: "
+                f"{self.updates_per_step} updates{norm} = {self.bytes_per_vector_step / 1e6:.3f} MB")
+
+
+def allreduce_volume(loop: Loop) -> AllReduceVolume:
+    """The values `loop`'s data-parallel update all-reduces, counted from its agent's param shapes (nothing is
+    allocated): the gradients of `actor_params`, `critic_params` and `log_alpha` (where the agent has one)
+    and the update metrics every update; the normaliser's count, sum and M2 every vector step."""
+    state = jax.eval_shape(loop.init_agent, jax.random.PRNGKey(0))
+
+    def size(tree) -> int:
+        return int(sum(int(np.prod(x.shape)) for x in jax.tree_util.tree_leaves(tree)))
+
+    log_alpha = getattr(state, "log_alpha", None)
+    return AllReduceVolume(actor=size(state.actor_params), critics=size(state.critic_params),
+                           alpha=0 if log_alpha is None else size(log_alpha), metrics=len(loop.agent.metric_shapes()),
+                           normaliser=2 * loop.obs_size + 1 if loop.cfg.normalizer.enabled else 0,
+                           updates_per_step=loop.cfg.loop.grad_updates_per_step)

@@ -16,6 +16,15 @@ than the run has done) raises `RunError`/`ConfigError`/`CheckpointError`/`Logger
 `tqc_platform.errors.InputError`) before anything is written; a NaN/Inf loss raises `NonFiniteError` after
 the last good checkpoint. Nothing already written is overwritten: a resumed run appends (see
 `tqc_jax.logger`), and the final evaluation of a stopped run joins the last chunk's row.
+
+Multi-process runs (`--distributed`, `tqc_jax.distributed`): every process runs `train_run` with the same
+spec (compared at the start: one line naming the first difference; a default run dir is process 0's) and
+takes every step together: the checks before anything is written (a failure on one process stops all),
+the restore, the chunks, the evaluations, the checkpoints (each process writes its shards) and the stop
+(Ctrl-C, --max-minutes, a hook or a SIGTERM on any process stops all after the same chunk, with the final
+evaluation, checkpoint and export of a stopped run). Only process 0 prints and
+writes the run's files (config, logs, curves, summaries, the exported policy); the others write nothing but
+their checkpoint shards.
 """
 
 from __future__ import annotations
@@ -40,6 +49,22 @@ ChunkHook = Callable[[Any, int, List[Dict[str, float]]], Any]
 
 class RunError(InputError):
     """Bad input to a run (its directory, its devices, ...): one line for the user, nothing written."""
+
+
+class NoLogger:
+    """The logger of a process other than 0 in a multi-process run: it writes nothing (process 0 logs)."""
+
+    def __init__(self, run_dir: Path):
+        self.run_dir = Path(run_dir)
+
+    def log(self, step: int, metrics: Dict[str, Any]) -> None:
+        pass
+
+    def amend(self, step: int, metrics: Dict[str, Any]) -> None:
+        pass
+
+    def close(self, summary: Optional[Dict[str, Any]] = None) -> None:
+        pass
 
 
 @dataclass(frozen=True)
@@ -150,8 +175,9 @@ class Progress:
     """tqdm progress bar over env steps with steps/s, updates, the latest eval metric and the ETA (or one
     line per chunk without a bar)."""
 
-    def __init__(self, total: int, start: int, enabled: bool):
+    def __init__(self, total: int, start: int, enabled: bool, quiet: bool = False):
         self.bar = None
+        self.quiet = quiet  # prints nothing (a process other than 0 of a multi-process run)
         self.last_eval = ""
         if enabled:
             from tqdm import tqdm
@@ -165,7 +191,9 @@ class Progress:
             self.last_eval = f"succ={m['eval_success']:.2f}"
         elif "eval_return" in m:
             self.last_eval = f"ret={m['eval_return']:.1f}"
-        if self.bar is None:
+        if self.quiet:
+            pass
+        elif self.bar is None:
             print(f"step {step:,}  {m.get('sps', 0):,.0f} steps/s  {summary_line(m)}", flush=True)
         else:
             self.bar.update(step - self.pos)
@@ -182,6 +210,8 @@ class Progress:
 
 def build_program(spec: RunSpec):
     """The program of `spec`: the host-env path, or one of the compile modes (`tqc_jax.programs`)."""
+    import jax
+
     from tqc_jax.parallel import DataParallelTrainer, check_divisible, parse_devices, resolve_devices
     from tqc_jax.programs import SeedTrainer, Trainer
 
@@ -191,6 +221,9 @@ def build_program(spec: RunSpec):
         n_devices = 1 if n == 1 else len(resolve_devices(n))
     except ValueError as e:
         raise RunError(str(e)) from None
+    if jax.process_count() > 1 and n_devices != jax.device_count():
+        raise RunError(f"--devices {spec.devices} with --distributed: a multi-process run trains on every process's "
+                       f"devices; pass --devices all ({jax.device_count()} devices over {jax.process_count()} processes)")
     if spec.host_env:
         if spec.num_seeds > 1:
             raise RunError(f"--host-env is not supported with --num-seeds {spec.num_seeds} > 1 (the host env steps one "
@@ -243,10 +276,19 @@ class RunWriter:
     bookkeeping (`on_chunk`), `finish` evaluates a stopped run, checkpoints, exports and writes the summaries."""
 
     def __init__(self, spec: RunSpec, program=None, say: Optional[Callable[[str], None]] = None):
-        import jax
+        from tqc_jax import distributed
 
-        self.say = say or (lambda line: print(line, flush=True))
         self.t_run, self.t_run_perf = time.monotonic(), time.perf_counter()  # the run's clock: compilation counts
+        self.primary = distributed.is_primary()  # process 0 (or the only one): prints and writes the run's files
+        self.multi_process = distributed.process_count() > 1
+        self.say = (say or (lambda line: print(line, flush=True))) if self.primary else (lambda line: None)
+        if self.multi_process:
+            spec = shared_spec(spec)
+        # A failure on one process (a path its host sees differently, ...) stops every process here.
+        distributed.agree(lambda: self.check(spec, program), "checking the run")
+
+    def check(self, spec: RunSpec, program) -> None:
+        """Everything `__init__` checks before anything is written, and the program built."""
         self.spec, self.cfg, self.k = spec, spec.cfg, spec.num_seeds
         if spec.resume and spec.run_dir is None:
             raise RunError("resume needs the run directory")
@@ -270,16 +312,11 @@ class RunWriter:
             for d in ([self.run_dir] if self.k == 1 else [self.run_dir / f"seed_{s}" for s in self.program.seeds]):
                 check_logs(d)  # a damaged metrics.jsonl is named now, not after the compilation
         self.her_note = _her_check(spec, self.program)
-        self.multi_host = self.program.num_devices > 1 and jax.process_count() > 1
-        if self.multi_host and (spec.resume or spec.checkpoint.every > 0):  # a checkpoint gathers the carry to one host
-            raise RunError("--resume and --checkpoint.every are not supported in multi-host runs (--distributed)")
-        if self.multi_host and jax.process_index() > 0:  # every process logs; each to its own dir
-            self.run_dir = self.run_dir.with_name(f"{self.run_dir.name}-process{jax.process_index()}")
-            check_run_dir(self.run_dir, spec.resume)
         self.histories: List[List[Dict[str, float]]] = [[] for _ in range(self.k)]
         self.versions, self.device = package_versions(), describe_device()  # once per run, for every file
         self.reported: Dict[str, float] = {}
         self.stop_requested = False
+        self.chunks_seen = 0  # chunks this process has trained: the step id of JAX's preemption sync point
         self.ckpt = None
 
     def close_checkpoints(self) -> None:
@@ -312,6 +349,11 @@ class RunWriter:
         self.say(f"tqc-jax {cfg.algo} on {cfg.env}{what} | device: {self.device}")
         if program.num_devices > 1 or spec.host_env:
             self.say(program.describe())
+        if program.num_devices > 1:
+            from tqc_jax import distributed
+
+            processes = f" over {distributed.process_count()} processes" if self.multi_process else ""
+            self.say(program.communication().describe() + processes)
         self.say(json.dumps({"train": to_dict(cfg), "checkpoint": dataclasses.asdict(spec.checkpoint), "num_seeds": k},
                             default=str))
         if self.her_note:
@@ -324,24 +366,20 @@ class RunWriter:
 
     def start(self):
         """The carry to train from (restored or new), compiled; the checkpointer and the logs opened."""
+        from tqc_jax import distributed
         from tqc_jax.checkpoint import Checkpointer
 
         spec, program = self.spec, self.program
         self.announce()
-        program.check_fits()
+        distributed.agree(program.check_fits, "checking that the replay buffer fits")  # memory is per process
         self.ckpt = Checkpointer(self.run_dir / "checkpoints", keep=spec.checkpoint.keep,
                                  save_buffer=spec.checkpoint.save_buffer)
         if spec.resume:
-            meta = self.ckpt.read_meta()
-            # A checkpoint without its buffer restores into a fresh (empty) buffer: the template must be concrete.
-            template = program.restore_template() if meta.get("buffer_saved", True) else program.init()
-            carry, meta = self.ckpt.restore(template)
-            self.histories = meta.get("histories") or [list(meta.get("history", []))]
-            if len(self.histories) != self.k:
-                raise RunError(f"--resume {self.run_dir}: the checkpoint holds {len(self.histories)} seed(s), not {self.k}")
+            carry = distributed.agree(self.restore, "restoring the checkpoint")  # each process checks its shards
             self.say(f"resumed {self.run_dir} at env step {program.env_steps(carry):,}")
         else:
-            self.run_dir.mkdir(parents=True, exist_ok=True)
+            if self.primary:
+                self.run_dir.mkdir(parents=True, exist_ok=True)
             carry = program.init()
         times = program.compile(carry)
         if "chunk" in times:
@@ -349,10 +387,25 @@ class RunWriter:
         self.loggers = self.open_loggers(program.env_steps(carry) if spec.resume else None)
         return carry
 
+    def restore(self):
+        """The carry of the newest checkpoint (and the histories it holds)."""
+        program = self.program
+        meta = self.ckpt.read_meta()
+        # A checkpoint without its buffer restores into a fresh (empty) buffer: the template must be concrete.
+        template = program.restore_template() if meta.get("buffer_saved", True) else program.init()
+        carry, meta = self.ckpt.restore(template)
+        self.histories = meta.get("histories") or [list(meta.get("history", []))]
+        if len(self.histories) != self.k:
+            raise RunError(f"--resume {self.run_dir}: the checkpoint holds {len(self.histories)} seed(s), not {self.k}")
+        return carry
+
     def open_loggers(self, resume_step: Optional[int]) -> list:
         from tqc_jax.logger import RunLogger, write_config
 
         spec, cfg, program = self.spec, self.cfg, self.program
+        if not self.primary:
+            dirs = [self.run_dir] if self.k == 1 else [self.run_dir / f"seed_{s}" for s in program.seeds]
+            return [NoLogger(d) for d in dirs]
         stored = {"train": to_dict(cfg), "algo": cfg.algo, "host_env": spec.host_env, "num_seeds": self.k,
                   "seeds": program.seeds, "checkpoint": dataclasses.asdict(spec.checkpoint),
                   "log": dataclasses.asdict(spec.log), "versions": self.versions, "device": self.device,
@@ -390,7 +443,8 @@ class RunWriter:
         from tqc_jax.driver import run
 
         start = self.program.env_steps(carry)
-        self.progress = Progress(self.program.total_env_steps, start, self.spec.log.progress_bar)
+        self.progress = Progress(self.program.total_env_steps, start, self.spec.log.progress_bar and self.primary,
+                                 quiet=not self.primary)
         self.totals = [sum(h.get("updates", 0) for h in hist) for hist in self.histories]
         self.offsets = [hist[-1]["wall_time"] if hist else 0.0 for hist in self.histories]
         every = self.spec.checkpoint.every
@@ -426,15 +480,27 @@ class RunWriter:
             {key: mean_std([m.get(key) for m in ms])["mean"] for key in ("eval_return", "eval_success", "sps")
              if any(key in m for m in ms)}, total_updates=self.totals[0])
         self.progress.update(step, shown)
-        if (self.next_ckpt is not None and self.next_ckpt <= step < program.total_env_steps
-                and not self.multi_host):
-            self.ckpt.save(step, carry, self.meta())
+        if self.next_ckpt is not None and self.next_ckpt <= step < program.total_env_steps:
+            self.ckpt.save(step, carry, self.meta())  # every process (its shards) in a multi-process run
             while self.next_ckpt <= step:
                 self.next_ckpt += self.spec.checkpoint.every
-        if self.spec.max_minutes is not None and time.monotonic() - self.t_run > 60 * self.spec.max_minutes:
+        time_up = self.spec.max_minutes is not None and time.monotonic() - self.t_run > 60 * self.spec.max_minutes
+        if time_up:
             self.say(f"stopping at env step {step:,}: --max-minutes {self.spec.max_minutes} reached")
-            return True
-        return stop or self.stop_requested
+        stop = stop or self.stop_requested or time_up
+        if self.multi_process:  # clocks, signals and hooks may differ between processes: all stop, or none
+            from tqc_jax import distributed
+
+            here = stop
+            self.chunks_seen += 1
+            if distributed.preempted(self.chunks_seen):  # JAX catches SIGTERM in a multi-process run: like Ctrl-C
+                self.say(f"stopping at env step {step:,}: a process got SIGTERM (a preemption?)")
+                here = stop = True
+            stop = distributed.any_process(stop)
+            if stop and not here:
+                self.say(f"stopping at env step {step:,}: another process stopped the run (Ctrl-C, --max-minutes "
+                         "or a hook there)")
+        return stop
 
     # ------------------------------------------------------------------------------------------ finish
     def finish(self, carry) -> RunResult:
@@ -447,7 +513,7 @@ class RunWriter:
             for hist, logger, ev in zip(histories, self.loggers, program.evaluate(carry, final_step)):
                 hist[-1].update(ev)
                 logger.amend(final_step, ev)  # joins the last chunk's row (logged at final_step)
-        if self.ckpt.latest_step() != final_step and not self.multi_host:
+        if self.ckpt.latest_step() != final_step:
             self.ckpt.save(final_step, carry, self.meta())
         self.ckpt.close()
         finals = final_metrics(histories)
@@ -456,6 +522,8 @@ class RunWriter:
             summary = per_seed[0]
             self.say(f"done: {final_step:,} env steps; {summary_line(histories[0][-1] if histories[0] else {})}; "
                      f"run dir {self.run_dir}")
+        elif not self.primary:
+            summary = {"num_seeds": self.k, "seeds": program.seeds, "env_steps": final_step, "per_seed": per_seed}
         else:
             summary = write_seed_summary(self.run_dir, self.cfg, program, histories, per_seed, finals, final_step,
                                          time.monotonic() - self.t_run)
@@ -478,10 +546,32 @@ class RunWriter:
         if self.spec.log.export_policy:
             from tqc_jax.policy import export_policy
 
-            export_policy(program, program.agent_state(carry, i), logger.run_dir / "policy", overwrite=True)
+            if self.primary:
+                export_policy(program, program.agent_state(carry, i), logger.run_dir / "policy", overwrite=True)
             summary["policy"] = str(logger.run_dir / "policy")
         logger.close(summary)
         return summary
+
+
+def spec_settings(spec: RunSpec) -> Dict[str, Any]:
+    """What every process of a multi-process run must agree on: the whole spec as JSON-able values."""
+    return {"train": to_dict(spec.cfg), "run_dir": None if spec.run_dir is None else str(spec.run_dir),
+            "resume": spec.resume, "num_seeds": spec.num_seeds, "devices": str(spec.devices),
+            "host_env": spec.host_env, "max_minutes": spec.max_minutes,
+            "checkpoint": dataclasses.asdict(spec.checkpoint), "log": dataclasses.asdict(spec.log),
+            "her_flags_given": spec.her_flags_given, "handle_sigint": spec.handle_sigint}
+
+
+def shared_spec(spec: RunSpec) -> RunSpec:
+    """`spec` once every process has the same (else `DistributedError` on all, naming the first difference),
+    with a default run dir of process 0's choosing (its name holds a time stamp)."""
+    from tqc_jax import distributed
+
+    distributed.check_same(spec_settings(spec), "run settings")
+    if spec.run_dir is None:
+        chosen = distributed.allgather_json(str(default_run_dir(spec.cfg, spec.num_seeds)))[0]
+        spec = dataclasses.replace(spec, run_dir=Path(chosen))
+    return spec
 
 
 def write_seed_summary(run_dir: Path, cfg: TrainConfig, program, histories, per_seed, finals, final_step: int,
