@@ -466,3 +466,17 @@ def test_checksums_of_a_checkpoint_in_another_layout():
     bad[2, 5] += 1
     assert not checksum_ok(bad, {"shards": shards})
     assert checksum_ok(x, {"crc32": crc(x)}) and not checksum_ok(bad, {"crc32": crc(x)})
+
+
+def test_cpu_collectives_are_gloo_unless_the_user_chose():
+    import jax
+
+    from tqc_platform import configure_cpu_collectives
+
+    previous = jax.config.jax_cpu_collectives_implementation
+    try:
+        jax.config.update("jax_cpu_collectives_implementation", None)  # no cross-process CPU collectives
+        assert configure_cpu_collectives({"JAX_CPU_COLLECTIVES_IMPLEMENTATION": "mpi"}) is None  # the user decides
+        assert configure_cpu_collectives({}) == "gloo" == jax.config.jax_cpu_collectives_implementation
+    finally:
+        jax.config.update("jax_cpu_collectives_implementation", previous)
