@@ -343,6 +343,7 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+@pytest.mark.slow  # two JAX processes one after the other, each waiting its 3 s: the smoke tier keeps one 2-process test
 def test_a_coordinator_that_never_answers_ends_with_one_line(tmp_path):
     """Nothing listens at the coordinator's address: process 1 gives up after --distributed-timeout (3 s), with
     one line and exit status 2, and writes nothing. (HANG_S only guards against a hang.)"""
@@ -364,6 +365,7 @@ def test_a_coordinator_that_never_answers_ends_with_one_line(tmp_path):
     assert not (tmp_path / "r").exists()
 
 
+# the smoke tier's one 2-process test (both processes stop before anything compiles)
 def test_processes_with_different_settings_or_devices_stop_with_one_line(tmp_path):
     """Started by hand (a plain launcher), process 1 with another --seed: both processes stop at the start with
     the same line naming the difference; `--devices 1` in a multi-process run is refused on both."""

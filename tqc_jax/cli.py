@@ -4,26 +4,23 @@
 (`--agent.n-quantiles 50`, `--loop.batch-size 4096`, ...). Bad input ends with one line on stderr and
 a non-zero exit status, and nothing already written is overwritten: every `InputError` (the project's
 bad-input errors, `tqc_platform.errors`) is printed as one line with exit status 2, a NaN/Inf loss exits with 3,
-and anything else is a bug that keeps its traceback. `tyro_cli` turns tyro's rejections into `CLIError`s.
+and anything else is a bug that keeps its traceback (`tqc_jax.cliutil`, which every entry point shares).
 """
 
 from __future__ import annotations
 
 import argparse
-import contextlib
 import dataclasses
 import difflib
-import io
 import json
 import os
-import re
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Generic, Literal, Optional, Sequence, TypeVar
+from typing import Annotated, Generic, Literal, Optional, Sequence, TypeVar
 
+from tqc_jax.agents import registry
 from tqc_jax.config import (
-    ALGO_CONFIGS,
     BufferConfig,
     CheckpointConfig,
     HerConfig,
@@ -33,11 +30,11 @@ from tqc_jax.config import (
     TQCConfig,
     TrainConfig,
     agent_config_for,
+    algo_config_class,
 )
+from tqc_jax.cliutil import EXIT_BAD_INPUT, EXIT_NON_FINITE, CLIError, report_input_error, tyro_cli  # noqa: F401 (the exit statuses are part of this module's interface)
 from tqc_platform.errors import InputError
 
-EXIT_BAD_INPUT = 2
-EXIT_NON_FINITE = 3
 
 
 A = TypeVar("A")
@@ -49,8 +46,9 @@ class TrainArgs(Generic[A]):
 
     env: str = "inverted_pendulum"
     """Env name (see `python -c "import envs; print(envs.list_envs())"`)."""
-    algo: Literal["tqc", "sac", "td3", "ddpg"] = "tqc"
-    """tqc, or a baseline on the same machinery; --agent.* then holds that algorithm's settings."""
+    algo: str = "tqc"
+    """A registered algorithm (`tqc_jax.agents.registry`): tqc, or a baseline on the same machinery;
+    --agent.* then holds that algorithm's settings. The parser's choices are the registry's names."""
     num_envs: Optional[int] = None
     """Shortcut for --loop.num-envs."""
     total_steps: Optional[int] = None
@@ -98,7 +96,7 @@ class TrainArgs(Generic[A]):
     """With --distributed: seconds to wait for the coordinator and every other process to connect before
     giving up with an error."""
     agent: A = field(default_factory=TQCConfig)
-    """The algorithm's settings: TQCConfig, SACConfig, TD3Config or DDPGConfig, chosen by --algo."""
+    """The algorithm's settings: the config class of --algo's registry entry (TQCConfig for tqc, ...)."""
     buffer: BufferConfig = field(default_factory=BufferConfig)
     her: HerConfig = field(default_factory=HerConfig)
     normalizer: NormalizerConfig = field(default_factory=NormalizerConfig)
@@ -121,82 +119,24 @@ class TrainArgs(Generic[A]):
                            loop=loop, episode_length=self.episode_length)
 
 
-class CLIError(InputError):
-    """Bad input: printed as one line, exit status 2."""
-
-
-_BOX_EDGES = "│╭╮╰╯┃┏┓┗┛|"
-_ANSI = re.compile(r"\x1b\[[0-9;]*[A-Za-z]")
-
-
-def tyro_message(text: str) -> str:
-    """tyro's error (a title, sections split by rules, wrapped lines; drawn as a box, or as plain text when the
-    stream cannot show box characters) as one line: the first paragraph of the message, plus the flags of a
-    "Perhaps you meant" section."""
-    lines = [_ANSI.sub("", line).strip() for line in text.splitlines()]
-    while lines and not lines[0]:
-        lines.pop(0)
-    boxed = bool(lines) and lines[0].startswith(("╭", "┏"))
-    if lines and not boxed:
-        lines = lines[1:]  # the plain form's first line is the title (the box puts it into its top edge)
-    lines = [line.strip(_BOX_EDGES).strip() for line in lines]
-    sections, current = [], []
-    for line in lines:
-        if line and set(line) <= set("─━-╌ "):  # a rule between sections (the box's bottom edge included)
-            if current:
-                sections.append(current)
-            current = []
-        elif boxed and line[:1] == "─":  # the box's top edge, with the title in it
-            continue
-        else:
-            current.append(line)
-    if current:
-        sections.append(current)
-    if not sections:
-        return ""
-    first = []
-    for line in sections[0]:
-        if not line:
-            if first:
-                break
-            continue
-        first.append(line)
-    message = re.sub(r"\s+", " ", " ".join(first)).strip()
-    message = re.sub(r"^Error parsing (\S+?):", r"\1:", message)
-    message = re.sub(r"no type matching (\S+) could be instantiated from \[(.*)\]\.?$", r"expected \1, got \2", message)
-    message = re.sub(r"invalid literal for int\(\) with base 10: (.*)$", r"expected an integer, got \1", message)
-    message = re.sub(r"could not convert string to float: (.*)$", r"expected a number, got \1", message)
-    for section in sections[1:]:
-        if section and section[0].lower().startswith("perhaps you meant"):
-            flags = [line.split()[0] for line in section[1:] if line.startswith("-")]
-            if flags:
-                message += f" (perhaps you meant {', '.join(dict.fromkeys(flags))})"
-    return message
-
-
-def tyro_cli(cls, args: Sequence[str], prog: str, **kw):
-    """`tyro.cli(cls, args=args, prog=prog, **kw)`, with a rejected command line raised as one-line `CLIError`
-    instead of tyro's box (`--help` and what tyro prints on success pass through)."""
+def train_args_type(agent_type: type) -> type:
+    """`TrainArgs[agent_type]` with `--algo` restricted to the algorithms registered now (tyro reads the
+    choices, for parsing and for --help, from this class)."""
     import tyro
 
-    captured = io.StringIO()
-    try:
-        with contextlib.redirect_stderr(captured):
-            return tyro.cli(cls, args=list(args), prog=prog, **kw)
-    except SystemExit as e:
-        if e.code in (0, None):
-            raise
-        message = tyro_message(captured.getvalue()) or f"cannot parse the arguments {' '.join(args)!r}"
-        captured = io.StringIO()  # reported as the one line: not printed again
-        raise CLIError(message) from None
-    finally:
-        sys.stderr.write(captured.getvalue())
+    names = registry.names()
+    algo = Annotated[Literal[names], tyro.conf.arg(  # type: ignore[valid-type]
+        help=f"The algorithm: one of {', '.join(names)} (tqc_jax.agents.registry); --agent.* then holds its settings.")]
+    cls = dataclasses.make_dataclass("TrainArgs", [("algo", algo, field(default="tqc"))],
+                                     bases=(TrainArgs[agent_type],), frozen=True)
+    cls.__doc__ = TrainArgs.__doc__
+    return cls
 
 
 def check_agent_flags(argv: Sequence[str], algo: str) -> None:
     """--agent.X flags that the agent config of `algo` does not have, as one line naming them (tyro would say
     "Unrecognized options" in a box)."""
-    cls = ALGO_CONFIGS[algo]
+    cls = algo_config_class(algo)
     fields = {f.name for f in dataclasses.fields(cls)}
     for a in argv:
         if not a.startswith("--agent."):
@@ -295,15 +235,15 @@ def parse_train_args(argv: Sequence[str]) -> TrainArgs:
     else:
         cfg = presets.preset(peek.env or TrainArgs.env)
     if peek.algo and not peek.resume:
-        if peek.algo not in ALGO_CONFIGS:
-            raise CLIError(f"--algo {peek.algo!r} is not one of {', '.join(ALGO_CONFIGS)}")
+        if peek.algo not in registry.names():
+            raise CLIError(f"--algo {peek.algo!r} is not one of {', '.join(registry.names())}")
         # A baseline takes the preset's loop/buffer/HER/normaliser and the agent fields it shares with TQC.
         cfg = dataclasses.replace(cfg, algo=peek.algo, agent=agent_config_for(peek.algo, cfg.agent))
     elif peek.resume and peek.algo and peek.algo != cfg.algo:
         raise CLIError(f"--algo {peek.algo} does not match the resumed run's algo {cfg.algo!r}")
     check_agent_flags(argv, cfg.algo)
-    agent_type = ALGO_CONFIGS[cfg.algo]
-    args = tyro_cli(TrainArgs[agent_type], argv, "tqc-train", default=TrainArgs.from_config(cfg))
+    arg_type = train_args_type(algo_config_class(cfg.algo))
+    args = tyro_cli(arg_type, argv, "tqc-train", default=arg_type.from_config(cfg))
     import envs
 
     if args.host_env:
@@ -368,12 +308,6 @@ def run_training(args: TrainArgs, argv: Sequence[str] = ()) -> dict:
     from tqc_jax.runs import train_run
 
     return train_run(run_spec(args, argv)).summary
-
-
-def report_input_error(e: InputError) -> int:
-    """Prints a bad-input error as the one line the entry points promise; returns the exit status (2)."""
-    print(f"error: {e}", file=sys.stderr, flush=True)
-    return EXIT_BAD_INPUT
 
 
 def train_main(argv: Optional[Sequence[str]] = None) -> int:

@@ -40,8 +40,8 @@ from pathlib import Path
 from typing import Any, Callable, Dict, List, Optional, Sequence, Union
 
 from tqc_jax.config import MAX_SEED, CheckpointConfig, ConfigError, LogConfig, TrainConfig, to_dict
-from tqc_jax.policy import package_versions
 from tqc_jax.stats import auc_summary, final_metrics, mean_std, seed_curves
+from tqc_platform import package_versions
 from tqc_platform.errors import InputError
 
 ChunkHook = Callable[[Any, int, List[Dict[str, float]]], Any]
@@ -373,7 +373,7 @@ class RunWriter:
         self.announce()
         distributed.agree(program.check_fits, "checking that the replay buffer fits")  # memory is per process
         self.ckpt = Checkpointer(self.run_dir / "checkpoints", keep=spec.checkpoint.keep,
-                                 save_buffer=spec.checkpoint.save_buffer)
+                                 save_buffer=spec.checkpoint.save_buffer, algo=spec.cfg.algo)
         if spec.resume:
             carry = distributed.agree(self.restore, "restoring the checkpoint")  # each process checks its shards
             self.say(f"resumed {self.run_dir} at env step {program.env_steps(carry):,}")
