@@ -7,7 +7,7 @@
     python benchmarks/sweep_presets.py --envs ENV ... -- --agent.compute-dtype bfloat16   # train.py flags after --
 
 Every point ``NxBxG`` is the env's preset (`tqc_jax/presets.py`, train.py flags after ``--`` applied) with
-num_envs N, batch B and G updates per vector step, run through `tqc_jax.runs.train_run` for
+num_envs N, batch B and G updates per vector step, run through `tqc_jax.runs.train_spec` for
 `--minutes-per-point` (or until the main metric reaches the highest of `--thresholds`), evaluating every
 `--eval-every` env steps. The update-to-data ratio is UTD = B * G / N: how often each collected transition
 is sampled, on average (the preset, 2048x4096x8, has 16). Recorded per point: env steps/s over the chunks
@@ -73,7 +73,9 @@ def compile_point(cfg) -> dict:
 def run_point(cfg, args) -> dict:
     from tqc_jax.config import CheckpointConfig, LogConfig
     from tqc_jax.loop import main_metric
-    from tqc_jax.runs import RunSpec, build_program, train_run
+    from tqc_jax.build import build_program
+    from tqc_jax.run_spec import RunSpec
+    from tqc_jax.runs import train_spec
 
     t0 = time.time()
     top = max(args.thresholds)
@@ -91,7 +93,7 @@ def run_point(cfg, args) -> dict:
                 return ms[0][key] >= top
             return False
 
-        result = train_run(spec, hooks=[hook], program=program, say=lambda line: None)
+        result = train_spec(spec, hooks=[hook], program=program, say=lambda line: None)
     hist = result.histories[0]
     steady = None
     if len(hist) > 1 and hist[-1]["wall_time"] > hist[0]["wall_time"]:

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from tqc_jax.cli import EXIT_BAD_INPUT, evaluate_main, parse_train_args, run_spec, train_main
+from tqc_jax.cli import EXIT_BAD_INPUT, evaluate_main, parse_train_args, spec_from_args, train_main
 from tqc_jax.cliutil import tyro_message
 from tqc_platform.errors import InputError, InputValueError
 
@@ -46,12 +46,12 @@ def one_line(capsys) -> str:
 def stopped_run(tmp_path_factory):
     """A tiny run of 400 planned env steps without periodic evaluations, stopped by a hook after its second chunk
     (env step 200): its final evaluation is the one a stop (SIGINT, --max-minutes) adds."""
-    from tqc_jax.runs import train_run
+    from tqc_jax.runs import train_spec
 
     d = tmp_path_factory.mktemp("runs") / "stopped"
     args = parse_train_args(TINY + ["--total-steps", "400", "--loop.eval-every", "0", "--run-dir", str(d)])
-    spec = run_spec(args)
-    result = train_run(spec, hooks=[lambda carry, step, ms: step >= 200])
+    spec = spec_from_args(args)
+    result = train_spec(spec, hooks=[lambda carry, step, ms: step >= 200])
     assert result.summary["env_steps"] == 200
     return d
 
@@ -187,7 +187,7 @@ def test_input_errors_are_one_class():
     from tqc_jax.config import ConfigError
     from tqc_jax.evaluate_cli import EvalError
     from tqc_jax.logger import LoggerError
-    from tqc_jax.runs import RunError
+    from tqc_jax.run_spec import RunError
 
     for cls in (CLIError, ConfigError, RunError, CheckpointError, LoggerError, EvalError, BufferTooLargeError,
                 PlaygroundNotInstalledError):

@@ -288,9 +288,9 @@ def setup_compile_cache(value: str) -> Optional[str]:
     return path
 
 
-def run_spec(args: TrainArgs, argv: Sequence[str] = ()) -> "RunSpec":
-    """The `tqc_jax.runs.RunSpec` of parsed arguments (`argv`: the raw ones, to see which flags were given)."""
-    from tqc_jax.runs import RunSpec
+def spec_from_args(args: TrainArgs, argv: Sequence[str] = ()) -> "RunSpec":
+    """The `tqc_jax.run_spec.RunSpec` of parsed arguments (`argv`: the raw ones, to see which flags were given)."""
+    from tqc_jax.run_spec import RunSpec
 
     cfg = args.config
     resume = args.resume is not None
@@ -303,11 +303,11 @@ def run_spec(args: TrainArgs, argv: Sequence[str] = ()) -> "RunSpec":
                    her_flags_given=any(a.startswith("--her.") for a in argv))
 
 
-def run_training(args: TrainArgs, argv: Sequence[str] = ()) -> dict:
-    """Runs parsed `TrainArgs` (`tqc_jax.runs.train_run`); returns the summary. Raises CLIError & co. for bad input."""
-    from tqc_jax.runs import train_run
+def train_from_args(args: TrainArgs, argv: Sequence[str] = ()) -> dict:
+    """Trains parsed `TrainArgs` (`tqc_jax.runs.train_spec`); returns the summary. Raises CLIError & co. for bad input."""
+    from tqc_jax.runs import train_spec
 
-    return train_run(run_spec(args, argv)).summary
+    return train_spec(spec_from_args(args, argv)).summary
 
 
 def train_main(argv: Optional[Sequence[str]] = None) -> int:
@@ -325,7 +325,7 @@ def train_main(argv: Optional[Sequence[str]] = None) -> int:
         else:
             args = parse_train_args(argv)
         setup_compile_cache(args.compile_cache)
-        run_training(args, argv)
+        train_from_args(args, argv)
     except NonFiniteError as e:
         print(f"error: {e}; training stopped, the last good checkpoint is kept", file=sys.stderr)
         return EXIT_NON_FINITE

@@ -259,7 +259,7 @@ def _plot_distribution(args: EvalArgs) -> int:
 
 def check_args(args: EvalArgs) -> None:
     """Everything about the arguments that can be checked before a policy is loaded or an env built."""
-    from tqc_jax.runs import check_can_create
+    from tqc_jax.run_spec import check_can_create
 
     for flag, value in (("--episodes", args.episodes), ("--batch", args.batch), ("--width", args.width),
                         ("--height", args.height)):

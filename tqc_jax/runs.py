@@ -1,7 +1,9 @@
-"""The one run-directory writer: builds the program, trains it with the host driver, writes everything.
-
-`train_run(RunSpec(...))` is what `scripts/train.py` (`tqc_jax.cli`), `--num-seeds K` and the experiment
-grid (`tqc_jax.experiments.grid`) call. RUN_DIR holds
+"""One training run, start to end: `train_spec(RunSpec(...))` checks the spec, builds its program, restores
+or initialises, trains it with the host driver (`tqc_jax.driver`) and writes its run directory; the steps
+are `TrainingRun`'s. It is what `scripts/train.py` (`tqc_jax.cli`), `--num-seeds K` and the experiment grid
+(`tqc_jax.experiments.grid`) call. What it uses, one concern each: `tqc_jax.run_spec` (the spec and the
+checks of its directory), `tqc_jax.build` (its program), `tqc_jax.console` (what it prints),
+`tqc_jax.outputs` (the loggers and summaries), `tqc_jax.checkpoint`. RUN_DIR holds
 
 * one run: ``config.json``, ``metrics.jsonl/.csv``, ``tb/``, ``checkpoints/``, and at the end ``curve.png``,
   ``summary.json`` and ``policy/`` (the exported actor);
@@ -17,7 +19,7 @@ than the run has done) raises `RunError`/`ConfigError`/`CheckpointError`/`Logger
 the last good checkpoint. Nothing already written is overwritten: a resumed run appends (see
 `tqc_jax.logger`), and the final evaluation of a stopped run joins the last chunk's row.
 
-Multi-process runs (`--distributed`, `tqc_jax.distributed`): every process runs `train_run` with the same
+Multi-process runs (`--distributed`, `tqc_jax.distributed`): every process runs `train_spec` with the same
 spec (compared at the start: one line naming the first difference; a default run dir is process 0's) and
 takes every step together: the checks before anything is written (a failure on one process stops all),
 the restore, the chunks, the evaluations, the checkpoints (each process writes its shards) and the stop
@@ -30,250 +32,43 @@ their checkpoint shards.
 from __future__ import annotations
 
 import dataclasses
-import json
-import os
 import signal
 import sys
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Dict, List, Optional, Sequence, Union
+from typing import Any, Callable, Dict, List, Optional, Sequence
 
-from tqc_jax.config import MAX_SEED, CheckpointConfig, ConfigError, LogConfig, TrainConfig, to_dict
-from tqc_jax.stats import auc_summary, final_metrics, mean_std, seed_curves
+from tqc_jax.build import build_program, her_note
+from tqc_jax.config import to_dict
+from tqc_jax.console import Progress, start_lines, summary_line
+from tqc_jax.outputs import describe_device, open_loggers, seed_dirs, seed_summary, write_seed_summary
+from tqc_jax.run_spec import (RunError, RunResult, RunSpec, check_resume_steps, check_spec, default_run_dir,
+                              spec_settings)
+from tqc_jax.stats import final_metrics, mean_std
 from tqc_platform import package_versions
-from tqc_platform.errors import InputError
 
 ChunkHook = Callable[[Any, int, List[Dict[str, float]]], Any]
 
 
-class RunError(InputError):
-    """Bad input to a run (its directory, its devices, ...): one line for the user, nothing written."""
-
-
-class NoLogger:
-    """The logger of a process other than 0 in a multi-process run: it writes nothing (process 0 logs)."""
-
-    def __init__(self, run_dir: Path):
-        self.run_dir = Path(run_dir)
-
-    def log(self, step: int, metrics: Dict[str, Any]) -> None:
-        pass
-
-    def amend(self, step: int, metrics: Dict[str, Any]) -> None:
-        pass
-
-    def close(self, summary: Optional[Dict[str, Any]] = None) -> None:
-        pass
-
-
-@dataclass(frozen=True)
-class RunSpec:
-    """One training run (K seeds of it) and where it goes."""
-
-    cfg: TrainConfig
-    run_dir: Optional[Path] = None
-    """Default: runs/ENV-ALGO-sSEED[-kK]-TIMESTAMP."""
-    resume: bool = False
-    """Continue `run_dir` from its newest checkpoint (its stored config is the caller's to pass as `cfg`)."""
-    num_seeds: int = 1
-    devices: Union[int, str] = 1
-    host_env: Optional[str] = None
-    """A Gymnasium env id stepped on the host (`tqc_jax.host_loop`) instead of the MJX env `cfg.env`."""
-    max_minutes: Optional[float] = None
-    checkpoint: CheckpointConfig = field(default_factory=CheckpointConfig)
-    log: LogConfig = field(default_factory=LogConfig)
-    her_flags_given: bool = False
-    """The caller set --her.* explicitly: refused for an env without goals (instead of silently ignored)."""
-    handle_sigint: bool = True
-    """First Ctrl-C finishes the chunk, checkpoints and exports; the second aborts."""
-
-
-@dataclass
-class RunResult:
-    summary: Dict[str, Any]
-    histories: List[List[Dict[str, float]]]
-    program: Any
-    carry: Any
-    run_dir: Path
-
-
-# ------------------------------------------------------------------------------------------- helpers
-def describe_device() -> str:
-    import jax
-
-    d = jax.devices()[0]
-    return f"{jax.default_backend()} x{jax.device_count()} ({d.device_kind})"
-
-
-def default_run_dir(cfg: TrainConfig, num_seeds: int = 1) -> Path:
-    stamp = time.strftime("%Y%m%d-%H%M%S")
-    k = f"-k{num_seeds}" if num_seeds > 1 else ""
-    env = cfg.env.replace(":", "_").replace("/", "_")  # e.g. playground:CheetahRun
-    return Path("runs") / f"{env}-{cfg.algo}-s{cfg.loop.seed}{k}-{stamp}"
-
-
-def check_can_create(path: Path, flag: str, is_file: bool = False) -> None:
-    """`path` can be written: an existing directory (`is_file`: an existing writable file, not a directory),
-    or absent with nothing on the way to it a file and the deepest existing folder on the way writable (the
-    folders are created). `flag` names the option in the message."""
-    path = Path(path)
-    if path.exists():
-        if is_file and path.is_dir():
-            raise RunError(f"{flag} {path} is a directory; give a file name")
-        if not is_file and not path.is_dir():
-            raise RunError(f"{flag} {path} is a file, not a directory; choose another {flag}")
-        if is_file and not os.access(path, os.W_OK):
-            raise RunError(f"{flag} {path} is not writable")
-        return
-    for parent in path.absolute().parents:
-        if parent.exists():
-            if not parent.is_dir():
-                raise RunError(f"{flag} {path}: {parent} is a file, not a directory; choose another {flag}")
-            if not os.access(parent, os.W_OK | os.X_OK):
-                raise RunError(f"{flag} {path}: cannot create it, {parent} is not writable; choose another {flag}")
-            return
-
-
-def check_run_dir(run_dir: Path, resume: bool) -> None:
-    """A new run needs an empty or absent directory it can create; a resumed one an existing directory."""
-    check_can_create(run_dir, "--run-dir")
-    if resume:
-        return
-    if run_dir.exists() and any(run_dir.iterdir()):
-        what = "a different run" if (run_dir / "config.json").exists() else "other files"
-        raise RunError(
-            f"--run-dir {run_dir} already holds {what}; pass --resume {run_dir} to continue it or choose another --run-dir"
-        )
-
-
-def finished_steps(run_dir: Path) -> int:
-    """The env steps the run's summary.json reports (0 without one): what a finished run trained."""
-    try:
-        summary = json.loads((Path(run_dir) / "summary.json").read_text())
-    except (OSError, ValueError):
-        return 0
-    summary = summary.get("summary", summary) if isinstance(summary, dict) else {}  # one seed: the logger's wrapper
-    try:
-        return int(summary.get("env_steps") or 0)
-    except (TypeError, ValueError):
-        return 0
-
-
-def summary_line(m: dict) -> str:
-    parts = []
-    if "eval_success" in m:
-        parts.append(f"eval success {m['eval_success']:.3f}")
-    if "eval_return" in m:
-        parts.append(f"eval return {m['eval_return']:.1f}")
-    if "train_return" in m:
-        parts.append(f"train return {m['train_return']:.1f}")
-    return ", ".join(parts)
-
-
-class Progress:
-    """tqdm progress bar over env steps with steps/s, updates, the latest eval metric and the ETA (or one
-    line per chunk without a bar)."""
-
-    def __init__(self, total: int, start: int, enabled: bool, quiet: bool = False):
-        self.bar = None
-        self.quiet = quiet  # prints nothing (a process other than 0 of a multi-process run)
-        self.last_eval = ""
-        if enabled:
-            from tqdm import tqdm
-
-            self.bar = tqdm(total=total, initial=start, unit="step", unit_scale=True, dynamic_ncols=True,
-                            file=sys.stdout, smoothing=0.3)
-        self.pos = start
-
-    def update(self, step: int, m: dict) -> None:
-        if "eval_success" in m:
-            self.last_eval = f"succ={m['eval_success']:.2f}"
-        elif "eval_return" in m:
-            self.last_eval = f"ret={m['eval_return']:.1f}"
-        if self.quiet:
-            pass
-        elif self.bar is None:
-            print(f"step {step:,}  {m.get('sps', 0):,.0f} steps/s  {summary_line(m)}", flush=True)
-        else:
-            self.bar.update(step - self.pos)
-            post = {"sps": f"{m.get('sps', 0):,.0f}", "updates": f"{int(m.get('total_updates', 0)):,}"}
-            if self.last_eval:
-                post["eval"] = self.last_eval
-            self.bar.set_postfix(post, refresh=True)
-        self.pos = step
-
-    def close(self):
-        if self.bar is not None:
-            self.bar.close()
-
-
-def build_program(spec: RunSpec):
-    """The program of `spec`: the host-env path, or one of the compile modes (`tqc_jax.programs`)."""
-    import jax
-
-    from tqc_jax.parallel import DataParallelTrainer, check_divisible, parse_devices, resolve_devices
-    from tqc_jax.programs import SeedTrainer, Trainer
-
-    cfg = spec.cfg
-    try:
-        n = parse_devices(spec.devices)
-        n_devices = 1 if n == 1 else len(resolve_devices(n))
-    except ValueError as e:
-        raise RunError(str(e)) from None
-    if jax.process_count() > 1 and n_devices != jax.device_count():
-        raise RunError(f"--devices {spec.devices} with --distributed: a multi-process run trains on every process's "
-                       f"devices; pass --devices all ({jax.device_count()} devices over {jax.process_count()} processes)")
-    if spec.host_env:
-        if spec.num_seeds > 1:
-            raise RunError(f"--host-env is not supported with --num-seeds {spec.num_seeds} > 1 (the host env steps one "
-                           "run); train one seed per run instead")
-        if n_devices > 1:
-            raise RunError(f"--host-env is not supported with --devices {spec.devices} (multi-device runs step MJX "
-                           "envs only); use --devices 1 for it")
-        from tqc_jax.host_loop import HostTrainer
-
-        return HostTrainer(cfg, spec.host_env)
-    if n == 1:
-        return Trainer(cfg) if spec.num_seeds == 1 else SeedTrainer(cfg, spec.num_seeds)
-    try:
-        check_divisible(cfg, n_devices)
-    except ValueError as e:
-        raise RunError(str(e)) from None
-    return DataParallelTrainer(cfg, devices=n, num_seeds=spec.num_seeds)
-
-
-def _her_check(spec: RunSpec, program) -> Optional[str]:
-    """None, or the line saying that HER is off because the env has no goals. Explicit --her.* flags on such
-    an env are refused."""
-    her = spec.cfg.her
-    if program.goal_env or her.strategy == "none":
-        return None
-    if spec.her_flags_given:
-        raise ConfigError(f"--her.strategy {her.strategy}: {spec.cfg.env} is not a goal-conditioned env (no achieved/"
-                          "desired goals to relabel); leave out --her.* for it")
-    return f"HER: off ({spec.cfg.env} has no goals)"
-
-
-# ---------------------------------------------------------------------------------------------- train
-def train_run(spec: RunSpec, hooks: Sequence[ChunkHook] = (), say: Optional[Callable[[str], None]] = None,
-              program=None) -> RunResult:
+def train_spec(spec: RunSpec, hooks: Sequence[ChunkHook] = (), say: Optional[Callable[[str], None]] = None,
+               program=None) -> RunResult:
     """Trains `spec` and writes its run directory (see the module docstring). `hooks(carry, step, ms)` run
     after every chunk, before its metrics are logged (`ms`: one dict per seed, which a hook may add metrics
     to); one returning True stops the run. `program`: the one `build_program(spec)` returns, if already built."""
-    writer = RunWriter(spec, program=program, say=say)
+    run = TrainingRun(spec, program=program, say=say)
     try:
-        carry = writer.start()
-        carry = writer.train(carry, hooks)
-        return writer.finish(carry)
+        carry = run.start()
+        carry = run.train(carry, hooks)
+        return run.finish(carry)
     finally:
-        writer.close_checkpoints()  # also on an error: no checkpoint manager outlives the run
+        run.close_checkpoints()  # also on an error: no checkpoint manager outlives the run
 
 
-class RunWriter:
-    """The steps of `train_run`: `__init__` checks the directory and builds the program (nothing written yet),
-    `start` restores or initialises, compiles and opens the logs, `train` runs the driver with the per-chunk
-    bookkeeping (`on_chunk`), `finish` evaluates a stopped run, checkpoints, exports and writes the summaries."""
+class TrainingRun:
+    """The steps of `train_spec`: `__init__` checks the spec and its directory and builds the program (nothing
+    written yet), `start` restores or initialises, compiles and opens the logs, `train` runs the driver with
+    the per-chunk bookkeeping (`on_chunk`), `finish` evaluates a stopped run, checkpoints, exports and writes
+    the summaries."""
 
     def __init__(self, spec: RunSpec, program=None, say: Optional[Callable[[str], None]] = None):
         from tqc_jax import distributed
@@ -289,29 +84,17 @@ class RunWriter:
 
     def check(self, spec: RunSpec, program) -> None:
         """Everything `__init__` checks before anything is written, and the program built."""
-        self.spec, self.cfg, self.k = spec, spec.cfg, spec.num_seeds
-        if spec.resume and spec.run_dir is None:
-            raise RunError("resume needs the run directory")
-        if not isinstance(self.k, int) or isinstance(self.k, bool) or self.k < 1:
-            raise RunError(f"--num-seeds must be a positive integer, got {self.k!r}")
-        if self.cfg.loop.seed + self.k - 1 > MAX_SEED:
-            raise RunError(f"--seed {self.cfg.loop.seed} with --num-seeds {self.k}: the seeds run up to "
-                           f"{self.cfg.loop.seed + self.k - 1}, past the largest seed {MAX_SEED}")
-        self.run_dir = Path(spec.run_dir) if spec.run_dir is not None else default_run_dir(self.cfg, self.k)
-        check_run_dir(self.run_dir, spec.resume)
-        if spec.max_minutes is not None and not spec.max_minutes > 0:
-            raise RunError(f"--max-minutes must be positive, got {spec.max_minutes}")
-        from tqc_jax.logger import check_sinks
+        from tqc_jax.logger import check_logs, check_sinks
 
+        self.spec, self.cfg, self.k = spec, spec.cfg, spec.num_seeds
+        self.run_dir = check_spec(spec)
         check_sinks(spec.log.tensorboard, spec.log.wandb_project)  # before anything compiles
         self.program = build_program(spec) if program is None else program
         if spec.resume:
-            self.check_resume_steps()
-            from tqc_jax.logger import check_logs
-
-            for d in ([self.run_dir] if self.k == 1 else [self.run_dir / f"seed_{s}" for s in self.program.seeds]):
+            check_resume_steps(self.run_dir, self.program.total_env_steps, self.cfg.loop.total_steps, self.k)
+            for d in seed_dirs(self.run_dir, self.program.seeds):
                 check_logs(d)  # a damaged metrics.jsonl is named now, not after the compilation
-        self.her_note = _her_check(spec, self.program)
+        self.her_note = her_note(spec, self.program)
         self.histories: List[List[Dict[str, float]]] = [[] for _ in range(self.k)]
         self.versions, self.device = package_versions(), describe_device()  # once per run, for every file
         self.reported: Dict[str, float] = {}
@@ -323,54 +106,15 @@ class RunWriter:
         if self.ckpt is not None:
             self.ckpt.close()
 
-    def check_resume_steps(self) -> None:
-        """A resumed run must have env steps left to train (or, trained to the end, be missing its summary)."""
-        from tqc_jax.checkpoint import list_steps
-
-        steps = list_steps(self.run_dir / "checkpoints")
-        if not steps:
-            return  # `start` names the missing checkpoint
-        done, total = steps[-1], self.program.total_env_steps
-        per_seed = " per seed" if self.k > 1 else ""
-        if done > total:
-            raise RunError(f"--resume {self.run_dir}: the run has trained {done:,} env steps{per_seed}, more than "
-                           f"--total-steps {self.cfg.loop.total_steps:,} ({total:,} in whole chunks); pass a larger "
-                           "--total-steps to continue it")
-        if done == total and finished_steps(self.run_dir) >= total:
-            raise RunError(f"--resume {self.run_dir}: the run already finished its {total:,} env steps{per_seed}; "
-                           "pass a larger --total-steps to continue it")
-
     # ------------------------------------------------------------------------------------------- start
-    def announce(self) -> None:
-        from tqc_jax.programs import describe_buffer
-
-        spec, cfg, k, program = self.spec, self.cfg, self.k, self.program
-        what = f", {k} seeds {program.seeds} vmapped" if k > 1 else ""
-        self.say(f"tqc-jax {cfg.algo} on {cfg.env}{what} | device: {self.device}")
-        if program.num_devices > 1 or spec.host_env:
-            self.say(program.describe())
-        if program.num_devices > 1:
-            from tqc_jax import distributed
-
-            processes = f" over {distributed.process_count()} processes" if self.multi_process else ""
-            self.say(program.communication().describe() + processes)
-        self.say(json.dumps({"train": to_dict(cfg), "checkpoint": dataclasses.asdict(spec.checkpoint), "num_seeds": k},
-                            default=str))
-        if self.her_note:
-            self.say(self.her_note)
-        self.say(describe_buffer(program))
-        loop = cfg.loop
-        self.say(f"{program.total_env_steps:,} env steps{' per seed' if k > 1 else ''} in chunks of "
-                 f"{loop.steps_per_chunk} vector steps x {loop.num_envs} envs; {loop.grad_updates_per_step} updates "
-                 f"of batch {loop.batch_size} per vector step")
-
     def start(self):
         """The carry to train from (restored or new), compiled; the checkpointer and the logs opened."""
         from tqc_jax import distributed
         from tqc_jax.checkpoint import Checkpointer
 
         spec, program = self.spec, self.program
-        self.announce()
+        for line in start_lines(spec, program, self.device, distributed.process_count(), self.her_note):
+            self.say(line)
         distributed.agree(program.check_fits, "checking that the replay buffer fits")  # memory is per process
         self.ckpt = Checkpointer(self.run_dir / "checkpoints", keep=spec.checkpoint.keep,
                                  save_buffer=spec.checkpoint.save_buffer, algo=spec.cfg.algo)
@@ -384,7 +128,8 @@ class RunWriter:
         times = program.compile(carry)
         if "chunk" in times:
             self.say(f"compiled the training chunk in {times['chunk']:.1f} s; the evaluation compiles in the background")
-        self.loggers = self.open_loggers(program.env_steps(carry) if spec.resume else None)
+        self.loggers = open_loggers(spec, program, self.run_dir, self.versions, self.device,
+                                    program.env_steps(carry) if spec.resume else None, writes=self.primary)
         return carry
 
     def restore(self):
@@ -398,30 +143,6 @@ class RunWriter:
         if len(self.histories) != self.k:
             raise RunError(f"--resume {self.run_dir}: the checkpoint holds {len(self.histories)} seed(s), not {self.k}")
         return carry
-
-    def open_loggers(self, resume_step: Optional[int]) -> list:
-        from tqc_jax.logger import RunLogger, write_config
-
-        spec, cfg, program = self.spec, self.cfg, self.program
-        if not self.primary:
-            dirs = [self.run_dir] if self.k == 1 else [self.run_dir / f"seed_{s}" for s in program.seeds]
-            return [NoLogger(d) for d in dirs]
-        stored = {"train": to_dict(cfg), "algo": cfg.algo, "host_env": spec.host_env, "num_seeds": self.k,
-                  "seeds": program.seeds, "checkpoint": dataclasses.asdict(spec.checkpoint),
-                  "log": dataclasses.asdict(spec.log), "versions": self.versions, "device": self.device,
-                  "devices": program.num_devices}
-        if spec.resume:  # what the interrupted run stored stays in config.json (a changed one goes to config.<n>.json)
-            stored = json.loads((self.run_dir / "config.json").read_text())
-        sinks = {"tensorboard": spec.log.tensorboard, "wandb_project": spec.log.wandb_project,
-                 "resume_step": resume_step}
-        if self.k == 1:
-            return [RunLogger(self.run_dir, stored, **sinks)]
-        write_config(self.run_dir, stored)
-        loggers = []
-        for s in program.seeds:
-            seed_cfg = dataclasses.replace(cfg, loop=dataclasses.replace(cfg.loop, seed=s))
-            loggers.append(RunLogger(self.run_dir / f"seed_{s}", dict(stored, train=to_dict(seed_cfg), seed=s), **sinks))
-        return loggers
 
     # ------------------------------------------------------------------------------------------- train
     def meta(self) -> dict:
@@ -443,7 +164,7 @@ class RunWriter:
         from tqc_jax.driver import run
 
         start = self.program.env_steps(carry)
-        self.progress = Progress(self.program.total_env_steps, start, self.spec.log.progress_bar and self.primary,
+        self.progress = Progress(self.program.total_env_steps, start, self.spec.log.progress_bar,
                                  quiet=not self.primary)
         self.totals = [sum(h.get("updates", 0) for h in hist) for hist in self.histories]
         self.offsets = [hist[-1]["wall_time"] if hist else 0.0 for hist in self.histories]
@@ -535,31 +256,18 @@ class RunWriter:
 
     def close_seed(self, i: int, carry, final_step: int, final: Dict[str, float]) -> Dict[str, Any]:
         """Seed i's summary.json and curve (through its logger) and its exported policy."""
-        program, hist, logger = self.program, self.histories[i], self.loggers[i]
-        summary = {"env": self.cfg.env, "algo": self.cfg.algo, "seed": program.seeds[i], "env_steps": final_step,
-                   "wall_time_s": hist[-1].get("wall_time") if hist else None, "final": final,
-                   "best_eval_return": max((h["eval_return"] for h in hist if "eval_return" in h), default=None),
-                   "best_eval_success": max((h["eval_success"] for h in hist if "eval_success" in h), default=None),
-                   "device": self.device, "devices": program.num_devices, "versions": self.versions,
-                   "compile_s": dict(program.compile_times), "first_chunk_s": self.reported.get("first_chunk_s"),
-                   "run_dir": str(logger.run_dir)}
+        logger = self.loggers[i]
+        summary = seed_summary(self.cfg, self.program, i, self.histories[i], final_step, final, self.device,
+                               self.versions, self.reported.get("first_chunk_s"), logger.run_dir)
         if self.spec.log.export_policy:
             from tqc_jax.policy import export_policy
 
             if self.primary:
-                export_policy(program, program.agent_state(carry, i), logger.run_dir / "policy", overwrite=True)
+                export_policy(self.program, self.program.agent_state(carry, i), logger.run_dir / "policy",
+                              overwrite=True)
             summary["policy"] = str(logger.run_dir / "policy")
         logger.close(summary)
         return summary
-
-
-def spec_settings(spec: RunSpec) -> Dict[str, Any]:
-    """What every process of a multi-process run must agree on: the whole spec as JSON-able values."""
-    return {"train": to_dict(spec.cfg), "run_dir": None if spec.run_dir is None else str(spec.run_dir),
-            "resume": spec.resume, "num_seeds": spec.num_seeds, "devices": str(spec.devices),
-            "host_env": spec.host_env, "max_minutes": spec.max_minutes,
-            "checkpoint": dataclasses.asdict(spec.checkpoint), "log": dataclasses.asdict(spec.log),
-            "her_flags_given": spec.her_flags_given, "handle_sigint": spec.handle_sigint}
 
 
 def shared_spec(spec: RunSpec) -> RunSpec:
@@ -574,27 +282,4 @@ def shared_spec(spec: RunSpec) -> RunSpec:
     return spec
 
 
-def write_seed_summary(run_dir: Path, cfg: TrainConfig, program, histories, per_seed, finals, final_step: int,
-                       wall_time: float) -> dict:
-    """The K-seed files at the top of RUN_DIR: metrics.csv (seed column), curves.png, summary.json."""
-    from tqc_jax import plots
-    from tqc_jax.logger import RESERVED, atomic_write_text, columns, csv_text
-
-    k = len(histories)
-    rows = [dict(m, step=m["env_steps"]) for hist in histories for m in hist]
-    cols = ["seed", "step"] + [c for c in columns(rows) if c not in ("seed", "step") + RESERVED]
-    atomic_write_text(run_dir / "metrics.csv", csv_text(rows, cols))
-    key = program.loop.main_metric
-    curve = seed_curves(histories, key)
-    plots.plot_learning_curves({f"{cfg.algo} ({k} seeds)": curve}, run_dir / "curves.png", ylabel=key, title=cfg.env)
-    over = {m: mean_std([f.get(m) for f in finals]) for m in sorted({m for f in finals for m in f})}
-    summary = {"env": cfg.env, "algo": cfg.algo, "num_seeds": k, "seeds": program.seeds, "env_steps": final_step,
-               "wall_time_s": wall_time, "final_mean_std": over, "per_seed": per_seed,
-               "auc_" + key: auc_summary(curve), "device": describe_device(), "versions": package_versions(),
-               "compile_s": dict(program.compile_times), "run_dir": str(run_dir)}
-    atomic_write_text(run_dir / "summary.json", json.dumps(summary, indent=2, sort_keys=True, default=str))
-    return summary
-
-
-__all__ = ["RunSpec", "RunResult", "RunError", "RunWriter", "train_run", "build_program", "check_run_dir", "check_can_create",
-           "default_run_dir", "describe_device", "finished_steps", "Progress", "summary_line"]
+__all__ = ["TrainingRun", "train_spec", "shared_spec", "ChunkHook"]

@@ -1,4 +1,4 @@
-"""Experiments on top of the run writer (`tqc_jax.runs`) and its vmapped seeds (`tqc_jax.programs`):
+"""Experiments on top of the training runs (`tqc_jax.runs`) and its vmapped seeds (`tqc_jax.programs`):
 
 * `overestimation`: critic estimate Q(s, a) vs the discounted Monte-Carlo return on evaluation rollouts;
 * `table`: results JSON and markdown tables (the statistics over seeds are `tqc_jax.stats`);

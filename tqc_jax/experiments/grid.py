@@ -169,7 +169,7 @@ def cell_state(grid: GridConfig, cell: Cell) -> str:
     """'new' (no directory), 'done' (trained to the end: its summary says so), 'partial' (checkpointed, to be
     resumed) or 'broken' (neither: stopped before its first checkpoint)."""
     from tqc_jax.loop import planned_env_steps
-    from tqc_jax.runs import finished_steps
+    from tqc_jax.run_spec import finished_steps
 
     d = cell_dir(grid, cell)
     if not d.exists():
@@ -188,7 +188,9 @@ def run_cell(cell: Cell, grid: GridConfig, log=print, deadline: Optional[float] 
     grid's time budget stopped it first (its checkpoint is kept; the next call resumes it). The budget is checked
     after every chunk: `clock() > deadline` stops the cell there."""
     from tqc_jax.experiments.overestimation import BiasProbe
-    from tqc_jax.runs import RunSpec, build_program, train_run
+    from tqc_jax.build import build_program
+    from tqc_jax.run_spec import RunSpec
+    from tqc_jax.runs import train_spec
 
     t0 = time.monotonic()
     state = cell_state(grid, cell)
@@ -223,7 +225,7 @@ def run_cell(cell: Cell, grid: GridConfig, log=print, deadline: Optional[float] 
             return True
         return False
 
-    result = train_run(spec, hooks=[hook], say=lambda line: None, program=program)
+    result = train_spec(spec, hooks=[hook], say=lambda line: None, program=program)
     if stopped["by_budget"] and result.summary.get("env_steps", 0) < program.total_env_steps:
         log(f"[{cell.label}] stopped by the grid's time budget at env step {result.summary['env_steps']:,}; "
             "the next call resumes it")
@@ -373,7 +375,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     """The grid's command line. Bad input (`tqc_platform.errors.InputError`) is one line and exit status 2, before
     anything is written; anything else keeps its traceback."""
     from tqc_jax.cliutil import report_input_error, tyro_cli
-    from tqc_jax.runs import check_can_create
+    from tqc_jax.run_spec import check_can_create
     from tqc_platform.errors import InputError
 
     try:

@@ -1,0 +1,159 @@
+"""What one training run is and where it goes: `RunSpec` (the config, K seeds, devices, the run directory,
+checkpoint and log settings), `RunResult`, and the checks on a spec and its directory that come before
+anything is built or written (`check_spec`, `check_run_dir`, `check_can_create`).
+
+Bad input raises `RunError` (a `tqc_platform.errors.InputError`: one line for the user, exit status 2).
+`tqc_jax.runs.train_spec` trains a spec; `tqc_jax.build` builds its program.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Dict, List, Optional, Union
+
+from tqc_jax.config import MAX_SEED, CheckpointConfig, LogConfig, TrainConfig, to_dict
+from tqc_platform.errors import InputError
+
+
+class RunError(InputError):
+    """Bad input to a run (its directory, its devices, ...): one line for the user, nothing written."""
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One training run (K seeds of it) and where it goes."""
+
+    cfg: TrainConfig
+    run_dir: Optional[Path] = None
+    """Default: runs/ENV-ALGO-sSEED[-kK]-TIMESTAMP."""
+    resume: bool = False
+    """Continue `run_dir` from its newest checkpoint (its stored config is the caller's to pass as `cfg`)."""
+    num_seeds: int = 1
+    devices: Union[int, str] = 1
+    host_env: Optional[str] = None
+    """A Gymnasium env id stepped on the host (`tqc_jax.host_loop`) instead of the MJX env `cfg.env`."""
+    max_minutes: Optional[float] = None
+    checkpoint: CheckpointConfig = field(default_factory=CheckpointConfig)
+    log: LogConfig = field(default_factory=LogConfig)
+    her_flags_given: bool = False
+    """The caller set --her.* explicitly: refused for an env without goals (instead of silently ignored)."""
+    handle_sigint: bool = True
+    """First Ctrl-C finishes the chunk, checkpoints and exports; the second aborts."""
+
+
+@dataclass
+class RunResult:
+    summary: Dict[str, Any]
+    histories: List[List[Dict[str, float]]]
+    program: Any
+    carry: Any
+    run_dir: Path
+
+
+def spec_settings(spec: RunSpec) -> Dict[str, Any]:
+    """The whole spec as JSON-able values (what every process of a multi-process run must agree on)."""
+    return {"train": to_dict(spec.cfg), "run_dir": None if spec.run_dir is None else str(spec.run_dir),
+            "resume": spec.resume, "num_seeds": spec.num_seeds, "devices": str(spec.devices),
+            "host_env": spec.host_env, "max_minutes": spec.max_minutes,
+            "checkpoint": dataclasses.asdict(spec.checkpoint), "log": dataclasses.asdict(spec.log),
+            "her_flags_given": spec.her_flags_given, "handle_sigint": spec.handle_sigint}
+
+
+def default_run_dir(cfg: TrainConfig, num_seeds: int = 1) -> Path:
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    k = f"-k{num_seeds}" if num_seeds > 1 else ""
+    env = cfg.env.replace(":", "_").replace("/", "_")  # e.g. playground:CheetahRun
+    return Path("runs") / f"{env}-{cfg.algo}-s{cfg.loop.seed}{k}-{stamp}"
+
+
+def check_spec(spec: RunSpec) -> Path:
+    """The checks of `spec` alone (seeds, --max-minutes, the run directory); returns the run directory (the
+    default one where `spec` names none)."""
+    k, seed = spec.num_seeds, spec.cfg.loop.seed
+    if spec.resume and spec.run_dir is None:
+        raise RunError("resume needs the run directory")
+    if not isinstance(k, int) or isinstance(k, bool) or k < 1:
+        raise RunError(f"--num-seeds must be a positive integer, got {k!r}")
+    if seed + k - 1 > MAX_SEED:
+        raise RunError(f"--seed {seed} with --num-seeds {k}: the seeds run up to {seed + k - 1}, past the largest "
+                       f"seed {MAX_SEED}")
+    run_dir = Path(spec.run_dir) if spec.run_dir is not None else default_run_dir(spec.cfg, k)
+    check_run_dir(run_dir, spec.resume)
+    if spec.max_minutes is not None and not spec.max_minutes > 0:
+        raise RunError(f"--max-minutes must be positive, got {spec.max_minutes}")
+    return run_dir
+
+
+def check_can_create(path: Path, flag: str, is_file: bool = False) -> None:
+    """`path` can be written: an existing directory (`is_file`: an existing writable file, not a directory),
+    or absent with nothing on the way to it a file and the deepest existing folder on the way writable (the
+    folders are created). `flag` names the option in the message."""
+    path = Path(path)
+    if path.exists():
+        if is_file and path.is_dir():
+            raise RunError(f"{flag} {path} is a directory; give a file name")
+        if not is_file and not path.is_dir():
+            raise RunError(f"{flag} {path} is a file, not a directory; choose another {flag}")
+        if is_file and not os.access(path, os.W_OK):
+            raise RunError(f"{flag} {path} is not writable")
+        return
+    for parent in path.absolute().parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise RunError(f"{flag} {path}: {parent} is a file, not a directory; choose another {flag}")
+            if not os.access(parent, os.W_OK | os.X_OK):
+                raise RunError(f"{flag} {path}: cannot create it, {parent} is not writable; choose another {flag}")
+            return
+
+
+def check_run_dir(run_dir: Path, resume: bool) -> None:
+    """A new run needs an empty or absent directory it can create; a resumed one an existing directory."""
+    check_can_create(run_dir, "--run-dir")
+    if resume:
+        return
+    if run_dir.exists() and any(run_dir.iterdir()):
+        what = "a different run" if (run_dir / "config.json").exists() else "other files"
+        raise RunError(
+            f"--run-dir {run_dir} already holds {what}; pass --resume {run_dir} to continue it or choose another --run-dir"
+        )
+
+
+def finished_steps(run_dir: Path) -> int:
+    """The env steps the run's summary.json reports (0 without one): what a finished run trained."""
+    try:
+        summary = json.loads((Path(run_dir) / "summary.json").read_text())
+    except (OSError, ValueError):
+        return 0
+    summary = summary.get("summary", summary) if isinstance(summary, dict) else {}  # one seed: the logger's wrapper
+    try:
+        return int(summary.get("env_steps") or 0)
+    except (TypeError, ValueError):
+        return 0
+
+
+def check_resume_steps(run_dir: Path, total_env_steps: int, total_steps: int, num_seeds: int) -> None:
+    """A resumed run must have env steps left to train (or, trained to the end, be missing its summary):
+    `total_env_steps` is what the program trains (whole chunks), `total_steps` the --total-steps asked for."""
+    from tqc_jax.checkpoint import list_steps
+
+    steps = list_steps(run_dir / "checkpoints")
+    if not steps:
+        return  # the restore names the missing checkpoint
+    done = steps[-1]
+    per_seed = " per seed" if num_seeds > 1 else ""
+    if done > total_env_steps:
+        raise RunError(f"--resume {run_dir}: the run has trained {done:,} env steps{per_seed}, more than "
+                       f"--total-steps {total_steps:,} ({total_env_steps:,} in whole chunks); pass a larger "
+                       "--total-steps to continue it")
+    if done == total_env_steps and finished_steps(run_dir) >= total_env_steps:
+        raise RunError(f"--resume {run_dir}: the run already finished its {total_env_steps:,} env steps{per_seed}; "
+                       "pass a larger --total-steps to continue it")
+
+
+__all__ = ["RunSpec", "RunResult", "RunError", "spec_settings", "default_run_dir", "check_spec", "check_can_create",
+           "check_run_dir", "finished_steps", "check_resume_steps"]
