@@ -318,7 +318,7 @@ def collect_results(plan: dict) -> List[dict]:
             summary = _read_json(d / "summary.json") or {}
             summary = summary.get("summary", summary)
             compiled = summary.get("compile_s") or {}
-            if "chunk" in compiled:  # measured by the run (the chunk ahead of time, the evaluation in the background)
+            if "chunk" in compiled:  # measured by the run (runs of older code also compiled a separate evaluation)
                 r["compile_chunk_s"] = compiled["chunk"]
                 r["compile_evaluate_s"] = compiled.get("evaluate")
             r["policy"] = str(d / "policy") if (d / "policy").is_dir() else None

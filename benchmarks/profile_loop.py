@@ -16,10 +16,11 @@ a real run (after `--fill` chunks filled the buffer), timed over what one chunk 
 * ``insert``: `rb.add` x K of one vector step's transitions (buffer donated, in place);
 * ``sampling``: `loop.sample_batches` x K (G x B transitions per call, HER relabeling for goal envs);
 * ``updates``: `agent.update_many` x K on pre-sampled batches (G updates each);
-* ``chunk``: the whole chunk (`Trainer.chunk`: the above plus acting, the normaliser and the scan);
+* ``chunk``: the whole chunk (`Trainer.chunk_program` without its evaluation: the above plus acting, the
+  normaliser, the scan and its idle evaluation iterations);
   ``rest`` = chunk - (env + insert + sampling + updates): acting, normaliser, metrics, and any overlap;
-* ``evaluate``: `loop.evaluate` (num_eval_envs deterministic episodes), and its share per chunk at the
-  preset's eval_every;
+* ``evaluate``: the same program with training off and evaluation on (num_eval_envs deterministic episodes;
+  compiled with the chunk), and its share per chunk at the preset's eval_every;
 * ``host``: the driver's work between chunks (`program.env_steps`, `program.split_metrics`,
   `ChunkReport.metrics/finish`, one logger-like row as JSON), and ``logger``: one real `RunLogger.log`
   (JSONL, CSV, TensorBoard) into a temporary directory. The driver waits for each chunk (env_steps reads
@@ -49,7 +50,7 @@ import jax.numpy as jnp
 from tqc_jax import buffer as rb
 from tqc_jax.driver import ChunkReport
 from tqc_jax.obs import flat_obs
-from tqc_jax.programs import Trainer
+from tqc_jax.programs import Trainer, flags
 
 IN_CHUNK = ("env", "insert", "sampling", "updates")
 
@@ -122,12 +123,11 @@ def programs(loop, carry):
     record = {f: getattr(tr, f) for f in rb.FIELDS}
     batches = jax.eval_shape(lambda b, kk: loop.sample_batches(b, kk, g), carry.buffer, key)
     return {  # name: (fn, example args, donated args)
-        "chunk": (loop.chunk, (carry,), (0,)),
+        "chunk": (loop.chunk, (carry, *flags(True, False), key), (0,)),
         "env": (env_k, (carry.env, key), (0,)),
         "insert": (insert_k, (carry.buffer, record, tr.done), (0,)),
         "sampling": (sample_k, (carry.buffer, key), ()),
         "updates": (updates_k, (carry.agent, batches, key), (0,)),
-        "evaluate": (loop.evaluate, (carry.agent, key), ()),
     }
 
 
@@ -155,9 +155,10 @@ def profile(args) -> dict:
 
     # The whole chunk first: it also fills the buffer the parts then work on.
     holder = {"c": carry}
+    no_eval_key = jax.random.PRNGKey(123)
 
     def run_chunk():
-        holder["c"], holder["m"] = compiled["chunk"](holder["c"])
+        holder["c"], holder["m"], _ = compiled["chunk"](holder["c"], *flags(True, False), no_eval_key)
         return holder["m"]
 
     for _ in range(args.fill):
@@ -188,7 +189,14 @@ def profile(args) -> dict:
     timed("updates", copy_tree(carry.agent), (batches, key), k)
     eval_key = jax.random.PRNGKey(7)
     per_chunk = min(1.0, loop.env_steps_per_chunk / lc.eval_every) if lc.eval_every else 0.0  # at most one per chunk
-    timed("evaluate", carry.agent, (eval_key,), per_chunk)
+
+    def run_eval():  # the chunk's program, training off: the carry comes back unchanged
+        holder["c"], _, ev = compiled["chunk"](holder["c"], *flags(False, True), eval_key)
+        return ev
+
+    parts["evaluate"] = dict(median_ms(run_eval, args.repeats), calls_per_chunk=per_chunk, compile_s=None)
+    say(f"evaluate: {parts['evaluate']['ms']:.2f} ms")
+    carry = holder["c"]
 
     # host: what the driver does between chunks, on the last chunk's metrics.
     metrics = holder["m"]
@@ -224,7 +232,7 @@ def profile(args) -> dict:
         try:
             with jax.profiler.trace(args.trace):
                 jax.block_until_ready(run_chunk())
-                jax.block_until_ready(compiled["evaluate"](holder["c"].agent, eval_key))
+                jax.block_until_ready(run_eval())
             say(f"trace of one chunk and one evaluation: {args.trace}")
         except Exception as e:  # noqa: BLE001 - a profiler that cannot start must not lose the timings
             trace_error = f"{type(e).__name__}: {str(e).splitlines()[0][:300]}"

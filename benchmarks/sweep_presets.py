@@ -67,7 +67,7 @@ def compile_point(cfg) -> dict:
 
     trainer = Trainer(cfg)
     trainer.check_fits()
-    return trainer.compile(trainer.init(), background_eval=False)
+    return trainer.compile(trainer.init())
 
 
 def run_point(cfg, args) -> dict:

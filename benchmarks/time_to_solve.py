@@ -9,8 +9,8 @@ This checkout (default): the env's preset (train.py flags after ``--`` change it
 without the replay buffer), with a hook that stops the run at the first evaluation whose main metric (eval
 success for goal envs, else eval return) is >= `--threshold`, or at `--max-minutes`. Seconds count from this
 process's start (interpreter start-up, imports, env build and compilation included); compilation is also
-reported on its own (`compile_seconds`: the training chunk, on the critical path; `compile_times`: every
-program, the evaluation's compiled in the background).
+reported on its own (`compile_seconds`: the training chunk, its evaluation inside, on the critical path;
+`compile_times`: every program the run compiled).
 
 ``--code DIR`` runs another checkout's own ``DIR/scripts/train.py --env ENV --max-minutes M ...`` instead (a
 child process with DIR first on PYTHONPATH, in place of this checkout), watches its ``metrics.jsonl`` and

@@ -9,7 +9,7 @@ initial state and goal from the carried key.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -95,9 +95,20 @@ class VectorEnv:
         key, k_reset = jax.random.split(key)
         return VecState(env=self._reset_batch(k_reset), key=key)
 
-    def step(self, vstate: VecState, action: jax.Array) -> tuple[VecState, Transition]:
+    def step(self, vstate: VecState, action: jax.Array, axis_names: Sequence[str] = ()) -> tuple[VecState, Transition]:
+        """One batched step of every env, then `auto_reset` (see there for `axis_names`)."""
+        return self.auto_reset(vstate, action, jax.vmap(self.env.step)(vstate.env, action), axis_names)
+
+    def auto_reset(self, vstate: VecState, action: jax.Array, nxt: State,
+                   axis_names: Sequence[str] = ()) -> tuple[VecState, Transition]:
+        """The rest of a step whose physics the caller ran (`nxt = vmap(self.env.step)(vstate.env, action)`):
+        resets the finished envs and returns the transitions.
+
+        The reset is skipped (a real `lax.cond` branch) on the steps where no env is done. Under `vmap` a
+        batched predicate would turn that `cond` into a `select` computing the reset every step, so
+        `axis_names` names the vmap axes (e.g. a seed axis) the predicate is reduced over: the reset then
+        runs when any env of any of them is done, and only the done rows take it, as before."""
         prev = vstate.env
-        nxt = jax.vmap(self.env.step)(prev, action)
         done = jnp.maximum(nxt.terminated, nxt.truncated) > 0
         key, k_reset = jax.random.split(vstate.key)
 
@@ -110,8 +121,11 @@ class VectorEnv:
 
             return jax.tree_util.tree_map(pick, fresh, nxt)
 
+        any_done = jnp.any(done)
+        for name in axis_names:
+            any_done = jax.lax.psum(any_done.astype(jnp.int32), name) > 0
         # Resetting costs about one physics step; skip it on the (common) steps where no env is done.
-        after = jax.lax.cond(jnp.any(done), reset_done, lambda _: nxt, None)
+        after = jax.lax.cond(any_done, reset_done, lambda _: nxt, None)
         transition = Transition(
             obs=prev.obs,
             action=action,

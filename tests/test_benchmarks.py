@@ -38,7 +38,7 @@ def test_profile_loop(tmp_path):
              "--eval-envs", 4, "--capacity", 400, "--repeats", 2]
     run("profile_loop.py", *sizes, "--compile-only", "--out", tmp_path / "c.json", "--", *TINY_AGENT)
     first = json.loads((tmp_path / "c.json").read_text())
-    assert first["compile_only"] and set(first["parts"]) == {"chunk", "env", "insert", "sampling", "updates", "evaluate"}
+    assert first["compile_only"] and set(first["parts"]) == {"chunk", "env", "insert", "sampling", "updates"}
     run("profile_loop.py", *sizes, "--compile-from", tmp_path / "c.json", "--trace", tmp_path / "trace",
         "--out", tmp_path / "p.json", "--", *TINY_AGENT)
     res = json.loads((tmp_path / "p.json").read_text())
@@ -46,8 +46,9 @@ def test_profile_loop(tmp_path):
     assert set(parts) == {"chunk", "env", "insert", "sampling", "updates", "rest", "evaluate", "host", "logger"}
     for name in ("chunk", "env", "insert", "sampling", "updates", "evaluate", "host", "logger"):
         assert parts[name]["ms"] > 0 and len(parts[name]["all_ms"]) == 2, name
-    for name in ("chunk", "env", "insert", "sampling", "updates", "evaluate"):
+    for name in ("chunk", "env", "insert", "sampling", "updates"):
         assert parts[name]["compile_s"] == first["parts"][name]["compile_s"] and parts[name]["load_s"] > 0
+    assert parts["evaluate"]["compile_s"] is None  # the chunk's program, training off: compiled with the chunk
     assert parts["chunk"]["share_of_chunk"] == 1.0 and parts["env"]["calls_per_chunk"] == 5
     assert res["agent"]["actor_hidden"] == [16] and res["num_envs"] == 4 and res["steps_per_chunk"] == 5
     md = (tmp_path / "p.md").read_text()
@@ -92,7 +93,7 @@ def test_time_to_solve_here_and_other_checkout(tmp_path):
         assert row["reached"] and row["env_steps_to_threshold"] == 100 and row["metric"] == "eval_success"
         assert 0 < row["first_chunk_seconds"] <= row["seconds_to_threshold"]
     new, old_row = rows
-    assert new["code"] == "this checkout" and new["compile_seconds"] > 0 and "evaluate" in new["compile_times"]
+    assert new["code"] == "this checkout" and new["compile_seconds"] > 0 and set(new["compile_times"]) == {"chunk"}
     assert old_row["git_rev"] == "fake0001" and old_row["compile_seconds"] is None and old_row["exit_status"] == 0
     assert old_row["env_steps_total"] < 100_000  # stopped at the threshold, not run to --total-steps
 

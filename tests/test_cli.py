@@ -258,7 +258,7 @@ def test_compile_cache_option(capsys, tmp_path):
 
 def test_compile_times_are_logged(finished_run):
     summary = json.loads((finished_run / "summary.json").read_text())["summary"]
-    assert summary["compile_s"]["chunk"] > 0 and summary["compile_s"]["evaluate"] > 0
+    assert summary["compile_s"]["chunk"] > 0 and set(summary["compile_s"]) == {"chunk"}  # evaluation inside
     assert summary["first_chunk_s"] >= summary["compile_s"]["chunk"]
 
 

@@ -226,7 +226,7 @@ for a, b in zip(jax.tree_util.tree_leaves(single.agent), jax.tree_util.tree_leav
 
 carry, history = dp.run(carry)
 check_layout(carry)
-assert dp.chunk._cache_size() == 1, "one compilation for all chunks"
+assert dp.chunk_program._cache_size() == 1, "one compilation for all chunks (evaluations included)"
 assert [h["env_steps"] for h in history] == [100, 200, 300]
 last = history[-1]
 assert "eval_success" in last and "eval_return" in last and np.isfinite(last["critic_loss"])
@@ -281,6 +281,69 @@ def test_two_devices_trainer(tmp_path):
     devices, normaliser statistics over every env, and the 2-device run learning the known Q values like
     the 1-device run."""
     run_two_devices(TRAINER_SCRIPT, tmp_path)
+
+
+EVAL_SCRIPT = r"""
+import conftest  # noqa: F401 - registers the toy envs
+import jax
+import toy_envs
+from tqc_jax.config import BufferConfig, LoopConfig, NormalizerConfig, TQCConfig, TrainConfig
+from tqc_jax.loop import eval_key
+from tqc_jax.parallel import DataParallelTrainer
+from tqc_jax.programs import select_seed
+
+assert jax.device_count() == 2, jax.devices()
+SMALL = TQCConfig(n_quantiles=5, n_critics=2, drop_per_critic=1, actor_hidden=(16,), critic_hidden=(16,))
+
+def goal_cfg(**loop):
+    base = dict(num_envs=4, total_steps=300, learning_starts=40, batch_size=32, grad_updates_per_step=2,
+                steps_per_chunk=25, eval_every=0, num_eval_envs=4, seed=0)
+    base.update(loop)
+    return TrainConfig(env="point_goal", agent=SMALL, buffer=BufferConfig(capacity=800),
+                       normalizer=NormalizerConfig(enabled=True), loop=LoopConfig(**base))
+
+# 3 episodes (one round, device 1's last row masked) and 6 (two rounds) on 2 rows per device, one seed and
+# 2 seeds x devices: each run's metrics are those of the separate rollout (`Loop.evaluate`) of its agent with
+# its key.
+for n_eval, k in ((3, 1), (6, 1), (6, 2)):
+    ecfg = goal_cfg(num_eval_envs=n_eval, eval_every=100, seed=1)
+    et = DataParallelTrainer(ecfg, env=toy_envs.PointGoalEnv(episode_length=9, terminate_on_success=True),
+                             num_seeds=k)
+    assert et.loop.eval_rounds == (1 if n_eval == 3 else 2) and et.loop.num_envs == 2
+    reference = jax.jit(et.loop.evaluate)
+    agent_of = (lambda a, i: select_seed(a, i)) if k > 1 else (lambda a, i: a)
+    want = {}
+
+    def hook(c, step, ms):
+        for i, s in enumerate(et.seeds):
+            want[step, s] = {kk: float(v) for kk, v in reference(agent_of(c.agent, i), eval_key(s, step)).items()}
+
+    ec, eh = et.run(on_chunk=hook)
+    hists = eh if k > 1 else [eh]
+    for s, hist in zip(et.seeds, hists):
+        evaluated = [h for h in hist if "eval_return" in h]
+        assert [h["env_steps"] for h in evaluated] == [100, 200, 300]
+        for h in evaluated:
+            assert {kk: h[kk] for kk in want[h["env_steps"], s]} == want[h["env_steps"], s], (n_eval, k, s, h)
+    ec, evs = et.evaluate(ec, 4321)
+    for i, (s, ev) in enumerate(zip(et.seeds, evs)):
+        assert ev == {kk: float(v) for kk, v in reference(agent_of(ec.agent, i), eval_key(s, 4321)).items()}
+# the data-parallel program traces the env's step once (see tests/test_train_loop.py)
+ct = DataParallelTrainer(goal_cfg(), env=toy_envs.CountingEnv())
+cc = ct.init()
+mid = dict(toy_envs.TRACES)
+assert set(ct.compile(cc)) == {"chunk"}
+assert toy_envs.TRACES["step"] - mid["step"] == 1 and toy_envs.TRACES["reset"] - mid["reset"] == 2
+
+print("OK")
+"""
+
+
+def test_two_devices_evaluation(tmp_path):
+    """Two fake CPU devices, one seed and 2 seeds x devices: the evaluation inside the chunk's program (each
+    device evaluating its rows' episodes, gathered) gives every run the metrics of its separate rollout, for
+    3 episodes (a row masked) and 6 (two rounds); the program traces the env's step once."""
+    run_two_devices(EVAL_SCRIPT, tmp_path)
 
 
 CLI_SCRIPT = r"""

@@ -1,15 +1,20 @@
 """Seeds as a vmap axis: carry shapes, seeds differ, seed i of a K-seed run = the single run with that seed,
-and `--num-seeds` through the CLI."""
+each seed's in-program evaluation = its separate rollout, the auto-reset a real branch under vmap, and
+`--num-seeds` through the CLI."""
 
 import json
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import toy_envs
+from envs import VectorEnv
 from tqc_jax.cli import EXIT_BAD_INPUT, train_main
 from tqc_jax.config import LoopConfig, TQCConfig, TrainConfig
-from tqc_jax.programs import SeedTrainer, Trainer, select_seed
+from tqc_jax.loop import eval_key
+from tqc_jax.programs import SEED_AXIS, SeedTrainer, Trainer, select_seed
 
 AGENT = TQCConfig(n_quantiles=5, n_critics=2, drop_per_critic=1, actor_hidden=(16, 16), critic_hidden=(16, 16))
 LOOP = LoopConfig(num_envs=4, total_steps=400, learning_starts=40, batch_size=32, grad_updates_per_step=2,
@@ -73,6 +78,73 @@ def test_seed_i_matches_the_single_seed_run(seed_run):
         for k in ("critic_loss", "actor_loss", "alpha", "train_reward", "eval_return", "eval_success"):
             if k in a:
                 np.testing.assert_allclose(a[k], b[k], rtol=1e-4, atol=1e-5, err_msg=k)
+
+
+def test_each_seeds_evaluation_is_its_separate_rollout():
+    """K = 2 seeds, 6 evaluation episodes on 4 rows (two rounds, the second half masked), success ending
+    episodes early: every seed's in-program evaluation gives the metrics of `rollout_episodes` for its agent
+    and its key eval_key(seed, step). The vmapped program traces the env's step once (`CountingEnv`'s
+    counter: see tests/test_train_loop.py)."""
+    env = toy_envs.PointGoalEnv(episode_length=9, terminate_on_success=True)
+    cfg = CFG.replace(loop=LoopConfig(num_envs=4, total_steps=300, learning_starts=40, batch_size=32,
+                                      grad_updates_per_step=2, steps_per_chunk=25, eval_every=100, num_eval_envs=6,
+                                      seed=2))
+    st = SeedTrainer(Trainer(cfg, env=env), 2)
+    reference = jax.jit(st.loop.evaluate)
+    want = {}
+
+    def hook(carry, step, ms):
+        for i, s in enumerate(st.seeds):
+            want[step, s] = {k: float(v) for k, v in reference(select_seed(carry.agent, i), eval_key(s, step)).items()}
+
+    carry, histories = st.run(on_chunk=hook)
+    lengths = []
+    for s, hist in zip(st.seeds, histories):
+        evaluated = [h for h in hist if "eval_return" in h]
+        assert [h["env_steps"] for h in evaluated] == [100, 200, 300]
+        for h in evaluated:
+            assert {k: h[k] for k in want[h["env_steps"], s]} == want[h["env_steps"], s], (s, h["env_steps"])
+            lengths.append(h["eval_length"])
+    assert min(lengths) < 9, "episodes ended early: their later steps were masked out"
+    carry, evs = st.evaluate(carry, 555)
+    for i, (s, ev) in enumerate(zip(st.seeds, evs)):
+        assert ev == {k: float(v) for k, v in reference(select_seed(carry.agent, i), eval_key(s, 555)).items()}
+
+    counting = SeedTrainer(Trainer(cfg.replace(env="counting"), env=toy_envs.CountingEnv()), 2)
+    carry = counting.init()
+    before = dict(toy_envs.TRACES)
+    counting.compile(carry)
+    assert toy_envs.TRACES["step"] - before["step"] == 1 and toy_envs.TRACES["reset"] - before["reset"] == 2
+
+
+def test_auto_reset_stays_a_branch_under_vmapped_seeds():
+    """Under vmap a `lax.cond` on a batched predicate becomes a select computing both branches (the reset
+    every step). The vector env reduces `any(done)` over the named seed axis: the predicate is not batched,
+    the jaxpr keeps its `cond`, and the states are the same as with the select."""
+    vec = VectorEnv(toy_envs.CountingEnv(episode_length=3), 2)
+    state = jax.vmap(vec.reset)(jax.random.split(jax.random.PRNGKey(0), 3))
+    action = jnp.zeros((3, 2, 1))
+
+    def steps(axis_names):
+        def f(s, a):
+            dones = []
+            for _ in range(4):
+                s, tr = vec.step(s, a, axis_names)
+                dones.append(tr.done)
+            return s, jnp.stack(dones)
+        return jax.vmap(f, axis_name=SEED_AXIS)
+
+    def primitives(axis_names):
+        jaxpr = jax.make_jaxpr(steps(axis_names))(state, action)
+        return {e.primitive.name for e in jaxpr.eqns}
+
+    assert "cond" in primitives((SEED_AXIS,))
+    assert "cond" not in primitives(())  # the batched predicate: a select
+    a, b = steps((SEED_AXIS,))(state, action), steps(())(state, action)
+    for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    np.testing.assert_array_equal(np.asarray(a[1]).sum(axis=(0, 2)), [0, 0, 6, 0])  # all 6 ended at step 3 ...
+    np.testing.assert_array_equal(np.asarray(a[0].env.obs)[..., 0], np.float32(1 / 5))  # ... and restarted
 
 
 def test_num_seeds_through_the_cli(tmp_path, capsys):

@@ -1,4 +1,5 @@
-"""The on-device loop: no recompilation across chunks, seeds, truncation vs termination end to end."""
+"""The on-device loop: one program (the physics traced once, evaluation inside), no recompilation across chunks,
+the in-program evaluation = the separate rollout, seeds, truncation vs termination end to end."""
 
 import jax
 import jax.numpy as jnp
@@ -6,8 +7,11 @@ import numpy as np
 import pytest
 
 import toy_envs
-from tqc_jax.config import LoopConfig, TQCConfig, TrainConfig
+from tqc_jax.config import BufferConfig, LoopConfig, NormalizerConfig, TQCConfig, TrainConfig
+from tqc_jax.loop import eval_key
 from tqc_jax.programs import Trainer
+
+EVAL_KEYS = ("eval_return", "eval_return_std", "eval_length", "eval_success")
 
 TOY_AGENT = TQCConfig(
     n_quantiles=5, n_critics=2, drop_per_critic=0, actor_hidden=(32, 32), critic_hidden=(32, 32),
@@ -29,11 +33,73 @@ def test_no_recompilation_across_chunks():
     carry, m1 = trainer.chunk(carry)
     after_first = dict(toy_envs.TRACES)
     assert after_first["step"] > before["step"], "the first chunk traces the env"
-    for _ in range(3):
-        carry, _ = trainer.chunk(carry)
+    assert "eval_return" not in m1
+    for step in (None, 800, None):  # chunks with and without their evaluation: the same program
+        carry, m = trainer.chunk(carry, eval_step=step)
+        assert ("eval_return" in m) == (step is not None)
+    carry, _ = trainer.evaluate(carry, 1600)  # evaluation alone: the same program again
     assert toy_envs.TRACES == after_first, "later chunks must reuse the compiled chunk"
-    assert trainer.chunk._cache_size() == 1
+    assert trainer.chunk_program._cache_size() == 1
     assert int(carry.vec_step) == 400 and int(carry.buffer.insert_count) == 400
+
+
+def test_the_training_program_traces_the_physics_once():
+    """What is counted: the Python calls of `CountingEnv.step` / `.reset` while JAX traces, i.e. the copies of
+    the env's step (and reset) in the compiled program. Compiling the training program (its evaluation
+    inside) traces `step` once: the training and the evaluation rows go through the same vectorised step;
+    `reset` twice (the auto-reset of finished training envs and the evaluation rounds' reset). Running it
+    with and without evaluations, and evaluating alone, traces nothing more."""
+    trainer = Trainer(toy_cfg(total_steps=4 * 100 * 3, eval_every=800, num_eval_envs=6), env=toy_envs.CountingEnv())
+    carry = trainer.init()
+    before = dict(toy_envs.TRACES)
+    assert set(trainer.compile(carry)) == {"chunk"}  # one program: nothing else to compile
+    assert toy_envs.TRACES["step"] - before["step"] == 1
+    assert toy_envs.TRACES["reset"] - before["reset"] == 2
+    compiled = dict(toy_envs.TRACES)
+    carry, history = trainer.run(carry)
+    assert ["eval_return" in h for h in history] == [False, True, True]
+    carry, [ev] = trainer.evaluate(carry, 1200)
+    assert ev == {k: history[-1][k] for k in ev}  # the same episodes as the run's final evaluation
+    assert toy_envs.TRACES == compiled
+
+
+def goal_cfg(**loop) -> TrainConfig:
+    base = dict(num_envs=4, total_steps=300, learning_starts=40, batch_size=32, grad_updates_per_step=2,
+                steps_per_chunk=25, eval_every=100, num_eval_envs=4, seed=2)
+    base.update(loop)
+    return TrainConfig(env="point_goal", agent=TQCConfig(n_quantiles=5, n_critics=2, drop_per_critic=1,
+                                                         actor_hidden=(16,), critic_hidden=(16,)),
+                       buffer=BufferConfig(capacity=800), normalizer=NormalizerConfig(enabled=True),
+                       loop=LoopConfig(**base))
+
+
+@pytest.mark.parametrize("num_eval_envs", [3, 10])
+def test_in_program_evaluation_is_the_separate_rollout(num_eval_envs):
+    """The evaluation inside the chunk's program gives the metrics of `rollout_episodes` (`Loop.evaluate`)
+    for the agent the chunk leaves and the key `eval_key(seed, step)`: 3 episodes on 4 rows (one round, a
+    row masked out) and 10 (three rounds, the last one half masked). Episodes end at different steps
+    (success terminates them), so the masking after an episode's end is exercised too."""
+    trainer = Trainer(goal_cfg(num_eval_envs=num_eval_envs), env=toy_envs.PointGoalEnv(episode_length=9,
+                                                                                      terminate_on_success=True))
+    assert trainer.loop.eval_rounds == (1 if num_eval_envs == 3 else 3)
+    reference = jax.jit(trainer.loop.evaluate)
+    want = {}
+
+    def hook(carry, step, m):  # the carry is still valid here: the next chunk has not taken it yet
+        want[step] = {k: float(v) for k, v in reference(carry.agent, eval_key(2, step)).items()}
+
+    carry, history = trainer.run(on_chunk=hook)
+    evaluated = [h for h in history if "eval_return" in h]
+    assert [h["env_steps"] for h in evaluated] == [100, 200, 300]
+    for h in evaluated:
+        assert {k: h[k] for k in EVAL_KEYS} == want[h["env_steps"]], h["env_steps"]
+    # evaluation alone (training switched off): the same numbers, the carry given back unchanged
+    before = jax.device_get(carry)
+    carry, [ev] = trainer.evaluate(carry, 777)
+    assert ev == {k: float(v) for k, v in reference(carry.agent, eval_key(2, 777)).items()}
+    for a, b in zip(jax.tree_util.tree_leaves(before), jax.tree_util.tree_leaves(carry)):
+        np.testing.assert_array_equal(a, np.asarray(b))
+    assert min(h["eval_length"] for h in evaluated) < 9, "episodes ended early: their later steps were masked out"
 
 
 def test_two_seeds_give_different_results_and_same_seed_repeats():

@@ -1,9 +1,10 @@
 """The one host driver: chunks, the evaluation schedule, the non-finite guard, progress, hooks, stop.
 
 `run(program, carry)` works for every program (`tqc_jax.programs`: one run, seeds, devices; and the
-host-env path of `tqc_jax.host_loop`): it calls `program.chunk` until `total_env_steps`, turns each chunk's
-metrics into one dict of floats per run (`ChunkReport`), evaluates when due, and after every chunk calls
-`progress_fn(step, dicts)` and `on_chunk(carry, step, dicts)`; `on_chunk` returning True stops the run.
+host-env path of `tqc_jax.host_loop`): it calls `program.chunk` until `total_env_steps`, asking each chunk
+for the evaluation when one is due at the step the chunk ends at (the evaluation runs inside the chunk's
+program), turns each chunk's metrics into one dict of floats per run (`ChunkReport`), and after every chunk
+calls `progress_fn(step, dicts)` and `on_chunk(carry, step, dicts)`; `on_chunk` returning True stops the run.
 """
 
 from __future__ import annotations
@@ -83,9 +84,14 @@ def run(program, carry=None, progress_fn: Optional[ProgressFn] = None, on_chunk:
     reports = [ChunkReport(program.agent.metric_shapes(), loop.eval_every, start, program.total_env_steps, started_at)
                for _ in program.seeds]
     histories: List[List[Dict[str, float]]] = [[] for _ in program.seeds]
-    while program.env_steps(carry) < program.total_env_steps:
-        carry, metrics = program.chunk(carry)
+    step = start
+    while step < program.total_env_steps:
+        begin, end = step, program.chunk_end(step)
+        due = reports[0].eval_due(end)  # every run has the same schedule
+        carry, metrics = program.chunk(carry, eval_step=end if due else None)
         step = program.env_steps(carry)
+        if step != end:
+            raise RuntimeError(f"the chunk from env step {begin} ended at {step}, not at {end}")
         ms = []
         for seed, report, host in zip(program.seeds, reports, program.split_metrics(metrics)):
             try:
@@ -94,9 +100,6 @@ def run(program, carry=None, progress_fn: Optional[ProgressFn] = None, on_chunk:
                 if batched:
                     raise NonFiniteError(f"seed {seed}: {e}") from None
                 raise
-        if reports[0].eval_due(step):  # every run has the same schedule
-            for m, ev in zip(ms, program.evaluate(carry, step)):
-                m.update(ev)
         for seed, m, report, hist in zip(program.seeds, ms, reports, histories):
             report.finish(m, step)
             if batched:

@@ -6,7 +6,8 @@ the loop's own pieces (`tqc_jax.loop.Loop`): the same jitted action sampling (`a
 HER relabeling (with a pure JAX `compute_reward`) and G updates per vector step (`learn`). `HostTrainer` is
 a program (`tqc_jax.programs.Program`) whose `chunk` steps the host env `steps_per_chunk` times between
 those, so the host driver (`tqc_jax.driver.run`) and the run writer are the same as for MJX envs. One host
-round trip per vector step is unavoidable here; evaluation runs deterministic episodes on a separate host env.
+round trip per vector step is unavoidable here; evaluation runs deterministic episodes on a separate host env
+(after the chunk's steps when the driver asks for it, or alone through `evaluate`).
 
     python scripts/train.py --host-env FetchReach-v4 --num-envs 4 ...   (see `tqc_jax.cli`)
 """
@@ -14,7 +15,7 @@ round trip per vector step is unavoidable here; evaluation runs deterministic ep
 from __future__ import annotations
 
 import math
-from typing import Callable, Dict, List, Optional
+from typing import Callable, Dict, Optional
 
 import jax
 import jax.numpy as jnp
@@ -108,8 +109,13 @@ class HostTrainer(Program):
         return TrainCarry(agent=self.loop.init_agent(k_agent), env=None, buffer=jax.jit(self.loop.init_buffer)(),
                           key=key, vec_step=jnp.zeros((), jnp.int32))
 
-    def evaluate(self, carry: TrainCarry, step: int) -> List[Dict[str, float]]:
-        """Deterministic episodes on the host eval envs, seeded with seed + EVAL_KEY_OFFSET + step."""
+    def evaluate(self, carry: TrainCarry, step: int):
+        """Deterministic episodes on the host eval envs, seeded with seed + EVAL_KEY_OFFSET + step. Returns
+        (carry, [metrics]) like `Program.evaluate` (the carry untouched)."""
+        return carry, [self.host_evaluate(carry, step)]
+
+    def host_evaluate(self, carry: TrainCarry, step: int) -> Dict[str, float]:
+        """The evaluation metrics of `carry`'s agent at `step` (see `evaluate`)."""
         n = self.cfg.loop.num_eval_envs
         obs, info = self.eval_vec.reset(seed=self.seeds[0] + EVAL_KEY_OFFSET + step)
         alive = np.ones(n, bool)
@@ -129,9 +135,9 @@ class HostTrainer(Program):
         out = {EVAL_RETURN: float(ret.mean()), "eval_return_std": float(ret.std())}
         if self.spec.is_goal_env:
             out[EVAL_SUCCESS] = float(success.mean())
-        return [out]
+        return out
 
-    def compile(self, carry: TrainCarry, background_eval: bool = True) -> Dict[str, float]:
+    def compile(self, carry: TrainCarry) -> Dict[str, float]:
         """Nothing to compile ahead: the host env steps in Python; `act`/`learn` compile at their first call."""
         self.compile_times = {}
         return {}
@@ -139,9 +145,10 @@ class HostTrainer(Program):
     def describe(self) -> str:
         return f"host env {self.gym_id} ({self.cfg.loop.num_envs} envs stepped on the host)"
 
-    def chunk(self, carry: TrainCarry):
+    def chunk(self, carry: TrainCarry, eval_step: Optional[int] = None):
         """Up to `steps_per_chunk` host vector steps (fewer at the end of the run), each followed by the jitted
-        insert and updates; returns the carry and the chunk's summarised metrics."""
+        insert and updates, and with `eval_step` (the env step the chunk ends at) the evaluation after them;
+        returns the carry and the chunk's summarised metrics (the evaluation's among them)."""
         loop = self.cfg.loop
         n = loop.num_envs
         if self._obs is None:
@@ -179,7 +186,10 @@ class HostTrainer(Program):
             obs = next_obs
         self._obs = obs
         stacked = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *outs)
-        return carry, self._summarize(stacked)
+        metrics = self._summarize(stacked)
+        if eval_step is not None:
+            metrics = dict(metrics, **self.host_evaluate(carry, eval_step))
+        return carry, metrics
 
     def close(self):
         self.vec.close()

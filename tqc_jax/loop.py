@@ -5,30 +5,34 @@ device's share of the envs, the eval env, the agent, the replay buffer plan, the
 call) and exposes pure, jittable functions of the carry:
 
 * `init(key) -> TrainCarry`: agent, vector env, empty replay buffer, loop key, step counter;
-* `chunk(carry) -> (carry, metrics)`: K iterations inside one `lax.scan`. One iteration = one vector env
-  step (uniform random actions for the first `learning_starts` env steps, the stochastic policy
-  afterwards) + one insert into the replay buffer + G gradient updates on batches sampled once as (G, B);
-* `evaluate(agent_state, key) -> metrics`: deterministic episodes on separate eval envs;
-* `act` / `learn` / `summarize`: the pieces of an iteration, for the host-env path (`tqc_jax.host_loop`),
-  which steps a Gymnasium env on the host between them.
+* `chunk(carry, do_train, do_eval, eval_key) -> (carry, metrics, eval metrics)`: the one program to compile,
+  a single `lax.scan` of `steps_per_chunk + eval_steps` iterations whose body runs the vectorised physics
+  (`env.step`) once, on `num_envs` rows (see `chunk` for the phases);
+* `act` / `learn` / `summarize`: the pieces of a training iteration, also used by the host-env path
+  (`tqc_jax.host_loop`), which steps a Gymnasium env on the host between them;
+* `evaluate(agent_state, key)`: the same evaluation as a separate rollout (`tqc_jax.evaluation`), the
+  reference the in-program evaluation is tested against.
 
 `axis_name` is the data-parallel mesh axis (None on one device): the agent averages its gradients over it,
-the normaliser merges its statistics over it, and `chunk` gathers the per-env episode outputs over it
-before summarising. How these functions are compiled (one run, vmapped seeds, sharded devices, both) is
-`tqc_jax.programs`; the host loop between chunks is `tqc_jax.driver`.
+the normaliser merges its statistics over it, and `chunk` gathers the per-env episode outputs (and the
+evaluation episodes) over it before summarising. `seed_axis` names the vmap axis of vmapped seeds, over
+which the auto-reset's predicate is reduced (so its `lax.cond` stays a branch). How these functions are
+compiled (one run, vmapped seeds, sharded devices, both) is `tqc_jax.programs`; the host loop between
+chunks is `tqc_jax.driver`.
 """
 
 from __future__ import annotations
 
 import math
-from typing import Dict, Optional
+from typing import Dict, Optional, Sequence
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 import envs as envs_lib
-from envs import TimeLimit, VectorEnv, VecState
+from envs import State, TimeLimit, VectorEnv, VecState
 from tqc_jax import buffer as rb
 from tqc_jax import her
 from tqc_jax.config import TrainConfig
@@ -70,6 +74,20 @@ class TrainCarry(struct.PyTreeNode):
     vec_step: jax.Array  # () int32, vector env steps taken
 
 
+class EvalCarry(struct.PyTreeNode):
+    """The evaluation phase of a chunk: the eval rows' env states and this round's running episode
+    statistics (num_envs,), and every round's results (rounds, num_envs)."""
+
+    state: State
+    alive: jax.Array
+    ret: jax.Array
+    length: jax.Array
+    success: jax.Array
+    returns: jax.Array
+    lengths: jax.Array
+    successes: jax.Array
+
+
 def masked_mean(x, mask):
     n = jnp.sum(mask)
     return jnp.where(n > 0, jnp.sum(x * mask) / jnp.maximum(n, 1), jnp.nan)
@@ -104,7 +122,8 @@ class Loop:
         self.action_size = int(self.env.action_size)
         self.goal_env = bool(self.env.is_goal_env)
         self.use_her = self.goal_env and cfg.her.strategy != "none" and cfg.her.n_sampled_goal > 0
-        self.obs_example = jax.eval_shape(self.env.reset, jax.random.PRNGKey(0)).obs
+        self.state_example = jax.eval_shape(self.eval_env.reset, jax.random.PRNGKey(0))  # one env's State
+        self.obs_example = self.state_example.obs
         self.obs_size = flat_size(self.obs_example)
         if agent_factory is None:
             self.agent = make_agent(cfg, self.obs_size, self.action_size, axis_name)
@@ -118,6 +137,10 @@ class Loop:
         self.env_steps_per_chunk = loop.steps_per_chunk * loop.num_envs
         self.total_env_steps = planned_env_steps(cfg)
         self.num_chunks = self.total_env_steps // self.env_steps_per_chunk
+        # Evaluation inside the chunk: num_eval_envs episodes on the num_envs rows (of all shards), in rounds
+        # of episode_length steps.
+        self.eval_rounds = math.ceil(loop.num_eval_envs / loop.num_envs)
+        self.eval_steps = self.eval_rounds * self.episode_length
 
     @property
     def main_metric(self) -> str:
@@ -180,6 +203,8 @@ class Loop:
         k_rand, k_pi = jax.random.split(key)
         random_action = jax.random.uniform(k_rand, (obs.shape[0], self.action_size), minval=-1.0, maxval=1.0)
         policy_action = self.agent.act(carry.agent, obs, k_pi)
+        # Both computed: a lax.cond would skip the policy's forward pass during warm-up only (a few chunks of a
+        # run) and changes how XLA lays out the actor's products (the last bit of the params differs).
         return jnp.where(carry.vec_step < self.learning_starts_vec, random_action, policy_action)
 
     def learn(self, carry: TrainCarry, tr, key: jax.Array) -> tuple[TrainCarry, dict]:
@@ -218,21 +243,78 @@ class Loop:
         }
         return carry.replace(agent=agent, buffer=buffer, vec_step=carry.vec_step + 1), out
 
-    def iteration(self, carry: TrainCarry, _=None):
-        key, k_act, k_learn = jax.random.split(carry.key, 3)
-        action = self.act(carry, flat_obs(carry.env.env.obs), k_act)
-        env_state, tr = self.vec_env.step(carry.env, action)
-        carry, out = self.learn(carry, tr, k_learn)
-        return carry.replace(env=env_state, key=key), out
+    def chunk(self, carry: TrainCarry, do_train, do_eval, eval_key: jax.Array, seed_axis: Optional[str] = None):
+        """One chunk: `steps_per_chunk` training iterations, then the evaluation of the agent they leave.
 
-    def chunk(self, carry: TrainCarry):
-        """`steps_per_chunk` iterations in one `lax.scan`; returns the carry and the chunk's metrics."""
-        carry, out = jax.lax.scan(self.iteration, carry, None, length=self.cfg.loop.steps_per_chunk)
+        One `lax.scan` of `steps_per_chunk + eval_steps` iterations; every iteration runs the vectorised
+        physics once, on `num_envs` rows, so the program holds one copy of it. The rows are the training
+        envs in the first `steps_per_chunk` iterations (stochastic actions, warm-up, auto-reset, buffer insert,
+        updates), and the evaluation envs in the rest: `num_eval_envs` deterministic episodes with the keys
+        `split(eval_key, num_eval_envs)` (as `evaluation.rollout_episodes`), `eval_rounds` rounds of
+        `episode_length` steps, each round reset with its keys, the rows beyond the last episode masked out.
+        `do_train` and `do_eval` (bool scalars, never batched: vmap them with in_axes=None, replicate them
+        under shard_map) choose which phases run; an iteration of a phase that does not run is a no-op
+        branch. So `do_train=False, do_eval=True` is evaluation only, the carry returned as it came.
+
+        Returns the carry, the training summary of the first `steps_per_chunk` iterations (`summarize`) and
+        the evaluation metrics (`eval_metrics`; meaningless where `do_eval` is false, like the training
+        summary where `do_train` is)."""
+        steps, length = self.cfg.loop.steps_per_chunk, self.episode_length
+        round_keys = self.eval_round_keys(eval_key)
+        reduce_axes: Sequence[str] = () if seed_axis is None else (seed_axis,)
+        idle_out = self.idle_outputs()
+        physics = jax.vmap(self.vec_env.env.step)
+        reset_rows = jax.vmap(self.vec_env.env.reset)
+
+        def active(c, i):
+            tc, ec = c
+            training = i < steps
+            j = jnp.maximum(i - steps, 0)
+            rnd, t = j // length, j % length
+            key, k_act, k_learn = jax.random.split(tc.key, 3)
+
+            def train_in():
+                return tc.env.env, self.act(tc, flat_obs(tc.env.env.obs), k_act)
+
+            def eval_in():
+                state = jax.lax.cond(t == 0, lambda: reset_rows(round_keys[rnd]), lambda: ec.state)
+                return state, self.agent.act(tc.agent, flat_obs(state.obs), deterministic=True)
+
+            state, action = jax.lax.cond(training, train_in, eval_in)
+            nxt = physics(state, action)  # the one physics step of the program
+
+            def train_out():
+                env_state, tr = self.vec_env.auto_reset(tc.env, action, nxt, reduce_axes)
+                tc2, out = self.learn(tc, tr, k_learn)
+                return (tc2.replace(env=env_state, key=key), ec), out
+
+            def eval_out():
+                return (tc, self.eval_record(ec, nxt, t, rnd)), idle_out
+
+            return jax.lax.cond(training, train_out, eval_out)
+
+        def body(c, i):
+            runs = jnp.where(i < steps, do_train, do_eval)
+            return jax.lax.cond(runs, active, lambda c, i: (c, idle_out), c, i)
+
+        ec = self.init_eval(carry.env.env)
+        (carry, ec), out = jax.lax.scan(body, (carry, ec), jnp.arange(steps + self.eval_steps, dtype=jnp.int32))
+        out = jax.tree_util.tree_map(lambda x: x[:steps], out)  # the training iterations' outputs
         if self.axis_name is not None:  # (steps, this shard's envs) -> (steps, all envs), in global env order
             out = dict(out)
             for k in ENV_OUTPUTS:
                 out[k] = jax.lax.all_gather(out[k], self.axis_name, axis=1, tiled=True)
-        return carry, self.summarize(out)
+        return carry, self.summarize(out), self.eval_metrics(ec)
+
+    def idle_outputs(self) -> dict:
+        """Zeros shaped like `learn`'s per-step outputs: what an iteration that trains nothing outputs."""
+        ex, n = self.state_example, self.num_envs
+        zeros = lambda dtype: jnp.zeros((n,), dtype)  # noqa: E731
+        return {"updated": jnp.zeros((), jnp.float32),
+                "metrics": jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), self.agent.metric_shapes()),
+                "done": zeros(jnp.float32), "episode_return": zeros(ex.info["episode_return"].dtype),
+                "episode_length": zeros(jnp.float32), "is_success": zeros(ex.info.get("is_success", ex.reward).dtype),
+                "reward": zeros(ex.reward.dtype)}
 
     def summarize(self, out: dict) -> Dict[str, jax.Array]:
         """Chunk metrics from the stacked per-step outputs of `learn`."""
@@ -251,12 +333,61 @@ class Loop:
         return metrics
 
     # ------------------------------------------------------------------------------------ eval
-    def evaluate(self, agent_state, key: jax.Array) -> Dict[str, jax.Array]:
-        """`num_eval_envs` deterministic episodes from `key`: mean/std return, mean length (and success)."""
-        ep = rollout_episodes(self.eval_env, lambda o: self.agent.act(agent_state, o, deterministic=True), key,
-                              self.cfg.loop.num_eval_envs)
+    def eval_round_keys(self, key: jax.Array) -> jax.Array:
+        """This shard's reset keys per round, (rounds, num_envs, 2): episode e = round * (all envs) + global
+        row starts from `split(key, num_eval_envs)[e]`, as in `rollout_episodes`; the rows past the last
+        episode repeat keys, and `eval_metrics` leaves their episodes out."""
+        n_all, n_eval, rounds = self.cfg.loop.num_envs, self.cfg.loop.num_eval_envs, self.eval_rounds
+        episode = np.arange(rounds * n_all).reshape(rounds, n_all)
+        keys = jax.random.split(key, n_eval)[episode % n_eval]
+        if self.axis_name is not None:  # this shard's rows
+            first = jax.lax.axis_index(self.axis_name) * self.num_envs
+            keys = jax.lax.dynamic_slice_in_dim(keys, first, self.num_envs, axis=1)
+        return keys
+
+    def init_eval(self, placeholder: State) -> EvalCarry:
+        """An empty evaluation phase; `placeholder` (any batch of num_envs env states) fills the states until
+        the first round resets them."""
+        row = jnp.zeros((self.num_envs,), jnp.float32)
+        rounds = jnp.zeros((self.eval_rounds, self.num_envs), jnp.float32)
+        return EvalCarry(state=placeholder, alive=row, ret=row, length=row, success=row, returns=rounds,
+                         lengths=rounds, successes=rounds)
+
+    def eval_record(self, ec: EvalCarry, nxt: State, t, rnd) -> EvalCarry:
+        """Step t of round `rnd` done (`nxt`): the round's running statistics, as `rollout_episodes` keeps them
+        (steps after an episode's end masked out), stored in the round's row of the results."""
+        fresh = t == 0
+        alive = jnp.where(fresh, 1.0, ec.alive)
+        ret, length, success = (jnp.where(fresh, 0.0, x) for x in (ec.ret, ec.length, ec.success))
+        done = jnp.maximum(nxt.terminated, nxt.truncated)
+        ret = ret + alive * nxt.reward
+        length = length + alive
+        success = jnp.where((alive > 0) & (done > 0), nxt.info.get("is_success", jnp.zeros_like(ret)), success)
+        store = lambda rows, x: jax.lax.dynamic_update_index_in_dim(rows, x, rnd, 0)  # noqa: E731
+        return EvalCarry(state=nxt, alive=alive * (1.0 - done), ret=ret, length=length, success=success,
+                         returns=store(ec.returns, ret), lengths=store(ec.lengths, length),
+                         successes=store(ec.successes, success))
+
+    def eval_metrics(self, ec: EvalCarry) -> Dict[str, jax.Array]:
+        """The metrics of a finished evaluation phase: its rounds' rows gathered over the shards, in episode
+        order, the first num_eval_envs of them."""
+        rows = {"return": ec.returns, "length": ec.lengths, "success": ec.successes}
+        if self.axis_name is not None:
+            rows = {k: jax.lax.all_gather(v, self.axis_name, axis=1, tiled=True) for k, v in rows.items()}
+        n = self.cfg.loop.num_eval_envs
+        return self.eval_summary({k: v.reshape(-1)[:n] for k, v in rows.items()})
+
+    def eval_summary(self, ep: Dict[str, jax.Array]) -> Dict[str, jax.Array]:
+        """Mean/std return, mean length (and success) of per-episode `return`, `length`, `success`."""
         out = {EVAL_RETURN: jnp.mean(ep["return"]), "eval_return_std": jnp.std(ep["return"]),
                "eval_length": jnp.mean(ep["length"])}
         if self.goal_env:
             out[EVAL_SUCCESS] = jnp.mean(ep["success"])
         return out
+
+    def evaluate(self, agent_state, key: jax.Array) -> Dict[str, jax.Array]:
+        """`num_eval_envs` deterministic episodes from `key` as a separate rollout (`rollout_episodes` on all
+        of them at once): what `chunk`'s evaluation phase computes, for tests and tools outside training."""
+        ep = rollout_episodes(self.eval_env, lambda o: self.agent.act(agent_state, o, deterministic=True), key,
+                              self.cfg.loop.num_eval_envs)
+        return self.eval_summary(ep)

@@ -30,7 +30,9 @@ per-device keys have a leading device axis, so a run resumes only on as many dev
 
 Metrics: update metrics are averaged over devices; episode metrics are gathered over all envs before the
 chunk summary (inside `Loop.chunk`), so the host driver (`tqc_jax.driver`) is the same as for one device.
-Evaluation runs the replicated agent (each device computes the same small eval batch).
+Evaluation (inside the chunk's program) runs the replicated agent on every device's env rows: episode e
+of an evaluation is global row e mod num_envs of round e // num_envs, on the device that owns that row,
+with the same key as on one device; the episodes' statistics are gathered before they are reduced.
 
 Seeds x devices: with `num_seeds=K` every leaf of the carry but `vec_step` gets a leading seed axis (not
 sharded) and each device runs `vmap` of its local chunk over the K seeds; seed i uses the keys of the
@@ -43,6 +45,7 @@ global mesh (every process runs the same program). Not testable on one machine.
 
 from __future__ import annotations
 
+import functools
 from typing import Optional, Sequence, Union
 
 import jax
@@ -54,7 +57,7 @@ from envs import VecState
 from tqc_jax import buffer as rb
 from tqc_jax.config import TrainConfig
 from tqc_jax.loop import Loop, TrainCarry
-from tqc_jax.programs import Program, seed_axes, seed_list
+from tqc_jax.programs import SEED_AXIS, Program, seed_axes, seed_list
 
 AXIS = "data"
 
@@ -153,13 +156,17 @@ class DataParallelTrainer(Program):
         self.replicated = NamedSharding(self.mesh, P())
         local_chunk = self._local_chunk
         if self.batched:
-            local_chunk = jax.vmap(local_chunk, in_axes=(seed_axes(),), out_axes=(seed_axes(), 0))
-        self.chunk = jax.jit(shard_map(local_chunk, self.mesh, (self.specs,), (self.specs, P())), donate_argnums=0)
+            local_chunk = jax.vmap(functools.partial(local_chunk, seed_axis=SEED_AXIS),
+                                   in_axes=(seed_axes(), None, None, 0), out_axes=(seed_axes(), 0, 0),
+                                   axis_name=SEED_AXIS)
+        rep = self.replicated
+        self.chunk_program = jax.jit(
+            shard_map(local_chunk, self.mesh, (self.specs, P(), P(), P()), (self.specs, P(), P())),
+            in_shardings=(self.shardings, rep, rep, rep), donate_argnums=0)
         one = carry_specs(False)
         self._local_init_fn = shard_map(self._local_init, self.mesh, (P(AXIS),), (one.env, one.buffer))
         init = jax.vmap(self._init_one, out_axes=seed_axes()) if self.batched else self._init_one
         self._init = jax.jit(init, out_shardings=self.shardings)
-        self._evaluate = jax.jit(jax.vmap(self.loop.evaluate) if self.batched else self.loop.evaluate)
 
     @property
     def num_devices(self) -> int:
@@ -204,13 +211,13 @@ class DataParallelTrainer(Program):
             self.shardings, shapes, is_leaf=lambda x: isinstance(x, NamedSharding))
 
     # ----------------------------------------------------------------------------------- chunk
-    def _local_chunk(self, carry: TrainCarry):
+    def _local_chunk(self, carry: TrainCarry, do_train, do_eval, eval_key, seed_axis: Optional[str] = None):
         """One device's chunk: its envs, its buffer slice, its keys; collectives inside the agent's update and
-        the loop's gather of episode outputs."""
+        the loop's gathers of episode outputs and evaluation episodes."""
         carry = carry.replace(key=carry.key[0], env=carry.env.replace(key=carry.env.key[0]))
-        carry, metrics = self.loop.chunk(carry)
+        carry, metrics, ev = self.loop.chunk(carry, do_train, do_eval, eval_key, seed_axis=seed_axis)
         carry = carry.replace(key=carry.key[None], env=carry.env.replace(key=carry.env.key[None]))
-        return carry, metrics
+        return carry, metrics, ev
 
 
 def initialize_distributed(coordinator_address: Optional[str] = None, num_processes: Optional[int] = None,

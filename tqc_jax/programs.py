@@ -1,11 +1,18 @@
 """Ways to compile the loop (`tqc_jax.loop.Loop`): one run, K vmapped seeds, N data-parallel devices, or both.
 
-Every program has the same host-facing interface, which the one host driver (`tqc_jax.driver.run`) and the
-run-directory writer (`tqc_jax.runs`) use without knowing the mode:
+Every mode compiles ONE program, `chunk_program = jit(... loop.chunk ...)`: a training chunk with the
+evaluation inside it (the physics traced and compiled once; see `Loop.chunk`), called with two flags
+(train, evaluate) that are never batched. Every program has the same host-facing interface, which the one
+host driver (`tqc_jax.driver.run`) and the run-directory writer (`tqc_jax.runs`) use without knowing the
+mode:
 
 * `seeds` (the integer seed of each run, K of them) and `num_runs`;
-* `init() -> carry`, `chunk(carry) -> (carry, device metrics)`, `split_metrics(metrics) -> K dicts`;
-* `evaluate(carry, step) -> K dicts of floats` (deterministic episodes with each run's evaluation key);
+* `init() -> carry`; `chunk(carry, eval_step=None) -> (carry, device metrics)`: one chunk, and with
+  `eval_step` (the env step the chunk ends at, `chunk_end`) the evaluation of the agent it leaves, with
+  each run's evaluation key at that step, its metrics among the chunk's; `split_metrics(metrics) -> K dicts`;
+* `evaluate(carry, step) -> (carry, K dicts of floats)`: the same program with training switched off
+  (the carry is donated and comes back unchanged: use the returned one);
+* `compile(carry)`: ahead of time, timed in `compile_times["chunk"]`;
 * `env_steps(carry)`, `agent_state(carry, i)` (run i's un-batched agent, e.g. to export its policy),
   `restore_template()` (the carry's shapes, dtypes and shardings, for `Checkpointer.restore`), `check_fits()`
   and `describe()`.
@@ -14,12 +21,13 @@ Modes:
 
 * `Trainer`: `jit(loop.chunk)` with the carry donated; K = 1.
 * `SeedTrainer`: `jit(vmap(loop.chunk))` over a leading seed axis K on every leaf of the carry except
-  `vec_step`, which all seeds share (they step in lockstep), so the loop's warm-up `lax.cond` stays a
-  real branch. Under vmap a `lax.cond` with a batched predicate becomes a `select` computing both branches:
-  the vector env's auto-reset then runs every step (about one extra physics step). Batched matrix products
-  may round differently from un-batched ones: seed i matches the single run with that seed to float
-  tolerance over a short run, and in distribution over a long one. Seed i of base seed s uses exactly the
-  keys of a single run with seed s + i.
+  `vec_step`, which all seeds share (they step in lockstep), so the loop's warm-up `lax.cond` (in `learn`)
+  stays a real branch; the phase flags are not mapped either, and the vector env's auto-reset reduces its predicate over
+  the named seed axis (`SEED_AXIS`), so that `lax.cond` stays a branch too (under vmap a `lax.cond` with a
+  batched predicate becomes a `select` computing both branches). Batched matrix products may round
+  differently from un-batched ones: seed i matches the single run with that seed to float tolerance over a
+  short run, and in distribution over a long one. Seed i of base seed s uses exactly the keys of a single
+  run with seed s + i.
 * `DataParallelTrainer`: `jit(shard_map(loop.chunk))` on a 1-D mesh over N devices (the loop built with
   `axis_name`, see `tqc_jax.parallel` for the layout); with `num_seeds=K` it also vmaps K seeds inside each
   device (seeds x devices): each device steps its share of every seed's envs.
@@ -27,10 +35,12 @@ Modes:
 
 from __future__ import annotations
 
+import functools
 from typing import Any, Dict, List, Optional
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from tqc_jax import buffer as rb
 from tqc_jax.config import TrainConfig
@@ -49,6 +59,14 @@ def select_seed(tree: Any, i: int) -> Any:
     return jax.tree_util.tree_map(lambda x: x[i], tree)
 
 
+SEED_AXIS = "seed"  # the vmap axis of vmapped seeds
+
+
+def flags(do_train: bool, do_eval: bool):
+    """The phase flags `Loop.chunk` takes, as host bool scalars (the same types every call)."""
+    return np.asarray(bool(do_train)), np.asarray(bool(do_eval))
+
+
 def seed_axes() -> TrainCarry:
     """vmap axes of a seed-batched carry: 0 everywhere except the shared `vec_step` (None)."""
     return TrainCarry(agent=0, env=0, buffer=0, key=0, vec_step=None)
@@ -56,7 +74,7 @@ def seed_axes() -> TrainCarry:
 
 class Program:
     """The interface shared by every compile mode (see the module docstring). Subclasses set `loop`,
-    `seeds`, and the compiled `_init`, `chunk` and `_evaluate`."""
+    `seeds`, and the compiled `_init` and `chunk_program` (`Loop.chunk`'s arguments and results)."""
 
     loop: Loop
     seeds: List[int]
@@ -144,19 +162,34 @@ class Program:
         return int(carry.vec_step) * self.cfg.loop.num_envs
 
     def split_metrics(self, metrics) -> List[Dict[str, Any]]:
-        """The chunk's device metrics as one dict of host values per run."""
+        """The chunk's device metrics as one dict of host values per run (the evaluation's last, as logged)."""
         m = jax.device_get(metrics)
+        m = {k: m[k] for k in sorted(m, key=lambda k: k.startswith("eval_"))}
         if not self.batched:
             return [m]
         return [{k: v[i] for k, v in m.items()} for i in range(self.num_runs)]
 
-    def evaluate(self, carry: TrainCarry, step: int) -> List[Dict[str, float]]:
-        """Deterministic evaluation of every run's agent with its evaluation key at `step`."""
-        self.wait_compiled()
-        ev = jax.device_get(self._evaluate(carry.agent, self.eval_keys(step)))
+    def chunk_end(self, step: int) -> int:
+        """The env step a chunk started at `step` ends at (the last chunk cut at `total_env_steps`)."""
+        loop = self.cfg.loop
+        return min(step + loop.steps_per_chunk * loop.num_envs, self.total_env_steps)
+
+    def chunk(self, carry: TrainCarry, eval_step: Optional[int] = None):
+        """One training chunk; with `eval_step` (the env step it ends at) also the evaluation of the agent it
+        leaves, with every run's evaluation key at that step: its metrics join the chunk's."""
+        due = eval_step is not None
+        carry, metrics, ev = self.chunk_program(carry, *flags(True, due), self.eval_keys(eval_step if due else 0))
+        return carry, (dict(metrics, **ev) if due else metrics)
+
+    def evaluate(self, carry: TrainCarry, step: int):
+        """Deterministic evaluation of every run's agent with its evaluation key at `step`, by the chunk's
+        program with training switched off. Returns (carry, one dict of floats per run): the carry is
+        donated and given back unchanged."""
+        carry, _, ev = self.chunk_program(carry, *flags(False, True), self.eval_keys(step))
+        ev = jax.device_get(ev)
         if not self.batched:
-            return [{k: float(v) for k, v in ev.items()}]
-        return [{k: float(v[i]) for k, v in ev.items()} for i in range(self.num_runs)]
+            return carry, [{k: float(v) for k, v in ev.items()}]
+        return carry, [{k: float(v[i]) for k, v in ev.items()} for i in range(self.num_runs)]
 
     def agent_state(self, carry: TrainCarry, i: int = 0):
         return select_seed(carry.agent, i) if self.batched else carry.agent
@@ -178,44 +211,16 @@ class Program:
     def device(self):
         return None
 
-    def compile(self, carry: TrainCarry, background_eval: bool = True) -> Dict[str, float]:
-        """Compiles the chunk (ahead of time, timed) and starts compiling the evaluation in a background thread
-        (XLA compiles outside the GIL), so the first chunk runs while the evaluation program is still being
-        built; the first evaluation waits for it only if it is not done by then. Returns the seconds each took
-        (the evaluation's once it is done: see `compile_times`). With the persistent compilation cache on
+    def compile(self, carry: TrainCarry) -> Dict[str, float]:
+        """Compiles the one program (the chunk with its evaluation) ahead of time; returns the seconds it
+        took, {"chunk": s} (also `compile_times`). With the persistent compilation cache on
         (`tqc_platform.enable_compile_cache`), a program compiled by an earlier run is loaded instead."""
-        import threading
         import time
 
-        self.compile_times: Dict[str, float] = {}
-        agent_shapes = jax.tree_util.tree_map(
-            lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=getattr(x, "sharding", None)), carry.agent)
-        keys = self.eval_keys(0)
-
-        def build_eval():
-            t = time.perf_counter()
-            self._evaluate_compiled = self._evaluate.lower(agent_shapes, keys).compile()
-            self.compile_times["evaluate"] = time.perf_counter() - t
-
-        self._eval_thread = threading.Thread(target=build_eval, name="compile-evaluate", daemon=True)
-        if background_eval:
-            self._eval_thread.start()
         t = time.perf_counter()
-        compiled = self.chunk.lower(carry).compile()
-        self.compile_times["chunk"] = time.perf_counter() - t
-        self.chunk = compiled
-        if not background_eval:
-            build_eval()
+        self.chunk_program = self.chunk_program.lower(carry, *flags(True, False), self.eval_keys(0)).compile()
+        self.compile_times: Dict[str, float] = {"chunk": time.perf_counter() - t}
         return dict(self.compile_times)
-
-    def wait_compiled(self) -> None:
-        """Blocks until a background compilation started by `compile` is done."""
-        thread = getattr(self, "_eval_thread", None)
-        if thread is not None and thread.is_alive():
-            thread.join()
-        compiled = getattr(self, "_evaluate_compiled", None)
-        if compiled is not None:
-            self._evaluate = compiled
 
     def describe(self) -> str:
         return f"one run (seed {self.seeds[0]})" if self.num_runs == 1 else f"{self.num_runs} seeds {self.seeds} vmapped"
@@ -240,8 +245,7 @@ class Trainer(Program):
         self.loop = Loop(cfg, env=env, agent_factory=agent_factory)
         self.seeds = [cfg.loop.seed if seed is None else int(seed)]
         self._init = jax.jit(self.loop.init)
-        self.chunk = jax.jit(self.loop.chunk, donate_argnums=0)
-        self._evaluate = jax.jit(self.loop.evaluate)
+        self.chunk_program = jax.jit(self.loop.chunk, donate_argnums=0)
 
     def init(self, seed: Optional[int] = None, check_memory: bool = False) -> TrainCarry:
         if check_memory:
@@ -262,8 +266,9 @@ class SeedTrainer(Program):
         self.num_seeds = num_seeds
         axes = seed_axes()
         self._init = jax.jit(jax.vmap(self.loop.init, out_axes=axes))
-        self.chunk = jax.jit(jax.vmap(self.loop.chunk, in_axes=(axes,), out_axes=(axes, 0)), donate_argnums=0)
-        self._evaluate = jax.jit(jax.vmap(self.loop.evaluate))
+        chunk = functools.partial(self.loop.chunk, seed_axis=SEED_AXIS)
+        self.chunk_program = jax.jit(jax.vmap(chunk, in_axes=(axes, None, None, 0), out_axes=(axes, 0, 0),
+                                              axis_name=SEED_AXIS), donate_argnums=0)
 
     @property
     def trainer(self) -> "SeedTrainer":  # the old attribute: the object holding the loop's static parts
@@ -284,4 +289,5 @@ def describe_buffer(program: Program) -> str:
     return line
 
 
-__all__ = ["Program", "Trainer", "SeedTrainer", "seed_list", "select_seed", "seed_axes", "describe_buffer"]
+__all__ = ["Program", "Trainer", "SeedTrainer", "SEED_AXIS", "flags", "seed_list", "select_seed", "seed_axes",
+           "describe_buffer"]

@@ -267,7 +267,7 @@ class RunWriter:
             carry = program.init()
         times = program.compile(carry)
         if "chunk" in times:
-            self.say(f"compiled the training chunk in {times['chunk']:.1f} s; the evaluation compiles in the background")
+            self.say(f"compiled the training chunk (its evaluation inside) in {times['chunk']:.1f} s")
         self.loggers = self.open_loggers(program.env_steps(carry) if spec.resume else None)
         return carry
 
@@ -334,9 +334,6 @@ class RunWriter:
             self.totals[i] += m.get("updates", 0)
             m["total_updates"] = self.totals[i]
             m["wall_time"] = m["wall_time"] + self.offsets[i]
-        if "evaluate" in times and "compile_evaluate_s" not in self.reported:
-            self.reported["compile_evaluate_s"] = times["evaluate"]
-            self.say(f"evaluation program compiled in {times['evaluate']:.1f} s (in the background)")
         if "chunk" in times and "first_chunk_s" not in self.reported:
             self.reported["first_chunk_s"] = time.monotonic() - self.t_run
             self.say(f"first chunk done {self.reported['first_chunk_s']:.1f} s after the run started")
@@ -366,7 +363,8 @@ class RunWriter:
         final_step = program.env_steps(carry)
         if histories[0] and not has_eval(histories[0][-1]):
             # Stopped early (--max-minutes, Ctrl-C, a hook): evaluate the final policy too, so the summary reports it.
-            for hist, logger, ev in zip(histories, self.loggers, program.evaluate(carry, final_step)):
+            carry, evs = program.evaluate(carry, final_step)  # the carry is donated: use the returned one
+            for hist, logger, ev in zip(histories, self.loggers, evs):
                 hist[-1].update(ev)
                 logger.log(final_step, ev)
         if self.ckpt.latest_step() != final_step and not self.multi_host:
