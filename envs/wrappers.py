@@ -88,54 +88,68 @@ class VectorEnv:
     def episode_length(self) -> int:
         return self.env.episode_length
 
-    def _reset_batch(self, key: jax.Array) -> State:
-        return jax.vmap(self.env.reset)(jax.random.split(key, self.num_envs))
+    def reset_keys(self, key: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """(the next carried key, one reset key per env (num_envs, 2)) drawn from a carried key."""
+        key, k_reset = jax.random.split(key)
+        return key, jax.random.split(k_reset, self.num_envs)
 
     def reset(self, key: jax.Array) -> VecState:
-        key, k_reset = jax.random.split(key)
-        return VecState(env=self._reset_batch(k_reset), key=key)
+        key, keys = self.reset_keys(key)
+        return VecState(env=jax.vmap(self.env.reset)(keys), key=key)
 
     def step(self, vstate: VecState, action: jax.Array, axis_names: Sequence[str] = ()) -> tuple[VecState, Transition]:
-        """One batched step of every env, then `auto_reset` (see there for `axis_names`)."""
-        return self.auto_reset(vstate, action, jax.vmap(self.env.step)(vstate.env, action), axis_names)
+        """One batched step of every env; the finished ones are reset (see `reset_where` for `axis_names`)."""
+        nxt = jax.vmap(self.env.step)(vstate.env, action)
+        key, keys = self.reset_keys(vstate.key)
+        done = self.done(nxt)
+        after = self.reset_where(self.any_done(done, axis_names), done, keys, nxt)
+        return VecState(env=after, key=key), self.transition(vstate.env, action, nxt)
 
-    def auto_reset(self, vstate: VecState, action: jax.Array, nxt: State,
-                   axis_names: Sequence[str] = ()) -> tuple[VecState, Transition]:
-        """The rest of a step whose physics the caller ran (`nxt = vmap(self.env.step)(vstate.env, action)`):
-        resets the finished envs and returns the transitions.
+    @staticmethod
+    def done(nxt: State) -> jax.Array:
+        """(num_envs,) bool: the episode ended (terminated or truncated) at this step."""
+        return jnp.maximum(nxt.terminated, nxt.truncated) > 0
 
-        The reset is skipped (a real `lax.cond` branch) on the steps where no env is done. Under `vmap` a
-        batched predicate would turn that `cond` into a `select` computing the reset every step, so
-        `axis_names` names the vmap axes (e.g. a seed axis) the predicate is reduced over: the reset then
-        runs when any env of any of them is done, and only the done rows take it, as before."""
-        prev = vstate.env
-        done = jnp.maximum(nxt.terminated, nxt.truncated) > 0
-        key, k_reset = jax.random.split(vstate.key)
+    @staticmethod
+    def any_done(done: jax.Array, axis_names: Sequence[str] = ()) -> jax.Array:
+        """Whether any env is done, reduced over the vmap axes `axis_names` too (see `reset_where`)."""
+        pred = jnp.any(done)
+        for name in axis_names:
+            pred = jax.lax.psum(pred.astype(jnp.int32), name) > 0
+        return pred
 
-        def reset_done(_):
-            fresh = self._reset_batch(k_reset)
+    def reset_where(self, pred: jax.Array, mask: jax.Array, keys: jax.Array, states: State) -> State:
+        """`states` with the rows of `mask` (num_envs,) replaced by fresh resets from `keys`; the reset is
+        skipped (a real `lax.cond` branch: it costs about one physics step) when `pred` is false.
+
+        Under `vmap` a batched predicate would turn that `cond` into a `select` computing the reset every
+        step, so a vmapped caller passes a predicate reduced over the vmap axes (`any_done(done, axis_names)`
+        with named axes, e.g. a seed axis): the reset then runs when any env of any of them is done, and only
+        the masked rows take it."""
+
+        def reset_rows():
+            fresh = jax.vmap(self.env.reset)(keys)
 
             def pick(new, old):
-                mask = done.reshape(done.shape + (1,) * (old.ndim - 1))
-                return jnp.where(mask, new, old)
+                m = mask.reshape(mask.shape + (1,) * (old.ndim - 1))
+                return jnp.where(m, new, old)
 
-            return jax.tree_util.tree_map(pick, fresh, nxt)
+            return jax.tree_util.tree_map(pick, fresh, states)
 
-        any_done = jnp.any(done)
-        for name in axis_names:
-            any_done = jax.lax.psum(any_done.astype(jnp.int32), name) > 0
-        # Resetting costs about one physics step; skip it on the (common) steps where no env is done.
-        after = jax.lax.cond(any_done, reset_done, lambda _: nxt, None)
-        transition = Transition(
+        return jax.lax.cond(pred, reset_rows, lambda: states)
+
+    @staticmethod
+    def transition(prev: State, action: jax.Array, nxt: State) -> Transition:
+        """The transitions of a step from `prev` with `action` to `nxt` (before any reset)."""
+        return Transition(
             obs=prev.obs,
             action=action,
             reward=nxt.reward,
             terminated=nxt.terminated,
             truncated=nxt.truncated,
             next_obs=nxt.obs,
-            done=done.astype(jnp.float32),
+            done=VectorEnv.done(nxt).astype(jnp.float32),
             episode_return=nxt.info["episode_return"],
             episode_length=nxt.info["steps"],
             is_success=nxt.info.get("is_success", jnp.zeros_like(nxt.reward)),
         )
-        return VecState(env=after, key=key), transition

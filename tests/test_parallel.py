@@ -333,7 +333,7 @@ ct = DataParallelTrainer(goal_cfg(), env=toy_envs.CountingEnv())
 cc = ct.init()
 mid = dict(toy_envs.TRACES)
 assert set(ct.compile(cc)) == {"chunk"}
-assert toy_envs.TRACES["step"] - mid["step"] == 1 and toy_envs.TRACES["reset"] - mid["reset"] == 2
+assert toy_envs.TRACES["step"] - mid["step"] == 1 and toy_envs.TRACES["reset"] - mid["reset"] == 1
 
 print("OK")
 """

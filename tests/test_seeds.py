@@ -114,7 +114,7 @@ def test_each_seeds_evaluation_is_its_separate_rollout():
     carry = counting.init()
     before = dict(toy_envs.TRACES)
     counting.compile(carry)
-    assert toy_envs.TRACES["step"] - before["step"] == 1 and toy_envs.TRACES["reset"] - before["reset"] == 2
+    assert toy_envs.TRACES["step"] - before["step"] == 1 and toy_envs.TRACES["reset"] - before["reset"] == 1
 
 
 def test_auto_reset_stays_a_branch_under_vmapped_seeds():

@@ -46,15 +46,17 @@ def test_no_recompilation_across_chunks():
 def test_the_training_program_traces_the_physics_once():
     """What is counted: the Python calls of `CountingEnv.step` / `.reset` while JAX traces, i.e. the copies of
     the env's step (and reset) in the compiled program. Compiling the training program (its evaluation
-    inside) traces `step` once: the training and the evaluation rows go through the same vectorised step;
-    `reset` twice (the auto-reset of finished training envs and the evaluation rounds' reset). Running it
-    with and without evaluations, and evaluating alone, traces nothing more."""
+    inside) traces `step` once and `reset` once: the training and the evaluation rows go through the same
+    vectorised step, and the same vectorised reset serves the finished training envs and the evaluation
+    rounds; `init` traces neither (the first chunk resets the new run's envs). Running it with and without
+    evaluations, and evaluating alone, traces nothing more."""
     trainer = Trainer(toy_cfg(total_steps=4 * 100 * 3, eval_every=800, num_eval_envs=6), env=toy_envs.CountingEnv())
-    carry = trainer.init()
     before = dict(toy_envs.TRACES)
+    carry = trainer.init()
+    assert toy_envs.TRACES == before, "init leaves the env to the first chunk: no reset compiled there"
     assert set(trainer.compile(carry)) == {"chunk"}  # one program: nothing else to compile
     assert toy_envs.TRACES["step"] - before["step"] == 1
-    assert toy_envs.TRACES["reset"] - before["reset"] == 2
+    assert toy_envs.TRACES["reset"] - before["reset"] == 1
     compiled = dict(toy_envs.TRACES)
     carry, history = trainer.run(carry)
     assert ["eval_return" in h for h in history] == [False, True, True]

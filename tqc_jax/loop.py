@@ -4,10 +4,11 @@
 device's share of the envs, the eval env, the agent, the replay buffer plan, the batch size per sampling
 call) and exposes pure, jittable functions of the carry:
 
-* `init(key) -> TrainCarry`: agent, vector env, empty replay buffer, loop key, step counter;
+* `init(key) -> TrainCarry`: agent, vector env (reset by the first chunk), empty replay buffer, loop key, step
+  counter;
 * `chunk(carry, do_train, do_eval, eval_key) -> (carry, metrics, eval metrics)`: the one program to compile,
-  a single `lax.scan` of `steps_per_chunk + eval_steps` iterations whose body runs the vectorised physics
-  (`env.step`) once, on `num_envs` rows (see `chunk` for the phases);
+  a single `lax.scan` whose body runs the vectorised physics (`env.step`) and reset once each, on `num_envs`
+  rows: the training iterations, then the evaluation episodes (see `chunk` for the phases);
 * `act` / `learn` / `summarize`: the pieces of a training iteration, also used by the host-env path
   (`tqc_jax.host_loop`), which steps a Gymnasium env on the host between them;
 * `evaluate(agent_state, key)`: the same evaluation as a separate rollout (`tqc_jax.evaluation`), the
@@ -138,9 +139,10 @@ class Loop:
         self.total_env_steps = planned_env_steps(cfg)
         self.num_chunks = self.total_env_steps // self.env_steps_per_chunk
         # Evaluation inside the chunk: num_eval_envs episodes on the num_envs rows (of all shards), in rounds
-        # of episode_length steps.
+        # of episode_length steps, after one iteration that resets the rows for the first round.
         self.eval_rounds = math.ceil(loop.num_eval_envs / loop.num_envs)
-        self.eval_steps = self.eval_rounds * self.episode_length
+        self.eval_steps = 1 + self.eval_rounds * self.episode_length
+        self.chunk_iterations = 1 + loop.steps_per_chunk + self.eval_steps  # see `chunk`
 
     @property
     def main_metric(self) -> str:
@@ -162,10 +164,19 @@ class Loop:
         return jax.random.split(key, 3)
 
     def init(self, key: jax.Array) -> TrainCarry:
-        """The carry of a run started from `key` (pure; vmappable). PRNGKey(s) gives the run with seed s."""
+        """The carry of a run started from `key` (pure; vmappable). PRNGKey(s) gives the run with seed s.
+
+        Its env states are placeholders until the first chunk resets them, as `vec_env.reset(k_env)` would
+        (`unreset_env`): the env's reset is compiled once, in the chunk's program, not here too."""
         key, k_agent, k_env = self.split_init_key(key)
-        return TrainCarry(agent=self.init_agent(k_agent), env=self.vec_env.reset(k_env), buffer=self.init_buffer(),
+        return TrainCarry(agent=self.init_agent(k_agent), env=self.unreset_env(k_env), buffer=self.init_buffer(),
                           key=key, vec_step=jnp.zeros((), jnp.int32))
+
+    def unreset_env(self, key: jax.Array) -> VecState:
+        """The vector env before its first reset: zeros shaped like its states, and the key `vec_env.reset`
+        takes. A chunk starting at vec_step 0 resets every row from it first (`chunk`)."""
+        states = jax.tree_util.tree_map(lambda s: jnp.zeros((self.num_envs,) + s.shape, s.dtype), self.state_example)
+        return VecState(env=states, key=key)
 
     # ------------------------------------------------------------------------------- sampling
     def sample_batches(self, buffer: rb.BufferState, key: jax.Array, n_batches: int):
@@ -246,60 +257,84 @@ class Loop:
     def chunk(self, carry: TrainCarry, do_train, do_eval, eval_key: jax.Array, seed_axis: Optional[str] = None):
         """One chunk: `steps_per_chunk` training iterations, then the evaluation of the agent they leave.
 
-        One `lax.scan` of `steps_per_chunk + eval_steps` iterations; every iteration runs the vectorised
-        physics once, on `num_envs` rows, so the program holds one copy of it. The rows are the training
-        envs in the first `steps_per_chunk` iterations (stochastic actions, warm-up, auto-reset, buffer insert,
-        updates), and the evaluation envs in the rest: `num_eval_envs` deterministic episodes with the keys
-        `split(eval_key, num_eval_envs)` (as `evaluation.rollout_episodes`), `eval_rounds` rounds of
-        `episode_length` steps, each round reset with its keys, the rows beyond the last episode masked out.
-        `do_train` and `do_eval` (bool scalars, never batched: vmap them with in_axes=None, replicate them
-        under shard_map) choose which phases run; an iteration of a phase that does not run is a no-op
-        branch. So `do_train=False, do_eval=True` is evaluation only, the carry returned as it came.
+        One `lax.scan` of `chunk_iterations` iterations whose body runs the vectorised physics (`env.step`)
+        and then at most one vectorised reset, both on `num_envs` rows, so the program holds one copy of each
+        (and the rest of the run none: `init` leaves the envs to the first chunk). In order:
 
-        Returns the carry, the training summary of the first `steps_per_chunk` iterations (`summarize`) and
-        the evaluation metrics (`eval_metrics`; meaningless where `do_eval` is false, like the training
-        summary where `do_train` is)."""
-        steps, length = self.cfg.loop.steps_per_chunk, self.episode_length
+        * iteration 0: at vec_step 0 (a new run), resets every training row from `carry.env` (`unreset_env`)
+          with the keys `vec_env.reset` would use; otherwise a no-op;
+        * `steps_per_chunk` training iterations: stochastic actions (uniform during warm-up), physics,
+          auto-reset of the finished envs, buffer insert, updates;
+        * the evaluation: one iteration that resets every row for round 0, then `eval_rounds` rounds of
+          `episode_length` deterministic steps on all rows (of every shard), the last step of each round
+          resetting them for the next: `num_eval_envs` episodes with the keys `split(eval_key,
+          num_eval_envs)` (as `evaluation.rollout_episodes`), the rows past the last episode left out.
+          Never written to the buffer. The reset-only iterations discard their physics step.
+
+        `do_train` and `do_eval` (bool scalars, never batched: vmap them with in_axes=None, replicate them
+        under shard_map, so every `lax.cond` on them stays a branch) choose which phases run; an iteration of
+        a phase that does not run is a no-op branch. So `do_train=False, do_eval=True` is evaluation only,
+        the carry returned as it came. `seed_axis`: the vmap axis of vmapped seeds (the auto-reset's
+        predicate is reduced over it).
+
+        Returns the carry, the training summary of the training iterations (`summarize`) and the evaluation
+        metrics (`eval_metrics`); each is meaningless where its phase did not run."""
+        steps, length, rounds = self.cfg.loop.steps_per_chunk, self.episode_length, self.eval_rounds
+        vec = self.vec_env
         round_keys = self.eval_round_keys(eval_key)
         reduce_axes: Sequence[str] = () if seed_axis is None else (seed_axis,)
         idle_out = self.idle_outputs()
-        physics = jax.vmap(self.vec_env.env.step)
-        reset_rows = jax.vmap(self.vec_env.env.reset)
+        all_rows = jnp.ones((self.num_envs,), bool)
 
         def active(c, i):
             tc, ec = c
-            training = i < steps
-            j = jnp.maximum(i - steps, 0)
-            rnd, t = j // length, j % length
+            in_training = i <= steps  # iteration 0 (the first reset) and the training iterations
+            start = i == 0
+            j = i - steps - 2  # the evaluation step; -1: the iteration that resets the rows for round 0
+            eval_start = j == -1
+            rnd, t = jnp.maximum(j, 0) // length, jnp.maximum(j, 0) % length
             key, k_act, k_learn = jax.random.split(tc.key, 3)
+            env_key, train_keys = vec.reset_keys(tc.env.key)
 
             def train_in():
                 return tc.env.env, self.act(tc, flat_obs(tc.env.env.obs), k_act)
 
             def eval_in():
-                state = jax.lax.cond(t == 0, lambda: reset_rows(round_keys[rnd]), lambda: ec.state)
-                return state, self.agent.act(tc.agent, flat_obs(state.obs), deterministic=True)
+                return ec.state, self.agent.act(tc.agent, flat_obs(ec.state.obs), deterministic=True)
 
-            state, action = jax.lax.cond(training, train_in, eval_in)
-            nxt = physics(state, action)  # the one physics step of the program
+            state, action = jax.lax.cond(in_training, train_in, eval_in)
+            reset_only = start | eval_start  # these discard their physics step (from the states they replace)
+            # The physics, once in the program. (Skipping it in the reset-only iterations, by a lax.cond, changes
+            # how XLA compiles the updates of vmapped seeds: their last bits differ.)
+            nxt = jax.vmap(vec.env.step)(state, action)
+            done = vec.done(nxt)
+            # the one reset: the finished training envs, or every row (a new run, or an evaluation round)
+            next_round = jnp.where(eval_start, 0, jnp.minimum(rnd + 1, rounds - 1))
+            pred = jnp.where(in_training, start | vec.any_done(done, reduce_axes),
+                             eval_start | ((t == length - 1) & (rnd + 1 < rounds)))
+            after = vec.reset_where(pred, jnp.where(reset_only, all_rows, done),
+                                    jnp.where(in_training, train_keys, round_keys[next_round]), nxt)
 
             def train_out():
-                env_state, tr = self.vec_env.auto_reset(tc.env, action, nxt, reduce_axes)
-                tc2, out = self.learn(tc, tr, k_learn)
-                return (tc2.replace(env=env_state, key=key), ec), out
+                tc2, out = self.learn(tc, vec.transition(tc.env.env, action, nxt), k_learn)
+                return (tc2.replace(env=VecState(env=after, key=env_key), key=key), ec), out
+
+            def first_reset():
+                return (tc.replace(env=VecState(env=after, key=env_key)), ec), idle_out
 
             def eval_out():
-                return (tc, self.eval_record(ec, nxt, t, rnd)), idle_out
+                ec2 = jax.lax.cond(eval_start, lambda: ec, lambda: self.eval_record(ec, nxt, t, rnd))
+                return (tc, ec2.replace(state=after)), idle_out
 
-            return jax.lax.cond(training, train_out, eval_out)
+            return jax.lax.switch(jnp.where(in_training, jnp.where(start, 0, 1), 2), (first_reset, train_out, eval_out))
 
         def body(c, i):
-            runs = jnp.where(i < steps, do_train, do_eval)
+            runs = jnp.where(i == 0, do_train & (c[0].vec_step == 0), jnp.where(i <= steps, do_train, do_eval))
             return jax.lax.cond(runs, active, lambda c, i: (c, idle_out), c, i)
 
         ec = self.init_eval(carry.env.env)
-        (carry, ec), out = jax.lax.scan(body, (carry, ec), jnp.arange(steps + self.eval_steps, dtype=jnp.int32))
-        out = jax.tree_util.tree_map(lambda x: x[:steps], out)  # the training iterations' outputs
+        (carry, ec), out = jax.lax.scan(body, (carry, ec), jnp.arange(self.chunk_iterations, dtype=jnp.int32))
+        out = jax.tree_util.tree_map(lambda x: x[1:steps + 1], out)  # the training iterations' outputs
         if self.axis_name is not None:  # (steps, this shard's envs) -> (steps, all envs), in global env order
             out = dict(out)
             for k in ENV_OUTPUTS:
@@ -346,16 +381,17 @@ class Loop:
         return keys
 
     def init_eval(self, placeholder: State) -> EvalCarry:
-        """An empty evaluation phase; `placeholder` (any batch of num_envs env states) fills the states until
-        the first round resets them."""
+        """An empty evaluation phase; `placeholder` (any batch of num_envs valid env states) fills the states
+        until the phase's first iteration resets them."""
         row = jnp.zeros((self.num_envs,), jnp.float32)
         rounds = jnp.zeros((self.eval_rounds, self.num_envs), jnp.float32)
         return EvalCarry(state=placeholder, alive=row, ret=row, length=row, success=row, returns=rounds,
                          lengths=rounds, successes=rounds)
 
     def eval_record(self, ec: EvalCarry, nxt: State, t, rnd) -> EvalCarry:
-        """Step t of round `rnd` done (`nxt`): the round's running statistics, as `rollout_episodes` keeps them
-        (steps after an episode's end masked out), stored in the round's row of the results."""
+        """Step t of round `rnd` done (`nxt`, before any reset): the round's running statistics, as
+        `rollout_episodes` keeps them (steps after an episode's end masked out), stored in the round's row of
+        the results. The states are the caller's to set."""
         fresh = t == 0
         alive = jnp.where(fresh, 1.0, ec.alive)
         ret, length, success = (jnp.where(fresh, 0.0, x) for x in (ec.ret, ec.length, ec.success))

@@ -183,12 +183,12 @@ class DataParallelTrainer(Program):
 
     # ------------------------------------------------------------------------------------ init
     def _local_init(self, env_key):
-        env = self.loop.vec_env.reset(env_key[0])
-        return env.replace(key=env.key[None]), self.loop.init_buffer()
+        return self.loop.unreset_env(env_key), self.loop.init_buffer()  # the envs: reset by the first chunk
 
     def _init_one(self, key: jax.Array) -> TrainCarry:
         """The carry of the run started from `key`: the same keys as `Loop.init`; the agent replicated, env
-        and buffer created sharded on device, per-device loop keys (`device_keys`)."""
+        (not reset yet: `Loop.unreset_env`, with per-device keys) and buffer created sharded on device,
+        per-device loop keys (`device_keys`)."""
         n = self.n_devices
         key, k_agent, k_env = self.loop.split_init_key(key)
         env, buffer = self._local_init_fn(device_keys(k_env, n))

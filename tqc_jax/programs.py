@@ -1,8 +1,8 @@
 """Ways to compile the loop (`tqc_jax.loop.Loop`): one run, K vmapped seeds, N data-parallel devices, or both.
 
-Every mode compiles ONE program, `chunk_program = jit(... loop.chunk ...)`: a training chunk with the
-evaluation inside it (the physics traced and compiled once; see `Loop.chunk`), called with two flags
-(train, evaluate) that are never batched. Every program has the same host-facing interface, which the one
+Every mode compiles ONE program (besides the small `init`), `chunk_program = jit(... loop.chunk ...)`: a
+training chunk with the evaluation inside it (the env's physics and reset traced and compiled once; see
+`Loop.chunk`), called with two flags (train, evaluate) that are never batched. Every program has the same host-facing interface, which the one
 host driver (`tqc_jax.driver.run`) and the run-directory writer (`tqc_jax.runs`) use without knowing the
 mode:
 
@@ -22,12 +22,12 @@ Modes:
 * `Trainer`: `jit(loop.chunk)` with the carry donated; K = 1.
 * `SeedTrainer`: `jit(vmap(loop.chunk))` over a leading seed axis K on every leaf of the carry except
   `vec_step`, which all seeds share (they step in lockstep), so the loop's warm-up `lax.cond` (in `learn`)
-  stays a real branch; the phase flags are not mapped either, and the vector env's auto-reset reduces its predicate over
-  the named seed axis (`SEED_AXIS`), so that `lax.cond` stays a branch too (under vmap a `lax.cond` with a
-  batched predicate becomes a `select` computing both branches). Batched matrix products may round
-  differently from un-batched ones: seed i matches the single run with that seed to float tolerance over a
-  short run, and in distribution over a long one. Seed i of base seed s uses exactly the keys of a single
-  run with seed s + i.
+  stays a real branch; the phase flags are not mapped either, and the vector env's auto-reset reduces its
+  predicate over the named seed axis (`SEED_AXIS`), so that `lax.cond` stays a branch too (under vmap a
+  `lax.cond` with a batched predicate becomes a `select` computing both branches). Batched matrix products
+  may round differently from un-batched ones: seed i matches the single run with that seed to float
+  tolerance over a short run, and in distribution over a long one. Seed i of base seed s uses exactly the
+  keys of a single run with seed s + i.
 * `DataParallelTrainer`: `jit(shard_map(loop.chunk))` on a 1-D mesh over N devices (the loop built with
   `axis_name`, see `tqc_jax.parallel` for the layout); with `num_seeds=K` it also vmaps K seeds inside each
   device (seeds x devices): each device steps its share of every seed's envs.
