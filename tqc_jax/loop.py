@@ -218,20 +218,25 @@ class Loop:
         # run) and changes how XLA lays out the actor's products (the last bit of the params differs).
         return jnp.where(carry.vec_step < self.learning_starts_vec, random_action, policy_action)
 
-    def learn(self, carry: TrainCarry, tr, key: jax.Array) -> tuple[TrainCarry, dict]:
+    def learn(self, carry: TrainCarry, tr, key: jax.Array, active=None) -> tuple[TrainCarry, dict]:
         """Insert one vector step's transitions, update the normaliser, then G gradient updates (after warm-up).
 
         `tr` is an `envs.Transition` (or anything with its fields). Returns the carry with the agent, buffer
-        and step advanced (env and key untouched) and the per-step outputs `summarize` reduces."""
+        and step advanced (env and key untouched) and the per-step outputs `summarize` reduces. `active` (a
+        traced bool; None: always): where it is false nothing changes (buffer, normaliser, agent and step
+        stay; the outputs are meaningless): the chunk's iterations that do not train."""
         loop = self.cfg.loop
         k_sample, k_update = jax.random.split(key)
-        buffer = rb.add(
-            carry.buffer,
-            {"obs": tr.obs, "action": tr.action, "reward": tr.reward, "terminated": tr.terminated,
-             "truncated": tr.truncated, "next_obs": tr.next_obs},
-            tr.done,
-        )
-        agent = carry.agent.replace(obs_norm=carry.agent.obs_norm.update(flat_obs(tr.obs), self.axis_name))
+        record = {"obs": tr.obs, "action": tr.action, "reward": tr.reward, "terminated": tr.terminated,
+                  "truncated": tr.truncated, "next_obs": tr.next_obs}
+        if active is None:
+            buffer = rb.add(carry.buffer, record, tr.done)
+        else:  # a branch that writes the buffer in place, or passes it through
+            buffer = jax.lax.cond(active, lambda b: rb.add(b, record, tr.done), lambda b: b, carry.buffer)
+        norm = carry.agent.obs_norm.update(flat_obs(tr.obs), self.axis_name)
+        if active is not None:
+            norm = jax.tree_util.tree_map(lambda new, old: jnp.where(active, new, old), norm, carry.agent.obs_norm)
+        agent = carry.agent.replace(obs_norm=norm)
 
         def do_update(a):
             batches = self.sample_batches(buffer, k_sample, loop.grad_updates_per_step)
@@ -242,6 +247,8 @@ class Loop:
             return a, zeros
 
         updating = carry.vec_step + 1 >= self.learning_starts_vec
+        if active is not None:
+            updating = updating & active
         agent, metrics = jax.lax.cond(updating, do_update, skip, agent)
         out = {
             "updated": updating.astype(jnp.float32),
@@ -252,30 +259,33 @@ class Loop:
             "is_success": tr.is_success,
             "reward": tr.reward,
         }
-        return carry.replace(agent=agent, buffer=buffer, vec_step=carry.vec_step + 1), out
+        step = carry.vec_step + (1 if active is None else jnp.asarray(active, jnp.int32))
+        return carry.replace(agent=agent, buffer=buffer, vec_step=step), out
 
     def chunk(self, carry: TrainCarry, do_train, do_eval, eval_key: jax.Array, seed_axis: Optional[str] = None):
         """One chunk: `steps_per_chunk` training iterations, then the evaluation of the agent they leave.
 
-        One `lax.scan` of `chunk_iterations` iterations whose body runs the vectorised physics (`env.step`)
-        and then at most one vectorised reset, both on `num_envs` rows, so the program holds one copy of each
-        (and the rest of the run none: `init` leaves the envs to the first chunk). In order:
+        One loop whose body runs the vectorised physics (`env.step`) and then at most one vectorised reset,
+        both on `num_envs` rows, so the program holds one copy of each (and the rest of the run none: `init`
+        leaves the envs to the first chunk). Its iterations, in order (`chunk_iterations` in all):
 
-        * iteration 0: at vec_step 0 (a new run), resets every training row from `carry.env` (`unreset_env`)
-          with the keys `vec_env.reset` would use; otherwise a no-op;
-        * `steps_per_chunk` training iterations: stochastic actions (uniform during warm-up), physics,
-          auto-reset of the finished envs, buffer insert, updates;
+        * 0: at vec_step 0 (a new run), resets every training row from `carry.env` (`unreset_env`) with the
+          keys `vec_env.reset` would use; skipped otherwise;
+        * 1 .. steps_per_chunk, training: stochastic actions (uniform during warm-up), physics, auto-reset of
+          the finished envs, buffer insert, updates;
         * the evaluation: one iteration that resets every row for round 0, then `eval_rounds` rounds of
           `episode_length` deterministic steps on all rows (of every shard), the last step of each round
           resetting them for the next: `num_eval_envs` episodes with the keys `split(eval_key,
-          num_eval_envs)` (as `evaluation.rollout_episodes`), the rows past the last episode left out.
-          Never written to the buffer. The reset-only iterations discard their physics step.
+          num_eval_envs)` (as `evaluation.rollout_episodes`), the rows past the last episode left out. Never
+          written to the buffer. The reset-only iterations discard their physics step.
 
         `do_train` and `do_eval` (bool scalars, never batched: vmap them with in_axes=None, replicate them
-        under shard_map, so every `lax.cond` on them stays a branch) choose which phases run; an iteration of
-        a phase that does not run is a no-op branch. So `do_train=False, do_eval=True` is evaluation only,
-        the carry returned as it came. `seed_axis`: the vmap axis of vmapped seeds (the auto-reset's
-        predicate is reduced over it).
+        under shard_map) choose which phases run: the loop's bounds, so a phase that does not run costs
+        nothing, and `do_train=False, do_eval=True` is evaluation only, the carry returned as it came. The
+        phase of an iteration selects its rows' states and keys (`jnp.where`) and masks what it writes
+        (`learn`'s `active`, the evaluation's statistics): no `lax.cond` passes the carry through, which XLA
+        would copy (the buffer, the agent) every iteration. `seed_axis`: the vmap axis of vmapped seeds (the
+        auto-reset's predicate is reduced over it, so its `lax.cond` stays a branch).
 
         Returns the carry, the training summary of the training iterations (`summarize`) and the evaluation
         metrics (`eval_metrics`); each is meaningless where its phase did not run."""
@@ -283,58 +293,49 @@ class Loop:
         vec = self.vec_env
         round_keys = self.eval_round_keys(eval_key)
         reduce_axes: Sequence[str] = () if seed_axis is None else (seed_axis,)
-        idle_out = self.idle_outputs()
         all_rows = jnp.ones((self.num_envs,), bool)
+        pick = lambda p, a, b: jax.tree_util.tree_map(lambda x, y: jnp.where(p, x, y), a, b)  # noqa: E731
 
-        def active(c, i):
-            tc, ec = c
+        def body(i, c):
+            tc, ec, outs = c
             in_training = i <= steps  # iteration 0 (the first reset) and the training iterations
             start = i == 0
+            training = in_training & ~start
             j = i - steps - 2  # the evaluation step; -1: the iteration that resets the rows for round 0
             eval_start = j == -1
             rnd, t = jnp.maximum(j, 0) // length, jnp.maximum(j, 0) % length
             key, k_act, k_learn = jax.random.split(tc.key, 3)
             env_key, train_keys = vec.reset_keys(tc.env.key)
 
-            def train_in():
-                return tc.env.env, self.act(tc, flat_obs(tc.env.env.obs), k_act)
-
-            def eval_in():
-                return ec.state, self.agent.act(tc.agent, flat_obs(ec.state.obs), deterministic=True)
-
-            state, action = jax.lax.cond(in_training, train_in, eval_in)
-            reset_only = start | eval_start  # these discard their physics step (from the states they replace)
-            # The physics, once in the program. (Skipping it in the reset-only iterations, by a lax.cond, changes
-            # how XLA compiles the updates of vmapped seeds: their last bits differ.)
-            nxt = jax.vmap(vec.env.step)(state, action)
+            state = pick(in_training, tc.env.env, ec.state)
+            obs = flat_obs(state.obs)
+            action = jax.lax.cond(in_training, lambda: self.act(tc, obs, k_act),
+                                  lambda: self.agent.act(tc.agent, obs, deterministic=True))
+            nxt = jax.vmap(vec.env.step)(state, action)  # the physics, once in the program
             done = vec.done(nxt)
             # the one reset: the finished training envs, or every row (a new run, or an evaluation round)
+            reset_only = start | eval_start  # these discard their physics step (from the states they replace)
             next_round = jnp.where(eval_start, 0, jnp.minimum(rnd + 1, rounds - 1))
             pred = jnp.where(in_training, start | vec.any_done(done, reduce_axes),
                              eval_start | ((t == length - 1) & (rnd + 1 < rounds)))
             after = vec.reset_where(pred, jnp.where(reset_only, all_rows, done),
                                     jnp.where(in_training, train_keys, round_keys[next_round]), nxt)
 
-            def train_out():
-                tc2, out = self.learn(tc, vec.transition(tc.env.env, action, nxt), k_learn)
-                return (tc2.replace(env=VecState(env=after, key=env_key), key=key), ec), out
+            tc2, out = self.learn(tc, vec.transition(state, action, nxt), k_learn, active=training)
+            tc2 = tc2.replace(env=pick(in_training, VecState(env=after, key=env_key), tc.env),
+                              key=jnp.where(training, key, tc.key))
+            ec2 = pick(in_training | eval_start, ec, self.eval_record(ec, nxt, t, rnd))
+            ec2 = ec2.replace(state=pick(in_training, ec.state, after))
+            outs = jax.tree_util.tree_map(  # iteration i's outputs at row i - 1; the others' at the spare row
+                lambda o, x: jax.lax.dynamic_update_index_in_dim(o, x, jnp.where(training, i - 1, steps), 0),
+                outs, out)
+            return tc2, ec2, outs
 
-            def first_reset():
-                return (tc.replace(env=VecState(env=after, key=env_key)), ec), idle_out
-
-            def eval_out():
-                ec2 = jax.lax.cond(eval_start, lambda: ec, lambda: self.eval_record(ec, nxt, t, rnd))
-                return (tc, ec2.replace(state=after)), idle_out
-
-            return jax.lax.switch(jnp.where(in_training, jnp.where(start, 0, 1), 2), (first_reset, train_out, eval_out))
-
-        def body(c, i):
-            runs = jnp.where(i == 0, do_train & (c[0].vec_step == 0), jnp.where(i <= steps, do_train, do_eval))
-            return jax.lax.cond(runs, active, lambda c, i: (c, idle_out), c, i)
-
-        ec = self.init_eval(carry.env.env)
-        (carry, ec), out = jax.lax.scan(body, (carry, ec), jnp.arange(self.chunk_iterations, dtype=jnp.int32))
-        out = jax.tree_util.tree_map(lambda x: x[1:steps + 1], out)  # the training iterations' outputs
+        outs = jax.tree_util.tree_map(lambda z: jnp.zeros((steps + 1,) + z.shape, z.dtype), self.idle_outputs())
+        first = jnp.where(do_train, jnp.where(carry.vec_step == 0, 0, 1), steps + 1)
+        last = jnp.where(do_eval, self.chunk_iterations, steps + 1)
+        carry, ec, out = jax.lax.fori_loop(first, last, body, (carry, self.init_eval(carry.env.env), outs))
+        out = jax.tree_util.tree_map(lambda x: x[:steps], out)  # the training iterations' outputs
         if self.axis_name is not None:  # (steps, this shard's envs) -> (steps, all envs), in global env order
             out = dict(out)
             for k in ENV_OUTPUTS:
@@ -342,7 +343,7 @@ class Loop:
         return carry, self.summarize(out), self.eval_metrics(ec)
 
     def idle_outputs(self) -> dict:
-        """Zeros shaped like `learn`'s per-step outputs: what an iteration that trains nothing outputs."""
+        """Zeros shaped like `learn`'s per-step outputs (of one iteration)."""
         ex, n = self.state_example, self.num_envs
         zeros = lambda dtype: jnp.zeros((n,), dtype)  # noqa: E731
         return {"updated": jnp.zeros((), jnp.float32),
