@@ -296,7 +296,7 @@ class LoopConfig:
     grad_updates_per_step: int = 16
     """G: gradient updates after every vector env step (each step adds num_envs transitions)."""
     steps_per_chunk: int = 250
-    """K: vector env steps per jitted `lax.scan` chunk; the host only acts between chunks."""
+    """K: vector env steps per jitted chunk (its evaluation, when due, inside); the host only acts between chunks."""
     eval_every: int = 10_000
     """Environment steps between evaluations (rounded up to whole chunks); 0 disables periodic eval."""
     num_eval_envs: int = 16

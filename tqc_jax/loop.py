@@ -7,7 +7,7 @@ call) and exposes pure, jittable functions of the carry:
 * `init(key) -> TrainCarry`: agent, vector env (reset by the first chunk), empty replay buffer, loop key, step
   counter;
 * `chunk(carry, do_train, do_eval, eval_key) -> (carry, metrics, eval metrics)`: the one program to compile,
-  a single `lax.scan` whose body runs the vectorised physics (`env.step`) and reset once each, on `num_envs`
+  a single loop whose body runs the vectorised physics (`env.step`) and reset once each, on `num_envs`
   rows: the training iterations, then the evaluation episodes (see `chunk` for the phases);
 * `act` / `learn` / `summarize`: the pieces of a training iteration, also used by the host-env path
   (`tqc_jax.host_loop`), which steps a Gymnasium env on the host between them;
