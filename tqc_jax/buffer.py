@@ -24,8 +24,10 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from tqc_platform.errors import InputValueError
 
-class BufferTooLargeError(ValueError):
+
+class BufferTooLargeError(InputValueError):
     """The requested buffer would not fit in the device's free memory."""
 
 
@@ -190,6 +192,23 @@ def add(state: BufferState, transition: dict, done: jax.Array) -> BufferState:
         current_episode=state.current_episode + done.astype(jnp.int32),
         current_start=jnp.where(done, t + 1, state.current_start),
         insert_count=t + 1,
+    )
+
+
+def end_open_episodes(state: BufferState) -> BufferState:
+    """Ends every env's open episode at its newest stored entry, as `add` does for an entry with done = 1
+    (the entries themselves, their terminated/truncated flags included, are unchanged). For a run that cannot
+    continue those episodes, e.g. a resumed host-env run whose simulators start anew: HER then never draws
+    a goal from across the restart. Envs whose open episode has no stored entry yet are left as they are."""
+    t_last = state.insert_count - 1
+    has_entries = state.current_start <= t_last
+    envs = jnp.arange(state.num_envs)
+    slot = state.current_episode % state.rows
+    episode_end = state.episode_end.at[slot, envs].set(jnp.where(has_entries, t_last, state.episode_end[slot, envs]))
+    return state.replace(
+        episode_end=episode_end,
+        current_episode=state.current_episode + has_entries.astype(jnp.int32),
+        current_start=jnp.where(has_entries, state.insert_count, state.current_start),
     )
 
 

@@ -2,22 +2,24 @@
 
 `--env NAME` picks the env's preset (tqc_jax/presets.py); every field can be overridden
 (`--agent.n-quantiles 50`, `--loop.batch-size 4096`, ...). Bad input ends with one line on stderr and
-a non-zero exit status, and nothing already written is overwritten.
+a non-zero exit status, and nothing already written is overwritten: every `InputError` (the project's
+bad-input errors, `tqc_platform.errors`) is printed as one line with exit status 2, a NaN/Inf loss exits with 3,
+and anything else is a bug that keeps its traceback (`tqc_jax.cliutil`, which every entry point shares).
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import difflib
 import json
 import sys
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Generic, Literal, Optional, Sequence, TypeVar
+from typing import Annotated, Generic, Literal, Optional, Sequence, TypeVar
 
+from tqc_jax.agents import registry
 from tqc_jax.config import (
-    ALGO_CONFIGS,
     BufferConfig,
     CheckpointConfig,
     HerConfig,
@@ -27,10 +29,11 @@ from tqc_jax.config import (
     TQCConfig,
     TrainConfig,
     agent_config_for,
+    algo_config_class,
 )
+from tqc_jax.cliutil import EXIT_BAD_INPUT, EXIT_NON_FINITE, CLIError, report_input_error, tyro_cli  # noqa: F401 (the exit statuses are part of this module's interface)
+from tqc_platform.errors import InputError
 
-EXIT_BAD_INPUT = 2
-EXIT_NON_FINITE = 3
 
 
 A = TypeVar("A")
@@ -42,8 +45,9 @@ class TrainArgs(Generic[A]):
 
     env: str = "inverted_pendulum"
     """Env name (see `python -c "import envs; print(envs.list_envs())"`)."""
-    algo: Literal["tqc", "sac", "td3", "ddpg"] = "tqc"
-    """tqc, or a baseline on the same machinery; --agent.* then holds that algorithm's settings."""
+    algo: str = "tqc"
+    """A registered algorithm (`tqc_jax.agents.registry`): tqc, or a baseline on the same machinery;
+    --agent.* then holds that algorithm's settings. The parser's choices are the registry's names."""
     num_envs: Optional[int] = None
     """Shortcut for --loop.num-envs."""
     total_steps: Optional[int] = None
@@ -86,7 +90,7 @@ class TrainArgs(Generic[A]):
     process_id: Optional[int] = None
     """With --distributed: this process's index in [0, --num-processes)."""
     agent: A = field(default_factory=TQCConfig)
-    """The algorithm's settings: TQCConfig, SACConfig, TD3Config or DDPGConfig, chosen by --algo."""
+    """The algorithm's settings: the config class of --algo's registry entry (TQCConfig for tqc, ...)."""
     buffer: BufferConfig = field(default_factory=BufferConfig)
     her: HerConfig = field(default_factory=HerConfig)
     normalizer: NormalizerConfig = field(default_factory=NormalizerConfig)
@@ -109,8 +113,36 @@ class TrainArgs(Generic[A]):
                            loop=loop, episode_length=self.episode_length)
 
 
-class CLIError(Exception):
-    """Bad input: printed as one line, exit status 2."""
+def train_args_type(agent_type: type) -> type:
+    """`TrainArgs[agent_type]` with `--algo` restricted to the algorithms registered now (tyro reads the
+    choices, for parsing and for --help, from this class)."""
+    import tyro
+
+    names = registry.names()
+    algo = Annotated[Literal[names], tyro.conf.arg(  # type: ignore[valid-type]
+        help=f"The algorithm: one of {', '.join(names)} (tqc_jax.agents.registry); --agent.* then holds its settings.")]
+    cls = dataclasses.make_dataclass("TrainArgs", [("algo", algo, field(default="tqc"))],
+                                     bases=(TrainArgs[agent_type],), frozen=True)
+    cls.__doc__ = TrainArgs.__doc__
+    return cls
+
+
+def check_agent_flags(argv: Sequence[str], algo: str) -> None:
+    """--agent.X flags that the agent config of `algo` does not have, as one line naming them (tyro would say
+    "Unrecognized options" in a box)."""
+    cls = algo_config_class(algo)
+    fields = {f.name for f in dataclasses.fields(cls)}
+    for a in argv:
+        if not a.startswith("--agent."):
+            continue
+        name = a[len("--agent."):].split("=", 1)[0]
+        if name.startswith("no-") or name.startswith("no_"):
+            name = name[3:]
+        if name.replace("-", "_") not in fields:
+            close = difflib.get_close_matches(name.replace("-", "_"), sorted(fields), n=1)
+            hint = f"did you mean --agent.{close[0].replace('_', '-')}? " if close else ""
+            raise CLIError(f"--agent.{name} is not a setting of --algo {algo} ({cls.__name__}); {hint}"
+                           f"`--algo {algo} --help` lists its --agent.* options")
 
 
 def _peek(argv: Sequence[str]) -> argparse.Namespace:
@@ -185,8 +217,6 @@ def _stored_config(run_dir: Path):
 
 
 def parse_train_args(argv: Sequence[str]) -> TrainArgs:
-    import tyro
-
     from tqc_jax import presets
 
     peek = _peek(argv)
@@ -199,14 +229,15 @@ def parse_train_args(argv: Sequence[str]) -> TrainArgs:
     else:
         cfg = presets.preset(peek.env or TrainArgs.env)
     if peek.algo and not peek.resume:
-        if peek.algo not in ALGO_CONFIGS:
-            raise CLIError(f"--algo {peek.algo!r} is not one of {', '.join(ALGO_CONFIGS)}")
+        if peek.algo not in registry.names():
+            raise CLIError(f"--algo {peek.algo!r} is not one of {', '.join(registry.names())}")
         # A baseline takes the preset's loop/buffer/HER/normaliser and the agent fields it shares with TQC.
         cfg = dataclasses.replace(cfg, algo=peek.algo, agent=agent_config_for(peek.algo, cfg.agent))
     elif peek.resume and peek.algo and peek.algo != cfg.algo:
         raise CLIError(f"--algo {peek.algo} does not match the resumed run's algo {cfg.algo!r}")
-    agent_type = ALGO_CONFIGS[cfg.algo]
-    args = tyro.cli(TrainArgs[agent_type], default=TrainArgs.from_config(cfg), args=list(argv), prog="tqc-train")
+    check_agent_flags(argv, cfg.algo)
+    arg_type = train_args_type(algo_config_class(cfg.algo))
+    args = tyro_cli(arg_type, argv, "tqc-train", default=arg_type.from_config(cfg))
     import envs
 
     if args.host_env:
@@ -218,9 +249,10 @@ def parse_train_args(argv: Sequence[str]) -> TrainArgs:
         raise CLIError(f"--max-minutes must be positive, got {args.max_minutes}")
     if not isinstance(args.num_seeds, int) or args.num_seeds < 1:
         raise CLIError(f"--num-seeds must be a positive integer, got {args.num_seeds}")
+    asked = resolve_num_devices(args.devices)  # checked against the visible devices now, not when the run starts
     if peek.resume:
         _, stored = _stored_config(Path(peek.resume))
-        trained_on, asked = int(stored.get("devices", 1)), resolve_num_devices(args.devices)
+        trained_on = int(stored.get("devices", 1))
         if trained_on != asked:
             raise CLIError(f"--resume {peek.resume}: the run was trained on {trained_on} device(s), not {asked}; "
                            f"pass --devices {trained_on}")
@@ -270,16 +302,9 @@ def run_training(args: TrainArgs, argv: Sequence[str] = ()) -> dict:
 
 
 def train_main(argv: Optional[Sequence[str]] = None) -> int:
-    from tqc_jax.buffer import BufferTooLargeError
-    from tqc_jax.config import ConfigError
     from tqc_jax.driver import NonFiniteError
-    from tqc_jax.runs import RunError
 
     argv = sys.argv[1:] if argv is None else list(argv)
-    try:
-        from tqc_jax.checkpoint import CheckpointError
-    except ImportError:  # pragma: no cover
-        CheckpointError = CLIError  # type: ignore
     try:
         maybe_initialize_distributed(argv)  # before anything else touches a JAX backend
         args = parse_train_args(argv)
@@ -288,9 +313,8 @@ def train_main(argv: Optional[Sequence[str]] = None) -> int:
     except NonFiniteError as e:
         print(f"error: {e}; training stopped, the last good checkpoint is kept", file=sys.stderr)
         return EXIT_NON_FINITE
-    except (CLIError, RunError, ConfigError, BufferTooLargeError, CheckpointError, ValueError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return EXIT_BAD_INPUT
+    except InputError as e:  # anything else is a bug: its traceback stays
+        return report_input_error(e)
     return 0
 
 
