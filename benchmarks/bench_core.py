@@ -91,7 +91,7 @@ def bench_loop(env_name: str, n: int, k: int, batch: int, g: int, repeats: int) 
 
     first, med, _ = common.time_fn(call, repeats)
     return {"compile_s": first, "env_steps_per_s": k * n / med, "updates_per_s": k * g / med,
-            "buffer": trainer.plan.describe()}
+            "buffer": trainer.loop.plan.describe()}
 
 
 def main():

@@ -13,7 +13,10 @@ from typing import Callable
 
 import envs  # noqa: F401  - sets the CPU XLA flag where safe, before jax starts
 import jax
-from tqc_platform import package_versions
+try:
+    from tqc_platform import package_versions
+except ImportError:  # an older checkout measured with --code DIR (program_size.py): it kept them in tqc_jax.policy
+    from tqc_jax.policy import package_versions
 
 
 def device_name() -> str:

@@ -140,7 +140,7 @@ def profile(args) -> dict:
     trainer.check_fits()
     say = (lambda line: print(line, flush=True))
     say(f"{cfg.env}: {lc.num_envs} envs, batch {lc.batch_size}, G {g}, K {k}, {lc.num_eval_envs} eval envs; "
-        f"{trainer.plan.describe()}")
+        f"{trainer.loop.plan.describe()}")
     carry = trainer.init()
     compiled, parts = {}, {}
     for name, (fn, example, donate) in programs(loop, carry).items():
@@ -149,7 +149,7 @@ def profile(args) -> dict:
         say(f"{name}: compiled in {seconds:.1f} s")
     info = {"env": cfg.env, "num_envs": lc.num_envs, "batch_size": lc.batch_size, "updates_per_step": g,
             "steps_per_chunk": k, "num_eval_envs": lc.num_eval_envs, "eval_every": lc.eval_every,
-            "buffer": trainer.plan.describe(), "agent": dataclasses.asdict(cfg.agent)}
+            "buffer": trainer.loop.plan.describe(), "agent": dataclasses.asdict(cfg.agent)}
     if args.compile_only:
         return dict(info, parts=parts, compile_only=True)
 

@@ -141,6 +141,8 @@ def child_main(args) -> None:
     state = {"c": small.init()}
     t = time.perf_counter()
     compiled = small.compile(state["c"]) if one_program else small.compile(state["c"], background_eval=False)
+    if not isinstance(compiled, dict):  # a compiled copy of the program (older code compiled it in place)
+        small, compiled = compiled, dict(compiled.compile_times)
     out["run"] = {"num_envs": args.run_envs, "steps_per_chunk": args.run_steps, "batch_size": args.run_batch,
                   "capacity": args.run_capacity, "compile_s": compiled, "compile_wall_s": time.perf_counter() - t}
     def chunk():

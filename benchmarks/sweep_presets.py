@@ -67,7 +67,7 @@ def compile_point(cfg) -> dict:
 
     trainer = Trainer(cfg)
     trainer.check_fits()
-    return trainer.compile(trainer.init())
+    return dict(trainer.compile(trainer.init()).compile_times)
 
 
 def run_point(cfg, args) -> dict:
@@ -83,7 +83,7 @@ def run_point(cfg, args) -> dict:
                        checkpoint=CheckpointConfig(save_buffer=False),
                        log=LogConfig(tensorboard=False, progress_bar=False, export_policy=False), handle_sigint=False)
         program = build_program(spec)
-        key = main_metric(program.goal_env)
+        key = main_metric(program.loop.goal_env)
 
         def hook(carry, step, ms):
             if key in ms[0]:

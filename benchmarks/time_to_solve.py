@@ -107,7 +107,7 @@ def run_here(args, train_args: List[str]) -> dict:
     from tqc_jax.runs import build_program
 
     program = build_program(spec)
-    metric_box["key"] = main_metric(program.goal_env)
+    metric_box["key"] = main_metric(program.loop.goal_env)
     result = train_run(spec, hooks=[hook], program=program)
     end = time.time() - T_START
     hist = result.histories[0]

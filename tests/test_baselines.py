@@ -113,5 +113,5 @@ def test_tiny_training_run_of_each_algo(algo):
     trainer = Trainer(cfg, env=toy_envs.CountingEnv(episode_length=5, horizon=1e9))
     carry, history = trainer.run()
     assert len(history) == 6 and history[-1]["eval_return"] == pytest.approx(5.0)
-    q = trainer.agent.q_values(carry.agent.critic_params, jnp.zeros((1, 2)), jnp.zeros((1, 1)))
+    q = trainer.loop.agent.q_values(carry.agent.critic_params, jnp.zeros((1, 2)), jnp.zeros((1, 1)))
     assert 8.0 < float(q.mean()) < 12.0, q

@@ -65,7 +65,7 @@ def run_a(tmp_path_factory):
 
     def on_chunk(carry, step, metrics):
         history_so_far.append(metrics)
-        meta = {"config": to_dict(trainer.cfg), "history": list(history_so_far)}
+        meta = {"config": to_dict(trainer.loop.cfg), "history": list(history_so_far)}
         ckpt.save(step, carry, meta)  # the next chunk donates `carry`: save must have copied it
         saved[step] = (host_copy(carry), json.loads(json.dumps(meta)))
 
@@ -98,7 +98,7 @@ def test_round_trip_is_bit_exact(run_a):
     assert_trees_equal(jax.device_get(latest), run_a["saved"][ckpt.latest_step()][0])
     # The meta alone (to rebuild the config and the Trainer before restoring) needs no template.
     meta = ckpt.read_meta()
-    assert from_dict(meta["config"]) == trainer.cfg and len(meta["history"]) == N_CHUNKS
+    assert from_dict(meta["config"]) == trainer.loop.cfg and len(meta["history"]) == N_CHUNKS
     assert ckpt.read_meta(CHUNK * 2)["history"] == run_a["saved"][CHUNK * 2][1]["history"]
     # An abstract template (no second buffer allocated) restores the same arrays.
     abstract = jax.eval_shape(trainer.init)

@@ -118,11 +118,11 @@ def test_mc_returns_redraw_every_env_key_wherever_it_lives():
     cfg = TrainConfig(env="noisy_reward", agent=TQCConfig(n_quantiles=3, n_critics=2, drop_per_critic=1,
                                                           actor_hidden=(8,), critic_hidden=(8,)),
                       loop=LoopConfig(num_envs=2, total_steps=10, learning_starts=0, batch_size=4))
-    trainer = Trainer(cfg, env=NoisyRewardEnv())
-    agent_state = trainer.agent.init(jax.random.PRNGKey(0))
-    s0 = trainer.eval_env.reset(jax.random.PRNGKey(1))
+    loop = Trainer(cfg, env=NoisyRewardEnv()).loop
+    agent_state = loop.agent.init(jax.random.PRNGKey(0))
+    s0 = loop.eval_env.reset(jax.random.PRNGKey(1))
     assert env_key_paths(s0) == ["data/sampler/rng", "info/noise_key"]
-    g, g_soft, truncated = jax.jit(lambda k: mc_returns(trainer, agent_state, s0, jnp.zeros(1), k, 16))(
+    g, g_soft, truncated = jax.jit(lambda k: mc_returns(loop, agent_state, s0, jnp.zeros(1), k, 16))(
         jax.random.PRNGKey(2))
     g = np.asarray(g)
     assert len(np.unique(g)) == 16 and g.std() > 0.5  # sum of 4 steps of N(0, 2): std 2.8 expected

@@ -26,7 +26,7 @@ def reach_run():
 
 def test_host_run_trains_and_evaluates(reach_run):
     ht, carry, history = reach_run
-    assert ht.trainer.use_her and ht.spec.is_goal_env
+    assert ht.loop.use_her and ht.spec.is_goal_env
     assert [h["env_steps"] for h in history] == [120, 240]
     assert all("eval_success" in h for h in history)
     assert np.isfinite(history[-1]["critic_loss"]) and history[-1]["updates"] > 0

@@ -25,7 +25,7 @@ CPU_CFG = TrainConfig(
 @pytest.mark.slow
 def test_point_maze_umaze_reaches_090_success():
     trainer = Trainer(CPU_CFG)
-    assert trainer.use_her
+    assert trainer.loop.use_her
     evals = []
 
     def on_chunk(carry, step, m):

@@ -21,8 +21,9 @@ import toy_envs
 from tqc_platform import configure_cpu_xla_flags
 from tqc_jax.cli import EXIT_BAD_INPUT, maybe_initialize_distributed, parse_train_args, train_main
 from tqc_jax.config import BufferConfig, LoopConfig, NormalizerConfig, TQCConfig, TrainConfig
-from tqc_jax.parallel import DataParallelTrainer, parse_devices, resolve_devices
-from tqc_jax.programs import Trainer
+from tqc_jax.parallel import DataParallelTrainer, check_divisible, parse_devices, resolve_devices
+from tqc_jax.programs import Trainer, seed_list
+from tqc_platform.errors import InputValueError
 
 TESTS = Path(__file__).parent
 SMALL_AGENT = TQCConfig(n_quantiles=5, n_critics=2, drop_per_critic=1, actor_hidden=(16,), critic_hidden=(16,))
@@ -79,13 +80,18 @@ def test_one_device_is_bit_identical_to_trainer():
 
 
 def test_devices_values_and_errors():
+    """Bad --devices values are the user's input errors (`InputValueError`: one line, exit status 2)."""
     assert parse_devices("all") == "all" and parse_devices("2") == 2 and parse_devices(3) == 3
     for bad in ("0", "-1", "two", "1.5"):
-        with pytest.raises(ValueError, match="--devices must be a positive integer or 'all'"):
+        with pytest.raises(InputValueError, match="--devices must be a positive integer or 'all'"):
             parse_devices(bad)
     assert resolve_devices("all") == jax.devices() and resolve_devices(1) == jax.devices()[:1]
-    with pytest.raises(ValueError, match=r"--devices 5: only 1 cpu device\(s\) are visible"):
+    with pytest.raises(InputValueError, match=r"--devices 5: only 1 cpu device\(s\) are visible"):
         resolve_devices(5)
+    with pytest.raises(InputValueError, match="loop.num_envs=3 is not divisible by the 2 devices"):
+        check_divisible(TrainConfig(env="toy_point_goal", loop=LoopConfig(num_envs=3, batch_size=4)), 2)
+    with pytest.raises(InputValueError, match="num_seeds must be a positive integer, got 0"):
+        seed_list(0, 0)
 
 
 def test_cli_devices_on_one_device(tmp_path, capsys):
@@ -198,7 +204,7 @@ for f in ("count", "mean", "m2"):
 cfg = goal_cfg(eval_every=150)
 dp = DataParallelTrainer(cfg, env=toy_envs.PointGoalEnv())
 assert dp.n_devices == 2 and dp.local_num_envs == 2 and dp.batch_size == 16
-assert dp.plan.rows == dp.global_plan.rows == 200 and dp.plan.num_envs == 2
+assert dp.loop.plan.rows == dp.loop.global_plan.rows == 200 and dp.loop.plan.num_envs == 2
 carry = dp.init()
 
 def check_layout(carry):
@@ -285,7 +291,7 @@ q = {}
 for n in (1, 2):
     t = DataParallelTrainer(ccfg, env=toy_envs.CountingEnv(episode_length=1000, terminate_at=5), devices=devs[:n])
     c, h = t.run()
-    atoms = t.agent.critic_atoms(c.agent, jnp.array([[0.0, 0.0], [0.8, 0.0]]), jnp.zeros((2, 1)))
+    atoms = t.loop.agent.critic_atoms(c.agent, jnp.array([[0.0, 0.0], [0.8, 0.0]]), jnp.zeros((2, 1)))
     q[n] = np.asarray(atoms.mean(axis=(0, 2)))
     assert h[-1]["train_return"] == 5.0
 print("Q", q)
@@ -351,7 +357,7 @@ for n_eval, k in ((3, 1), (6, 1), (6, 2)):
 ct = DataParallelTrainer(goal_cfg(), env=toy_envs.CountingEnv())
 cc = ct.init()
 mid = dict(toy_envs.TRACES)
-assert set(ct.compile(cc)) == {"chunk"}
+assert set(ct.compile(cc).compile_times) == {"chunk"}
 assert toy_envs.TRACES["step"] - mid["step"] == 1 and toy_envs.TRACES["reset"] - mid["reset"] == 1
 
 print("OK")

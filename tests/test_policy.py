@@ -18,7 +18,7 @@ from tqc_jax import export_policy, load_policy
 from tqc_jax.config import LoopConfig, NormalizerConfig, TQCConfig, TrainConfig
 from tqc_jax.obs import flat_obs
 from tqc_jax.policy import PolicyError, _activation, check_spaces, rescale_action, run_episode
-from tqc_jax.programs import Trainer
+from tqc_jax.loop import Loop
 
 AGENT = TQCConfig(n_quantiles=5, n_critics=2, drop_per_critic=0, actor_hidden=(32, 16), critic_hidden=(8,))
 
@@ -27,36 +27,36 @@ def make(env, activation="relu", normalizer=True):
     cfg = TrainConfig(env=env.name, agent=dataclasses.replace(AGENT, activation=activation),
                       normalizer=NormalizerConfig(enabled=normalizer, clip=2.0),
                       loop=LoopConfig(num_envs=2, total_steps=100, learning_starts=10, batch_size=8))
-    trainer = Trainer(cfg, env=env)  # builds nothing until used: no compile here
-    state = trainer.agent.init(jax.random.PRNGKey(1), _norm(trainer))
+    loop = Loop(cfg, env=env)  # builds nothing until used: no compile here
+    state = loop.agent.init(jax.random.PRNGKey(1), _norm(loop))
     rng = np.random.default_rng(0)
     # Non-trivial normaliser statistics, and larger weights so that the tanh is not near-linear.
     state = state.replace(
-        obs_norm=state.obs_norm.update(jnp.asarray(rng.normal(1.0, 3.0, (64, trainer.obs_size)), jnp.float32)),
+        obs_norm=state.obs_norm.update(jnp.asarray(rng.normal(1.0, 3.0, (64, loop.obs_size)), jnp.float32)),
         actor_params=jax.tree_util.tree_map(lambda x: x * 3.0, state.actor_params),
     )
-    return trainer, state
+    return loop, state
 
 
-def _norm(trainer):
+def _norm(loop):
     from tqc_jax.normalizer import RunningNorm
 
-    n = trainer.cfg.normalizer
-    return RunningNorm.create(trainer.obs_size, n.clip, n.eps, n.enabled)
+    n = loop.cfg.normalizer
+    return RunningNorm.create(loop.obs_size, n.clip, n.eps, n.enabled)
 
 
-def random_obs(trainer, batch, seed=0):
+def random_obs(loop, batch, seed=0):
     rng = np.random.default_rng(seed)
     shape = () if batch is None else (batch,)
 
     def leaf(x):
         return rng.normal(0.0, 4.0, shape + tuple(x.shape)).astype(np.float32)
 
-    return jax.tree_util.tree_map(leaf, trainer.obs_example)
+    return jax.tree_util.tree_map(leaf, loop.obs_example)
 
 
-def agent_action(trainer, state, obs):
-    return np.asarray(trainer.agent.act(state, flat_obs(jax.tree_util.tree_map(jnp.asarray, obs)), deterministic=True))
+def agent_action(loop, state, obs):
+    return np.asarray(loop.agent.act(state, flat_obs(jax.tree_util.tree_map(jnp.asarray, obs)), deterministic=True))
 
 
 @pytest.fixture(scope="module")
@@ -65,19 +65,19 @@ def exported(tmp_path_factory):
     out = {}
     for kind, env, normalizer in (("flat", toy_envs.CountingEnv(), True), ("goal", toy_envs.PointGoalEnv(), False),
                                   ("goal_norm", toy_envs.PointGoalEnv(), True)):
-        trainer, state = make(env, normalizer=normalizer)
-        path = export_policy(trainer, state, root / kind)
-        out[kind] = (trainer, state, path)
+        loop, state = make(env, normalizer=normalizer)
+        path = export_policy(loop, state, root / kind)
+        out[kind] = (loop, state, path)
     return out
 
 
 @pytest.mark.parametrize("kind", ["flat", "goal", "goal_norm"])
 @pytest.mark.parametrize("batch", [None, 1, 37])
 def test_numpy_policy_matches_the_agent(exported, kind, batch):
-    trainer, state, path = exported[kind]
+    loop, state, path = exported[kind]
     policy = load_policy(path)
-    obs = random_obs(trainer, batch, seed=batch or 0)
-    expected = agent_action(trainer, state, obs)
+    obs = random_obs(loop, batch, seed=batch or 0)
+    expected = agent_action(loop, state, obs)
     got = policy(obs)
     assert got.dtype == np.float32 and got.shape == expected.shape
     assert got.shape == ((1,) if batch is None else (batch, 1))
@@ -90,10 +90,10 @@ def test_numpy_policy_matches_the_agent(exported, kind, batch):
 
 @pytest.mark.parametrize("activation", ["elu", "gelu", "silu", "tanh"])
 def test_every_activation_matches(tmp_path, activation):
-    trainer, state = make(toy_envs.CountingEnv(), activation=activation)
-    policy = load_policy(export_policy(trainer, state, tmp_path / activation))
-    obs = random_obs(trainer, 50)
-    np.testing.assert_allclose(policy(obs), agent_action(trainer, state, obs), atol=1e-5, rtol=0)
+    loop, state = make(toy_envs.CountingEnv(), activation=activation)
+    policy = load_policy(export_policy(loop, state, tmp_path / activation))
+    obs = random_obs(loop, 50)
+    np.testing.assert_allclose(policy(obs), agent_action(loop, state, obs), atol=1e-5, rtol=0)
     x = np.linspace(-30, 30, 2001, dtype=np.float32)
     from tqc_jax.networks import activation as jax_activation
 
@@ -115,21 +115,21 @@ def test_bfloat16_actor_is_exported_as_such_and_runs_in_float32(tmp_path):
     env = toy_envs.CountingEnv()
     cfg = TrainConfig(env=env.name, agent=dataclasses.replace(AGENT, compute_dtype="bfloat16"),
                       loop=LoopConfig(num_envs=2, total_steps=100, learning_starts=10, batch_size=8))
-    trainer = Trainer(cfg, env=env)
-    state = trainer.agent.init(jax.random.PRNGKey(1))
+    loop = Loop(cfg, env=env)
+    state = loop.agent.init(jax.random.PRNGKey(1))
     state = state.replace(actor_params=jax.tree_util.tree_map(lambda x: x * 3.0, state.actor_params))
-    policy = load_policy(export_policy(trainer, state, tmp_path / "bf16"))
+    policy = load_policy(export_policy(loop, state, tmp_path / "bf16"))
     stored = json.loads((tmp_path / "bf16" / "config.json").read_text())["actor"]
     assert (stored["compute_dtype"], stored["inference_dtype"]) == ("bfloat16", "float32")
     assert policy.trained_compute_dtype == "bfloat16" and "trained in bfloat16, runs in float32" in repr(policy)
-    obs = jnp.asarray(random_obs(trainer, 64))
-    f32_actor = dataclasses.replace(trainer.agent.actor, compute_dtype="float32")
+    obs = jnp.asarray(random_obs(loop, 64))
+    f32_actor = dataclasses.replace(loop.agent.actor, compute_dtype="float32")
     f32_mean = np.asarray(f32_actor.apply(state.actor_params, obs)[0])
     np.testing.assert_allclose(policy(obs), np.tanh(f32_mean), atol=1e-5, rtol=0)  # float32, like the loader
     # What the actor computed while training (bfloat16 matmuls) differs from it by bfloat16 rounding only
     # (8 significand bits, ~0.4% per rounding, a few roundings deep, more where sums cancel): compared before
     # the tanh, relative to max(|mean|, 1). Measured here: median ~0.5%, worst ~10%.
-    bf16_mean = np.asarray(trainer.agent.actor.apply(state.actor_params, obs)[0])
+    bf16_mean = np.asarray(loop.agent.actor.apply(state.actor_params, obs)[0])
     rel = np.abs(bf16_mean - f32_mean) / np.maximum(np.abs(f32_mean), 1.0)
     assert 0 < np.median(rel) < 0.02 and rel.max() < 0.3
     float32_policy = load_policy(export_policy(*make(env), tmp_path / "f32"))
@@ -137,7 +137,7 @@ def test_bfloat16_actor_is_exported_as_such_and_runs_in_float32(tmp_path):
 
 
 def test_export_files_and_config(exported):
-    trainer, state, path = exported["goal_norm"]
+    loop, state, path = exported["goal_norm"]
     assert sorted(p.name for p in Path(path).iterdir()) == ["actor.npz", "config.json", "normalizer.npz"]
     cfg = json.loads((path / "config.json").read_text())
     assert cfg["obs_layout"] == {"kind": "goal", "keys": ["observation", "desired_goal"], "sizes": [2, 1], "size": 3,
@@ -160,8 +160,8 @@ def test_export_files_and_config(exported):
 
 def test_runs_without_jax_or_this_package(exported, tmp_path):
     """policy.py loaded as a lone file with jax, flax and tqc_jax made unimportable."""
-    trainer, state, path = exported["goal_norm"]
-    obs = random_obs(trainer, 5)
+    loop, state, path = exported["goal_norm"]
+    obs = random_obs(loop, 5)
     np.savez(tmp_path / "obs.npz", **obs)
     code = f"""
 import sys, importlib.util, json
@@ -177,7 +177,7 @@ print(json.dumps(policy(obs).tolist()))
 """
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-2000:]
-    np.testing.assert_allclose(np.array(json.loads(out.stdout)), agent_action(trainer, state, obs), atol=1e-5, rtol=0)
+    np.testing.assert_allclose(np.array(json.loads(out.stdout)), agent_action(loop, state, obs), atol=1e-5, rtol=0)
 
 
 def test_bad_observations_are_named(exported):
@@ -201,7 +201,7 @@ def test_bad_observations_are_named(exported):
 def test_bad_exports_are_named(exported, tmp_path):
     import shutil
 
-    trainer, state, path = exported["flat"]
+    loop, state, path = exported["flat"]
     with pytest.raises(PolicyError, match=f"policy export {tmp_path / 'nope'} does not exist"):
         load_policy(tmp_path / "nope")
 
@@ -235,8 +235,8 @@ def test_bad_exports_are_named(exported, tmp_path):
         load_policy(d)
     # Never overwritten by accident.
     with pytest.raises(FileExistsError, match="already exists"):
-        export_policy(trainer, state, path)
-    export_policy(trainer, state, path, overwrite=True)
+        export_policy(loop, state, path)
+    export_policy(loop, state, path, overwrite=True)
     assert load_policy(path).action_size == 1
 
 

@@ -53,7 +53,7 @@ def test_carry_has_a_leading_seed_axis(seed_run):
     assert carry.key.shape == (K, 2)
     assert carry.vec_step.shape == ()  # shared: the seeds step in lockstep
     assert st.env_steps(carry) == 400 and st.seeds == [3, 4, 5]
-    assert len(histories) == K and all(len(h) == trainer.num_chunks for h in histories)
+    assert len(histories) == K and all(len(h) == trainer.loop.num_chunks for h in histories)
     assert [h[-1]["seed"] for h in histories] == [3, 4, 5]
     assert all("eval_return" in h[-1] and "critic_loss" in h[-1] for h in histories)
 
@@ -113,7 +113,7 @@ def test_each_seeds_evaluation_is_its_separate_rollout():
     counting = SeedTrainer(Trainer(cfg.replace(env="counting"), env=toy_envs.CountingEnv()), 2)
     carry = counting.init()
     before = dict(toy_envs.TRACES)
-    counting.compile(carry)
+    assert set(counting.compile(carry).compile_times) == {"chunk"}
     assert toy_envs.TRACES["step"] - before["step"] == 1 and toy_envs.TRACES["reset"] - before["reset"] == 1
 
 

@@ -49,18 +49,24 @@ def test_the_training_program_traces_the_physics_once():
     inside) traces `step` once and `reset` once: the training and the evaluation rows go through the same
     vectorised step, and the same vectorised reset serves the finished training envs and the evaluation
     rounds; `init` traces neither (the first chunk resets the new run's envs). Running it with and without
-    evaluations, and evaluating alone, traces nothing more."""
+    evaluations, and evaluating alone, traces nothing more. `compile` returns a compiled copy and leaves the
+    program as it was, so it compiles again."""
     trainer = Trainer(toy_cfg(total_steps=4 * 100 * 3, eval_every=800, num_eval_envs=6), env=toy_envs.CountingEnv())
     before = dict(toy_envs.TRACES)
     carry = trainer.init()
     assert toy_envs.TRACES == before, "init leaves the env to the first chunk: no reset compiled there"
-    assert set(trainer.compile(carry)) == {"chunk"}  # one program: nothing else to compile
+    jitted = trainer.chunk_program
+    program = trainer.compile(carry)
+    assert set(program.compile_times) == {"chunk"}  # one program: nothing else to compile
+    assert trainer.chunk_program is jitted and not trainer.compile_times and program.chunk_program is not jitted
     assert toy_envs.TRACES["step"] - before["step"] == 1
     assert toy_envs.TRACES["reset"] - before["reset"] == 1
     compiled = dict(toy_envs.TRACES)
-    carry, history = trainer.run(carry)
+    again = trainer.compile(carry)
+    assert set(again.compile_times) == {"chunk"} and again.chunk_program is not program.chunk_program
+    carry, history = program.run(carry)
     assert ["eval_return" in h for h in history] == [False, True, True]
-    carry, [ev] = trainer.evaluate(carry, 1200)
+    carry, [ev] = program.evaluate(carry, 1200)
     assert ev == {k: history[-1][k] for k in ev}  # the same episodes as the run's final evaluation
     assert toy_envs.TRACES == compiled
 
@@ -162,7 +168,7 @@ def test_loop_bootstraps_through_truncation_not_termination(trained):
     q = {}
     for kind, (trainer, carry, _) in trained.items():
         obs = jnp.array([[0.0, 0.0], [0.8 if kind == "termination" else 0.0, 0.0]])
-        atoms = trainer.agent.critic_atoms(carry.agent, obs, jnp.zeros((2, 1)))
+        atoms = trainer.loop.agent.critic_atoms(carry.agent, obs, jnp.zeros((2, 1)))
         q[kind] = np.asarray(atoms.mean(axis=(0, 2)))
     assert 8.5 < q["truncation"][0] < 11.5 and 8.5 < q["truncation"][1] < 11.5, q
     assert 3.6 < q["termination"][0] < 4.6 and 0.7 < q["termination"][1] < 1.3, q
@@ -170,7 +176,7 @@ def test_loop_bootstraps_through_truncation_not_termination(trained):
 
 def test_history_and_eval(trained):
     trainer, carry, history = trained["truncation"]
-    assert len(history) == trainer.num_chunks == 6
+    assert len(history) == trainer.loop.num_chunks == 6
     last = history[-1]
     assert last["env_steps"] == 2400 and "eval_return" in last
     assert last["eval_return"] == pytest.approx(5.0)  # 5 steps of reward 1 before the time limit

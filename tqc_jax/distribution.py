@@ -87,12 +87,12 @@ def load_run(run_dir) -> Tuple[Any, Any, Dict[str, Any]]:
 
 
 # ------------------------------------------------------------------------------------------------ numbers
-def _episode(trainer, agent_state, key):
+def _episode(loop, agent_state, key):
     """One deterministic evaluation episode: per step the flat obs, the action, the atoms (C, N), the reward
     and whether the step belongs to the episode; plus the reset state."""
     from tqc_jax.obs import flat_obs
 
-    env, tqc = trainer.eval_env, trainer.agent
+    env, tqc = loop.eval_env, loop.agent
     s0 = env.reset(key)
 
     def body(c, _):
@@ -152,12 +152,12 @@ def redraw_env_keys(states, key: jax.Array, batch_dims: int = 1):
     return jax.tree_util.tree_unflatten(treedef, leaves)
 
 
-def mc_returns(trainer, agent_state, s0, a0, key, n: int):
+def mc_returns(loop, agent_state, s0, a0, key, n: int):
     """`n` episodes from the env state s0 (un-batched): first action a0, then a ~ pi; every env key redrawn
     per episode (`redraw_env_keys`). Returns G, G_soft (per episode) and whether each ended by the time limit."""
     from tqc_jax.obs import flat_obs
 
-    env, tqc = trainer.eval_env, trainer.agent
+    env, tqc = loop.eval_env, loop.agent
     gamma = float(tqc.cfg.gamma)
     alpha = jnp.exp(agent_state.log_alpha)
     k_env, k_act = jax.random.split(key)
@@ -184,16 +184,16 @@ def mc_returns(trainer, agent_state, s0, a0, key, n: int):
     return g, g_soft, jnp.maximum(truncated, alive)
 
 
-def distribution_data(trainer, agent_state, episodes: int = 1000, seed: int = 0, n_steps: int = 5) -> Dict[str, Any]:
+def distribution_data(loop, agent_state, episodes: int = 1000, seed: int = 0, n_steps: int = 5) -> Dict[str, Any]:
     """The numbers behind the figure (NumPy arrays and floats; see the module docstring)."""
     if not isinstance(episodes, int) or episodes <= 0:
         raise DistributionError(f"the number of Monte-Carlo episodes must be a positive integer, got {episodes!r}")
-    cfg = trainer.agent.cfg
+    cfg = loop.agent.cfg
     key_ep, key_mc = jax.random.split(jax.random.PRNGKey(seed))
-    s0, ep = jax.jit(lambda k: _episode(trainer, agent_state, k))(key_ep)
+    s0, ep = jax.jit(lambda k: _episode(loop, agent_state, k))(key_ep)
     ep = jax.device_get(ep)
     a0 = ep["action"][0]
-    g, g_soft, truncated = jax.device_get(jax.jit(lambda k: mc_returns(trainer, agent_state, s0, a0, k, episodes))(key_mc))
+    g, g_soft, truncated = jax.device_get(jax.jit(lambda k: mc_returns(loop, agent_state, s0, a0, k, episodes))(key_mc))
     c, n = cfg.n_critics, cfg.n_quantiles
     pooled = np.sort(np.asarray(ep["atoms"]).reshape(-1, c * n), axis=-1)  # (T, C N)
     length = int(np.sum(ep["alive"]))
@@ -201,7 +201,7 @@ def distribution_data(trainer, agent_state, episodes: int = 1000, seed: int = 0,
     gamma = float(cfg.gamma)
     rewards = np.asarray(ep["reward"])[:length]
     return {
-        "env": trainer.cfg.env,
+        "env": loop.cfg.env,
         "n_critics": c,
         "n_quantiles": n,
         "drop_per_critic": cfg.drop_per_critic,
@@ -290,10 +290,11 @@ def plot_run_distribution(run_dir, out, episodes: int = 1000, seed: int = 0) -> 
     out = Path(out)
     if out.suffix.lower() != ".png":
         raise DistributionError(f"--plot-distribution {out}: the figure is written as PNG; give a .png path")
-    trainer, agent_state, stored = load_run(run_dir)
-    data = distribution_data(trainer, agent_state, episodes=episodes, seed=seed)
-    risk = getattr(trainer.agent.cfg, "risk_alpha", 1.0)
-    title = f"{Path(run_dir).name}: {trainer.cfg.env}, TQC N={data['n_quantiles']} C={data['n_critics']} " \
+    program, agent_state, stored = load_run(run_dir)
+    loop = program.loop
+    data = distribution_data(loop, agent_state, episodes=episodes, seed=seed)
+    risk = getattr(loop.agent.cfg, "risk_alpha", 1.0)
+    title = f"{Path(run_dir).name}: {loop.cfg.env}, TQC N={data['n_quantiles']} C={data['n_critics']} " \
             f"d={data['drop_per_critic']}, risk_alpha={risk}"
     plot_distribution(data, out, title=title)
     record = dict(_jsonable(data), summary=summary(data), run=str(run_dir))

@@ -72,20 +72,20 @@ class ChunkReport:
 
 def run(program, carry=None, progress_fn: Optional[ProgressFn] = None, on_chunk: Optional[ChunkHook] = None,
         started_at: Optional[float] = None):
-    """Runs `program` from `carry` (default `program.init()`) to `program.total_env_steps` (whole chunks).
+    """Runs `program` from `carry` (default `program.init()`) to `program.loop.total_env_steps` (whole chunks).
     `started_at` (a `time.perf_counter()` value, default now) is where the `wall_time` metric counts from.
 
     Returns the carry and one metric history per run (lists of per-chunk dicts; with K > 1 each dict also
     has `seed`). A NaN/Inf loss raises `NonFiniteError` naming the step, the metric and (K > 1) the seed."""
-    loop = program.cfg.loop
+    loop, total = program.loop.cfg.loop, program.loop.total_env_steps
     carry = program.init() if carry is None else carry
     start = program.env_steps(carry)
     batched = program.num_runs > 1
-    reports = [ChunkReport(program.agent.metric_shapes(), loop.eval_every, start, program.total_env_steps, started_at)
+    reports = [ChunkReport(program.loop.agent.metric_shapes(), loop.eval_every, start, total, started_at)
                for _ in program.seeds]
     histories: List[List[Dict[str, float]]] = [[] for _ in program.seeds]
     step = start
-    while step < program.total_env_steps:
+    while step < total:
         begin, end = step, program.chunk_end(step)
         due = reports[0].eval_due(end)  # every run has the same schedule
         carry, metrics = program.chunk(carry, eval_step=end if due else None)

@@ -21,7 +21,6 @@ the opening episodes. Everything else (agent, buffer, keys, step counters) conti
 
 from __future__ import annotations
 
-import math
 from typing import Callable, Dict, Optional
 
 import jax
@@ -92,31 +91,17 @@ class HostTrainer(Program):
         reward, success = (compute_reward, None) if compute_reward is not None else known_goal_reward(gym_id)
         self.spec = GymSpec(gym_id, self.vec.single_observation_space, self.vec.single_action_space, length,
                             compute_reward=reward, compute_success=success)
-        self.loop = Loop(cfg, env=self.spec)
+        self.loop = Loop(cfg, env=self.spec, whole_chunks=False)  # the last chunk cut at total_steps
         self.seeds = [cfg.loop.seed]
-        self.host_episode_length = length
         self._act = jax.jit(self._act_fn)
         self._learn = jax.jit(self.loop.learn, donate_argnums=0)
         self._summarize = jax.jit(self.loop.summarize)
         self._act_det = jax.jit(lambda agent, obs: self.loop.agent.act(agent, obs, deterministic=True))
         self._obs = None  # the host env's current observations; reset at the first chunk
 
-    @property
-    def trainer(self) -> "HostTrainer":  # the old attribute: the object holding the loop's static parts
-        return self
-
-    @property
-    def episode_length(self) -> int:
-        return self.host_episode_length
-
     def _act_fn(self, carry: TrainCarry, obs):
         key, k_act, k_learn = jax.random.split(carry.key, 3)
         return carry.replace(key=key), self.loop.act(carry, flat_obs(obs), k_act), k_learn
-
-    @property
-    def total_env_steps(self) -> int:
-        n = self.cfg.loop.num_envs
-        return math.ceil(self.cfg.loop.total_steps / n) * n
 
     def init(self, seed: Optional[int] = None) -> TrainCarry:
         key = jax.random.PRNGKey(self.seeds[0] if seed is None else seed)
@@ -131,12 +116,12 @@ class HostTrainer(Program):
 
     def host_evaluate(self, carry: TrainCarry, step: int) -> Dict[str, float]:
         """The evaluation metrics of `carry`'s agent at `step` (see `evaluate`)."""
-        n = self.cfg.loop.num_eval_envs
+        n = self.loop.cfg.loop.num_eval_envs
         obs, info = self.eval_vec.reset(seed=self.seeds[0] + EVAL_KEY_OFFSET + step)
         alive = np.ones(n, bool)
         ret = np.zeros(n)
         success = np.zeros(n)
-        for _ in range(self.episode_length):
+        for _ in range(self.loop.episode_length):
             a = np.asarray(self._act_det(carry.agent, flat_obs(_f32(obs))))
             obs, r, term, trunc, info = self.eval_vec.step(self.spec.to_env_action(a))
             ret += alive * r
@@ -152,19 +137,19 @@ class HostTrainer(Program):
             out[EVAL_SUCCESS] = float(success.mean())
         return out
 
-    def compile(self, carry: TrainCarry) -> Dict[str, float]:
-        """Nothing to compile ahead: the host env steps in Python; `act`/`learn` compile at their first call."""
-        self.compile_times = {}
-        return {}
+    def compile(self, carry: TrainCarry) -> "HostTrainer":
+        """Nothing to compile ahead (the host env steps in Python; `act`/`learn` compile at their first call):
+        this program, with no `compile_times`."""
+        return self
 
     def describe(self) -> str:
-        return f"host env {self.gym_id} ({self.cfg.loop.num_envs} envs stepped on the host)"
+        return f"host env {self.gym_id} ({self.loop.cfg.loop.num_envs} envs stepped on the host)"
 
     def chunk(self, carry: TrainCarry, eval_step: Optional[int] = None):
         """Up to `steps_per_chunk` host vector steps (fewer at the end of the run), each followed by the jitted
         insert and updates, and with `eval_step` (the env step the chunk ends at) the evaluation after them;
         returns the carry and the chunk's summarised metrics (the evaluation's among them)."""
-        loop = self.cfg.loop
+        loop = self.loop.cfg.loop
         n = loop.num_envs
         if self._obs is None:  # the first chunk of this process: a new run, or a resumed one
             if int(carry.vec_step) > 0:
@@ -173,7 +158,7 @@ class HostTrainer(Program):
             self._obs = _f32(obs)
             self._ep_ret, self._ep_len = np.zeros(n, np.float32), np.zeros(n, np.float32)
         obs, ep_ret, ep_len = self._obs, self._ep_ret, self._ep_len
-        total_vec = self.total_env_steps // n
+        total_vec = self.loop.total_env_steps // n
         steps = min(loop.steps_per_chunk, total_vec - int(carry.vec_step))
         outs = []
         for _ in range(steps):

@@ -53,11 +53,14 @@ EVAL_SUCCESS = "eval_success"
 ENV_OUTPUTS = ("done", "episode_return", "episode_length", "is_success", "reward")
 
 
-def planned_env_steps(cfg: TrainConfig) -> int:
-    """The env steps a run of `cfg` takes: `total_steps` rounded up to whole chunks (per seed)."""
+def planned_env_steps(cfg: TrainConfig, whole_chunks: bool = True) -> int:
+    """The env steps a run of `cfg` takes (per seed): `total_steps` rounded up to whole vector steps, and with
+    `whole_chunks` (every compiled program: a chunk has a static length) to whole chunks."""
     loop = cfg.loop
-    chunks = math.ceil(math.ceil(loop.total_steps / loop.num_envs) / loop.steps_per_chunk)
-    return chunks * loop.steps_per_chunk * loop.num_envs
+    vec_steps = math.ceil(loop.total_steps / loop.num_envs)
+    if whole_chunks:
+        vec_steps = math.ceil(vec_steps / loop.steps_per_chunk) * loop.steps_per_chunk
+    return vec_steps * loop.num_envs
 
 
 def main_metric(goal_env: bool) -> str:
@@ -106,10 +109,11 @@ class Loop:
 
     `num_shards` > 1: this is one device's share of a data-parallel run (`num_envs / num_shards` envs, that
     share of every batch and of the buffer; `axis_name` names the mesh axis). `agent_factory(cfg.agent,
-    obs_size, action_size, axis_name=...)` replaces the agent of `cfg.algo`."""
+    obs_size, action_size, axis_name=...)` replaces the agent of `cfg.algo`. `whole_chunks=False` (the host-env
+    path, whose chunks are Python loops) lets the last chunk end at `total_steps` (`planned_env_steps`)."""
 
     def __init__(self, cfg: TrainConfig, env: Optional[envs_lib.Env] = None, agent_factory=None,
-                 axis_name: Optional[str] = None, num_shards: int = 1):
+                 axis_name: Optional[str] = None, num_shards: int = 1, whole_chunks: bool = True):
         self.cfg = cfg
         loop = cfg.loop
         self.axis_name = axis_name
@@ -136,8 +140,8 @@ class Loop:
                      rb.plan(self.global_plan.rows * self.num_envs, self.num_envs, self.obs_example, self.action_size))
         self.learning_starts_vec = math.ceil(loop.learning_starts / loop.num_envs)
         self.env_steps_per_chunk = loop.steps_per_chunk * loop.num_envs
-        self.total_env_steps = planned_env_steps(cfg)
-        self.num_chunks = self.total_env_steps // self.env_steps_per_chunk
+        self.total_env_steps = planned_env_steps(cfg, whole_chunks)
+        self.num_chunks = math.ceil(self.total_env_steps / self.env_steps_per_chunk)
         # Evaluation inside the chunk: num_eval_envs episodes on the num_envs rows (of all shards), in rounds
         # of episode_length steps, after one iteration that resets the rows for the first round.
         self.eval_rounds = math.ceil(loop.num_eval_envs / loop.num_envs)

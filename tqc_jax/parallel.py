@@ -58,6 +58,7 @@ from tqc_jax import buffer as rb
 from tqc_jax.config import TrainConfig
 from tqc_jax.loop import Loop, TrainCarry
 from tqc_jax.programs import SEED_AXIS, Program, seed_axes, seed_list
+from tqc_platform.errors import InputValueError
 
 AXIS = "data"
 
@@ -73,7 +74,7 @@ def shard_map(f, mesh: Mesh, in_specs, out_specs):
 
 
 def parse_devices(value: Union[int, str]) -> Union[int, str]:
-    """A `--devices` value: a positive int, or "all". Raises ValueError otherwise."""
+    """A `--devices` value: a positive int, or "all". Raises `InputValueError` otherwise."""
     if isinstance(value, str) and value.strip().lower() == "all":
         return "all"
     try:
@@ -81,7 +82,7 @@ def parse_devices(value: Union[int, str]) -> Union[int, str]:
     except (TypeError, ValueError):
         n = 0
     if n < 1 or isinstance(value, bool) or (isinstance(value, float) and value != n):
-        raise ValueError(f"--devices must be a positive integer or 'all', got {value!r}")
+        raise InputValueError(f"--devices must be a positive integer or 'all', got {value!r}")
     return n
 
 
@@ -93,11 +94,11 @@ def resolve_devices(devices: Union[None, int, str, Sequence] = None) -> list:
         if n == "all":
             return list(visible)
         if n > len(visible):
-            raise ValueError(f"--devices {n}: only {len(visible)} {jax.default_backend()} device(s) are visible")
+            raise InputValueError(f"--devices {n}: only {len(visible)} {jax.default_backend()} device(s) are visible")
         return list(visible[:n])
     devices = list(devices)
     if not devices:
-        raise ValueError("DataParallelTrainer needs at least one device")
+        raise InputValueError("DataParallelTrainer needs at least one device")
     return devices
 
 
@@ -105,7 +106,7 @@ def check_divisible(cfg: TrainConfig, n_devices: int) -> None:
     loop = cfg.loop
     for name, value in (("num_envs", loop.num_envs), ("batch_size", loop.batch_size)):
         if value % n_devices:
-            raise ValueError(
+            raise InputValueError(
                 f"loop.{name}={value} is not divisible by the {n_devices} devices: each device takes "
                 f"{name} / {n_devices} of it; use a multiple of {n_devices}"
             )
@@ -178,7 +179,7 @@ class DataParallelTrainer(Program):
     def describe(self) -> str:
         seeds = f", {self.num_runs} seeds vmapped on each" if self.batched else ""
         return (f"data parallel over {self.n_devices} {self.devices[0].platform} devices{seeds}: "
-                f"{self.local_num_envs} envs, batch {self.batch_size} and {self.plan.describe()} per device"
+                f"{self.local_num_envs} envs, batch {self.batch_size} and {self.loop.plan.describe()} per device"
                 f"{' per seed' if self.batched else ''}")
 
     # ------------------------------------------------------------------------------------ init
@@ -195,9 +196,7 @@ class DataParallelTrainer(Program):
         return TrainCarry(agent=self.loop.init_agent(k_agent), env=env, buffer=buffer, key=device_keys(key, n),
                           vec_step=jnp.zeros((), jnp.int32))
 
-    def init(self, seed: Optional[int] = None, check_memory: bool = False) -> TrainCarry:
-        if check_memory:
-            self.check_fits()
+    def init(self, seed: Optional[int] = None) -> TrainCarry:
         if seed is not None and not self.batched:
             return self._init(jax.random.PRNGKey(seed))
         return self._init(self.keys())
@@ -225,9 +224,9 @@ def initialize_distributed(coordinator_address: Optional[str] = None, num_proces
     """`jax.distributed.initialize` with the given settings; those left None come from the cluster environment
     (SLURM, Open MPI, Kubernetes/GKE, ...) as jax detects it. Must run before anything uses a JAX backend."""
     if num_processes is not None and num_processes < 1:
-        raise ValueError(f"--num-processes must be a positive integer, got {num_processes}")
+        raise InputValueError(f"--num-processes must be a positive integer, got {num_processes}")
     if process_id is not None and (process_id < 0 or (num_processes is not None and process_id >= num_processes)):
-        raise ValueError(f"--process-id must be in [0, {num_processes}), got {process_id}"
+        raise InputValueError(f"--process-id must be in [0, {num_processes}), got {process_id}"
                          if num_processes is not None else f"--process-id must be non-negative, got {process_id}")
     kwargs = {k: v for k, v in (("coordinator_address", coordinator_address), ("num_processes", num_processes),
                                 ("process_id", process_id)) if v is not None}

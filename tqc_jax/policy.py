@@ -1,6 +1,6 @@
 """Exported policies: the deterministic actor as NumPy arrays, and a pure-NumPy loader that runs anywhere.
 
-`export_policy(program, agent_state, path)` writes
+`export_policy(loop, agent_state, path)` writes
 
 * ``actor.npz``: the actor's params as flat arrays named by their flax path ("params/MLP_0/Dense_0/kernel"),
 * ``normalizer.npz``: the input normaliser (mean, std, clip, enabled),
@@ -16,7 +16,7 @@ float32. An actor trained with ``--agent.compute-dtype bfloat16`` (float32 param
 activations) therefore runs in float32 here: its actions differ from the training-time ones by the
 bfloat16 rounding (8 significand bits: differences of the order of a percent in the pre-tanh mean);
 `Policy.trained_compute_dtype` says which it was, and its repr says so. This module imports only the standard library and NumPy at load time (the exporter touches the
-trainer's objects, and the Gymnasium wrapper imports gymnasium when it is first used), so the file can
+loop's objects, and the Gymnasium wrapper imports gymnasium when it is first used), so the file can
 be copied next to an exported policy and used where neither JAX nor this package is installed.
 """
 
@@ -80,9 +80,9 @@ def _obs_layout(obs_example) -> Dict[str, Any]:
     return {"kind": "flat", "size": int(obs_example.shape[-1])}
 
 
-def export_policy(trainer, agent_state, path, overwrite: bool = False) -> Path:
-    """Writes the deterministic policy of `agent_state` (the agent state of `trainer`: a program of
-    `tqc_jax.programs` or its `tqc_jax.loop.Loop`) to the folder `path`.
+def export_policy(loop, agent_state, path, overwrite: bool = False) -> Path:
+    """Writes the deterministic policy of `agent_state` (an agent state of the `tqc_jax.loop.Loop` `loop`, e.g.
+    `program.loop`) to the folder `path`.
 
     The folder is written beside `path` first and renamed into place, so a reader never sees half an
     export. An existing non-empty `path` raises `FileExistsError` unless `overwrite=True`."""
@@ -94,16 +94,16 @@ def export_policy(trainer, agent_state, path, overwrite: bool = False) -> Path:
     if path.exists() and not (path.is_dir() and not any(path.iterdir())):
         if not overwrite:
             raise FileExistsError(f"policy export {path} already exists (pass overwrite=True to replace it)")
-    cfg = trainer.cfg
-    acfg = trainer.agent.cfg
+    cfg = loop.cfg
+    acfg = loop.agent.cfg
     flat = _flatten_params(agent_state.actor_params)
     layers = _actor_layers(flat, len(acfg.actor_hidden))
-    layout = _obs_layout(trainer.obs_example)
+    layout = _obs_layout(loop.obs_example)
     in_size = flat[f"{layers[0]}/kernel"].shape[0]
     out_size = flat[f"{layers[-1]}/kernel"].shape[1]
-    if in_size != layout["size"] or out_size != 2 * trainer.action_size:
+    if in_size != layout["size"] or out_size != 2 * loop.action_size:
         raise PolicyError(f"actor maps {in_size} -> {out_size} but the env has obs size {layout['size']} and "
-                          f"action size {trainer.action_size}")
+                          f"action size {loop.action_size}")
     norm = agent_state.obs_norm
     normalizer = {
         "mean": np.asarray(norm.mean, np.float32),
@@ -114,9 +114,9 @@ def export_policy(trainer, agent_state, path, overwrite: bool = False) -> Path:
     config = {
         "format": EXPORT_FORMAT,
         "env": cfg.env,
-        "env_name": getattr(trainer.env, "name", cfg.env),
+        "env_name": getattr(loop.env, "name", cfg.env),
         "obs_layout": layout,
-        "action_size": int(trainer.action_size),
+        "action_size": int(loop.action_size),
         "actor": {
             "hidden": [int(h) for h in acfg.actor_hidden],
             "activation": acfg.activation,

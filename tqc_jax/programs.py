@@ -2,17 +2,20 @@
 
 Every mode compiles ONE program (besides the small `init`), `chunk_program = jit(... loop.chunk ...)`: a
 training chunk with the evaluation inside it (the env's physics and reset traced and compiled once; see
-`Loop.chunk`), called with two flags (train, evaluate) that are never batched. Every program has the same host-facing interface, which the one
-host driver (`tqc_jax.driver.run`) and the run-directory writer (`tqc_jax.runs`) use without knowing the
-mode:
+`Loop.chunk`), called with two flags (train, evaluate) that are never batched. Every program has the same
+host-facing interface, which the one host driver (`tqc_jax.driver.run`) and the run-directory writer
+(`tqc_jax.runs`) use without knowing the mode:
 
+* `loop`: the run's static parts, read there (`program.loop.cfg`, `.agent`, `.env`, `.plan`,
+  `.total_env_steps`, ...);
 * `seeds` (the integer seed of each run, K of them) and `num_runs`;
 * `init() -> carry`; `chunk(carry, eval_step=None) -> (carry, device metrics)`: one chunk, and with
   `eval_step` (the env step the chunk ends at, `chunk_end`) the evaluation of the agent it leaves, with
   each run's evaluation key at that step, its metrics among the chunk's; `split_metrics(metrics) -> K dicts`;
 * `evaluate(carry, step) -> (carry, K dicts of floats)`: the same program with training switched off
   (the carry is donated and comes back unchanged: use the returned one);
-* `compile(carry)`: ahead of time, timed in `compile_times["chunk"]`;
+* `compile(carry) -> program`: the program compiled ahead of time (a copy; this one stays uncompiled), its
+  seconds in `compile_times["chunk"]`;
 * `env_steps(carry)`, `agent_state(carry, i)` (run i's un-batched agent, e.g. to export its policy),
   `restore_template()` (the carry's shapes, dtypes and shardings, for `Checkpointer.restore`), `check_fits()`
   and `describe()`.
@@ -35,8 +38,11 @@ Modes:
 
 from __future__ import annotations
 
+import copy
 import functools
-from typing import Any, Dict, List, Optional
+import time
+import types
+from typing import Any, Dict, List, Mapping, Optional
 
 import jax
 import jax.numpy as jnp
@@ -45,12 +51,13 @@ import numpy as np
 from tqc_jax import buffer as rb
 from tqc_jax.config import TrainConfig
 from tqc_jax.loop import TrainCarry, Loop, eval_key
+from tqc_platform.errors import InputValueError
 
 
 def seed_list(base_seed: int, num_seeds: int) -> List[int]:
     """The integer seeds of a K-seed run: base_seed, base_seed + 1, ..., base_seed + K - 1."""
     if not isinstance(num_seeds, int) or isinstance(num_seeds, bool) or num_seeds < 1:
-        raise ValueError(f"num_seeds must be a positive integer, got {num_seeds!r}")
+        raise InputValueError(f"num_seeds must be a positive integer, got {num_seeds!r}")
     return [int(base_seed) + i for i in range(num_seeds)]
 
 
@@ -76,66 +83,10 @@ class Program:
     """The interface shared by every compile mode (see the module docstring). Subclasses set `loop`,
     `seeds`, and the compiled `_init` and `chunk_program` (`Loop.chunk`'s arguments and results)."""
 
-    loop: Loop
+    loop: Loop  # the run's static parts (config, env, agent, buffer plan, sizes): `program.loop.cfg`, ...
     seeds: List[int]
     batched = False  # whether the carry and the metrics have a leading seed axis
-
-    # --- what a caller needs to know about the run (the loop's static parts)
-    @property
-    def cfg(self) -> TrainConfig:
-        return self.loop.cfg
-
-    @property
-    def env(self):
-        return self.loop.env
-
-    @property
-    def agent(self):
-        return self.loop.agent
-
-    @property
-    def eval_env(self):
-        return self.loop.eval_env
-
-    @property
-    def obs_example(self):
-        return self.loop.obs_example
-
-    @property
-    def obs_size(self) -> int:
-        return self.loop.obs_size
-
-    @property
-    def action_size(self) -> int:
-        return self.loop.action_size
-
-    @property
-    def goal_env(self) -> bool:
-        return self.loop.goal_env
-
-    @property
-    def use_her(self) -> bool:
-        return self.loop.use_her
-
-    @property
-    def episode_length(self) -> int:
-        return self.loop.episode_length
-
-    @property
-    def plan(self) -> rb.BufferPlan:
-        return self.loop.plan
-
-    @property
-    def global_plan(self) -> rb.BufferPlan:
-        return self.loop.global_plan
-
-    @property
-    def num_chunks(self) -> int:
-        return self.loop.num_chunks
-
-    @property
-    def total_env_steps(self) -> int:
-        return self.loop.total_env_steps
+    compile_times: Mapping[str, float] = types.MappingProxyType({})  # seconds per program, set by `compile`
 
     @property
     def num_runs(self) -> int:
@@ -159,7 +110,7 @@ class Program:
         return jnp.stack(keys) if self.batched else keys[0]
 
     def env_steps(self, carry: TrainCarry) -> int:
-        return int(carry.vec_step) * self.cfg.loop.num_envs
+        return int(carry.vec_step) * self.loop.cfg.loop.num_envs
 
     def split_metrics(self, metrics) -> List[Dict[str, Any]]:
         """The chunk's device metrics as one dict of host values per run (the evaluation's last, as logged)."""
@@ -171,8 +122,8 @@ class Program:
 
     def chunk_end(self, step: int) -> int:
         """The env step a chunk started at `step` ends at (the last chunk cut at `total_env_steps`)."""
-        loop = self.cfg.loop
-        return min(step + loop.steps_per_chunk * loop.num_envs, self.total_env_steps)
+        loop = self.loop.cfg.loop
+        return min(step + loop.steps_per_chunk * loop.num_envs, self.loop.total_env_steps)
 
     def chunk(self, carry: TrainCarry, eval_step: Optional[int] = None):
         """One training chunk; with `eval_step` (the env step it ends at) also the evaluation of the agent it
@@ -206,26 +157,28 @@ class Program:
 
     def check_fits(self) -> None:
         """Raises `BufferTooLargeError` when the buffers do not fit the configured memory fraction."""
-        rb.check_fits(self.buffer_plan(), self.cfg.buffer.max_memory_fraction, self.device())
+        rb.check_fits(self.buffer_plan(), self.loop.cfg.buffer.max_memory_fraction, self.device())
 
     def device(self):
         return None
 
-    def compile(self, carry: TrainCarry) -> Dict[str, float]:
-        """Compiles the one program (the chunk with its evaluation) ahead of time; returns the seconds it
-        took, {"chunk": s} (also `compile_times`). With the persistent compilation cache on
+    def compile(self, carry: TrainCarry) -> "Program":
+        """This program compiled ahead of time for `carry`'s shapes, dtypes and shardings: a copy whose
+        `chunk_program` is the compiled chunk (its evaluation inside) and whose `compile_times` is
+        {"chunk": seconds}. This program is left as it is (its `chunk_program` a `jax.jit`, compiled at its
+        first call), so it can be compiled again. With the persistent compilation cache on
         (`tqc_platform.enable_compile_cache`), a program compiled by an earlier run is loaded instead."""
-        import time
-
         t = time.perf_counter()
-        self.chunk_program = self.chunk_program.lower(carry, *flags(True, False), self.eval_keys(0)).compile()
-        self.compile_times: Dict[str, float] = {"chunk": time.perf_counter() - t}
-        return dict(self.compile_times)
+        executable = self.chunk_program.lower(carry, *flags(True, False), self.eval_keys(0)).compile()
+        compiled = copy.copy(self)
+        compiled.chunk_program = executable
+        compiled.compile_times = {"chunk": time.perf_counter() - t}
+        return compiled
 
     def describe(self) -> str:
         return f"one run (seed {self.seeds[0]})" if self.num_runs == 1 else f"{self.num_runs} seeds {self.seeds} vmapped"
 
-    # --- compatibility: the driver with the callbacks of the time before `tqc_jax.driver`
+    # --- the driver with per-run callbacks (one run's dict, not a list of one), for scripts and tests
     def run(self, carry: Optional[TrainCarry] = None, progress_fn=None, on_chunk=None):
         """Runs to `total_steps` with `tqc_jax.driver.run`. Returns (carry, history) for one run, (carry,
         histories) for K seeds; the callbacks get the chunk's dict (one run) or its K dicts (seeds)."""
@@ -247,9 +200,7 @@ class Trainer(Program):
         self._init = jax.jit(self.loop.init)
         self.chunk_program = jax.jit(self.loop.chunk, donate_argnums=0)
 
-    def init(self, seed: Optional[int] = None, check_memory: bool = False) -> TrainCarry:
-        if check_memory:
-            self.check_fits()
+    def init(self, seed: Optional[int] = None) -> TrainCarry:
         return self._init(jax.random.PRNGKey(self.seeds[0] if seed is None else seed))
 
 
@@ -270,21 +221,17 @@ class SeedTrainer(Program):
         self.chunk_program = jax.jit(jax.vmap(chunk, in_axes=(axes, None, None, 0), out_axes=(axes, 0, 0),
                                               axis_name=SEED_AXIS), donate_argnums=0)
 
-    @property
-    def trainer(self) -> "SeedTrainer":  # the old attribute: the object holding the loop's static parts
-        return self
-
 
 def describe_buffer(program: Program) -> str:
     """The buffer plan line the CLI prints: global sizes, per seed, and what fits."""
-    p = program.global_plan
-    k = program.num_runs
+    loop, k = program.loop, program.num_runs
+    p = loop.global_plan
     line = p.describe() + (f" per seed, x{k} seeds" if k > 1 else "")
-    largest, where = rb.largest_capacity(program.plan, program.cfg.buffer.max_memory_fraction, program.device())
+    largest, where = rb.largest_capacity(loop.plan, loop.cfg.buffer.max_memory_fraction, program.device())
     if largest is not None:
-        per_device_envs = program.plan.num_envs
+        per_device_envs = loop.plan.num_envs
         fits = largest // k * (p.num_envs // per_device_envs)
-        line += (f" (planned before allocation; limit {program.cfg.buffer.max_memory_fraction:.0%} of free memory; "
+        line += (f" (planned before allocation; limit {loop.cfg.buffer.max_memory_fraction:.0%} of free memory; "
                  f"the largest that fits: {fits:,} transitions{' per seed' if k > 1 else ''} ({where}))")
     return line
 

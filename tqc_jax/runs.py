@@ -214,7 +214,7 @@ def _her_check(spec: RunSpec, program) -> Optional[str]:
     """None, or the line saying that HER is off because the env has no goals. Explicit --her.* flags on such
     an env are refused."""
     her = spec.cfg.her
-    if program.goal_env or her.strategy == "none":
+    if program.loop.goal_env or her.strategy == "none":
         return None
     if spec.her_flags_given:
         raise ConfigError(f"--her.strategy {her.strategy}: {spec.cfg.env} is not a goal-conditioned env (no achieved/"
@@ -293,7 +293,7 @@ class RunWriter:
         steps = list_steps(self.run_dir / "checkpoints")
         if not steps:
             return  # `start` names the missing checkpoint
-        done, total = steps[-1], self.program.total_env_steps
+        done, total = steps[-1], self.program.loop.total_env_steps
         per_seed = " per seed" if self.k > 1 else ""
         if done > total:
             raise RunError(f"--resume {self.run_dir}: the run has trained {done:,} env steps{per_seed}, more than "
@@ -318,7 +318,7 @@ class RunWriter:
             self.say(self.her_note)
         self.say(describe_buffer(program))
         loop = cfg.loop
-        self.say(f"{program.total_env_steps:,} env steps{' per seed' if k > 1 else ''} in chunks of "
+        self.say(f"{program.loop.total_env_steps:,} env steps{' per seed' if k > 1 else ''} in chunks of "
                  f"{loop.steps_per_chunk} vector steps x {loop.num_envs} envs; {loop.grad_updates_per_step} updates "
                  f"of batch {loop.batch_size} per vector step")
 
@@ -343,7 +343,8 @@ class RunWriter:
         else:
             self.run_dir.mkdir(parents=True, exist_ok=True)
             carry = program.init()
-        times = program.compile(carry)
+        self.program = program = program.compile(carry)  # the compiled copy: what trains and evaluates
+        times = program.compile_times
         if "chunk" in times:
             self.say(f"compiled the training chunk (its evaluation inside) in {times['chunk']:.1f} s")
         self.loggers = self.open_loggers(program.env_steps(carry) if spec.resume else None)
@@ -390,7 +391,7 @@ class RunWriter:
         from tqc_jax.driver import run
 
         start = self.program.env_steps(carry)
-        self.progress = Progress(self.program.total_env_steps, start, self.spec.log.progress_bar)
+        self.progress = Progress(self.program.loop.total_env_steps, start, self.spec.log.progress_bar)
         self.totals = [sum(h.get("updates", 0) for h in hist) for hist in self.histories]
         self.offsets = [hist[-1]["wall_time"] if hist else 0.0 for hist in self.histories]
         every = self.spec.checkpoint.every
@@ -423,7 +424,7 @@ class RunWriter:
             {key: mean_std([m.get(key) for m in ms])["mean"] for key in ("eval_return", "eval_success", "sps")
              if any(key in m for m in ms)}, total_updates=self.totals[0])
         self.progress.update(step, shown)
-        if (self.next_ckpt is not None and self.next_ckpt <= step < program.total_env_steps
+        if (self.next_ckpt is not None and self.next_ckpt <= step < program.loop.total_env_steps
                 and not self.multi_host):
             self.ckpt.save(step, carry, self.meta())
             while self.next_ckpt <= step:
@@ -476,7 +477,7 @@ class RunWriter:
         if self.spec.log.export_policy:
             from tqc_jax.policy import export_policy
 
-            export_policy(program, program.agent_state(carry, i), logger.run_dir / "policy", overwrite=True)
+            export_policy(program.loop, program.agent_state(carry, i), logger.run_dir / "policy", overwrite=True)
             summary["policy"] = str(logger.run_dir / "policy")
         logger.close(summary)
         return summary

@@ -224,7 +224,7 @@ def run_cell(cell: Cell, grid: GridConfig, log=print, deadline: Optional[float] 
         return False
 
     result = train_run(spec, hooks=[hook], say=lambda line: None, program=program)
-    if stopped["by_budget"] and result.summary.get("env_steps", 0) < program.total_env_steps:
+    if stopped["by_budget"] and result.summary.get("env_steps", 0) < program.loop.total_env_steps:
         log(f"[{cell.label}] stopped by the grid's time budget at env step {result.summary['env_steps']:,}; "
             "the next call resumes it")
         return None
