@@ -172,6 +172,17 @@ def child_main(args) -> None:
 
 
 # ----------------------------------------------------------------------------------------------- parent
+def launcher() -> List[str]:
+    """The command that started this script, up to the script itself (e.g. `python tests/run_with_toys.py
+    benchmarks/program_size.py`, which registers the tests' toy envs): each child is started the same way."""
+    me = Path(__file__).resolve()
+    argv = list(getattr(sys, "orig_argv", []))
+    for i, a in enumerate(argv):
+        if i and Path(a).name == me.name and Path(a).resolve() == me:
+            return [sys.executable] + [str(Path(x).resolve()) if Path(x).is_file() else x for x in argv[1:i]] + [str(me)]
+    return [sys.executable, str(me)]
+
+
 class Child:
     def __init__(self, code: Path, argv: List[str]):
         env = dict(os.environ)
@@ -180,8 +191,8 @@ class Child:
         env["TQC_JAX_COMPILE_CACHE"] = "off"
         env["JAX_ENABLE_COMPILATION_CACHE"] = "false"
         self.code = code
-        self.proc = subprocess.Popen([sys.executable, str(Path(__file__).resolve()), "--child", *argv], env=env,
-                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, cwd=str(code))
+        self.proc = subprocess.Popen([*launcher(), "--child", *argv], env=env, stdin=subprocess.PIPE,
+                                     stdout=subprocess.PIPE, text=True, cwd=str(code))
 
     def read(self, kind: str):
         for line in self.proc.stdout:

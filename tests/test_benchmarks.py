@@ -57,6 +57,48 @@ def test_profile_loop(tmp_path):
     assert any((tmp_path / "trace").rglob("*.xplane.pb"))
 
 
+def test_program_size_counts_ops_by_hand():
+    """One operation per line that starts with `dialect.op` (after an optional `%x = ` and quote), nested regions
+    included: func.func, stablehlo.add, the while, the compare and return in its first region, the return in its
+    second, func.call = 7; `module`, block labels, `return` and an unprefixed `call` are not operations here."""
+    sys.path.insert(0, str(BENCH))
+    from program_size import count_ops
+
+    text = """module @jit_f {
+  func.func public @main(%arg0: tensor<f32>) -> tensor<f32> {
+    %0 = stablehlo.add %arg0, %arg0 : tensor<f32>
+    %1 = "stablehlo.while"(%0) ({
+    ^bb0(%a: tensor<f32>):
+      %c = stablehlo.compare  LT, %a, %a : (tensor<f32>, tensor<f32>) -> tensor<i1>
+      stablehlo.return %c : tensor<i1>
+    }, {
+    ^bb0(%a: tensor<f32>):
+      stablehlo.return %a : tensor<f32>
+    }) : (tensor<f32>) -> tensor<f32>
+    %2 = call @g(%1) : (tensor<f32>) -> tensor<f32>
+    %3 = func.call @g(%2) : (tensor<f32>) -> tensor<f32>
+    return %3 : tensor<f32>
+  }
+}"""
+    assert count_ops(text) == {"ops": 7, "while": 1, "case": 0, "if": 0, "call": 1}
+
+
+def test_program_size(tmp_path):
+    """The script end to end on the toy goal env (this checkout): programs lowered and compiled, parts, a small
+    real run timed; the JSON and the table written."""
+    out = tmp_path / "ps.json"
+    run("program_size.py", "--env", "toy_point_goal", "--run-envs", 4, "--run-steps", 3, "--run-batch", 8,
+        "--run-capacity", 200, "--repeats", 2, "--out", out, "--", *TINY_AGENT, *TINY_LOOP, "--loop.num-envs", 4,
+        "--loop.batch-size", 16)
+    res = json.loads(out.read_text())
+    [row] = res["checkouts"]
+    assert set(row["programs"]) == {"init", "chunk"}  # one program with the evaluation inside, and init
+    assert all(p["ops"] > 0 and p["compile_s"] > 0 for p in row["programs"].values())
+    assert row["parts"]["env step (vectorised)"] > 0 and row["run"]["env_steps_per_s"] > 0
+    assert len(row["run"]["all_chunk_ms"]) == len(row["run"]["all_evaluate_ms"]) == 2
+    assert "| chunk |" in out.with_suffix(".md").read_text()
+
+
 def test_bench_update(tmp_path):
     run("bench_update.py", "--env", "toy_point_goal", "--batches", 16, "--updates", 2, "--repeats", 1,
         "--out", tmp_path / "u.json", "--", *TINY_AGENT)
