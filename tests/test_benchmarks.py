@@ -39,7 +39,7 @@ def test_profile_loop(tmp_path):
              "--eval-envs", 4, "--capacity", 400, "--repeats", 2]
     run("profile_loop.py", *sizes, "--compile-only", "--out", tmp_path / "c.json", "--", *TINY_AGENT)
     first = json.loads((tmp_path / "c.json").read_text())
-    assert first["compile_only"] and set(first["parts"]) == {"chunk", "env", "insert", "sampling", "updates", "evaluate"}
+    assert first["compile_only"] and set(first["parts"]) == {"chunk", "env", "insert", "sampling", "updates"}
     run("profile_loop.py", *sizes, "--compile-from", tmp_path / "c.json", "--trace", tmp_path / "trace",
         "--out", tmp_path / "p.json", "--", *TINY_AGENT)
     res = json.loads((tmp_path / "p.json").read_text())
@@ -47,13 +47,56 @@ def test_profile_loop(tmp_path):
     assert set(parts) == {"chunk", "env", "insert", "sampling", "updates", "rest", "evaluate", "host", "logger"}
     for name in ("chunk", "env", "insert", "sampling", "updates", "evaluate", "host", "logger"):
         assert parts[name]["ms"] > 0 and len(parts[name]["all_ms"]) == 2, name
-    for name in ("chunk", "env", "insert", "sampling", "updates", "evaluate"):
+    for name in ("chunk", "env", "insert", "sampling", "updates"):
         assert parts[name]["compile_s"] == first["parts"][name]["compile_s"] and parts[name]["load_s"] > 0
+    assert parts["evaluate"]["compile_s"] is None  # the chunk's program, training off: compiled with the chunk
     assert parts["chunk"]["share_of_chunk"] == 1.0 and parts["env"]["calls_per_chunk"] == 5
     assert res["agent"]["actor_hidden"] == [16] and res["num_envs"] == 4 and res["steps_per_chunk"] == 5
     md = (tmp_path / "p.md").read_text()
     assert "| updates |" in md and "share of the chunk" in md and md == res["markdown"]
     assert any((tmp_path / "trace").rglob("*.xplane.pb"))
+
+
+def test_program_size_counts_ops_by_hand():
+    """One operation per line that starts with `dialect.op` (after an optional `%x = ` and quote), nested regions
+    included: func.func, stablehlo.add, the while, the compare and return in its first region, the return in its
+    second, func.call = 7; `module`, block labels, `return` and an unprefixed `call` are not operations here."""
+    sys.path.insert(0, str(BENCH))
+    from program_size import count_ops
+
+    text = """module @jit_f {
+  func.func public @main(%arg0: tensor<f32>) -> tensor<f32> {
+    %0 = stablehlo.add %arg0, %arg0 : tensor<f32>
+    %1 = "stablehlo.while"(%0) ({
+    ^bb0(%a: tensor<f32>):
+      %c = stablehlo.compare  LT, %a, %a : (tensor<f32>, tensor<f32>) -> tensor<i1>
+      stablehlo.return %c : tensor<i1>
+    }, {
+    ^bb0(%a: tensor<f32>):
+      stablehlo.return %a : tensor<f32>
+    }) : (tensor<f32>) -> tensor<f32>
+    %2 = call @g(%1) : (tensor<f32>) -> tensor<f32>
+    %3 = func.call @g(%2) : (tensor<f32>) -> tensor<f32>
+    return %3 : tensor<f32>
+  }
+}"""
+    assert count_ops(text) == {"ops": 7, "while": 1, "case": 0, "if": 0, "call": 1}
+
+
+def test_program_size(tmp_path):
+    """The script end to end on the toy goal env (this checkout): programs lowered and compiled, parts, a small
+    real run timed; the JSON and the table written."""
+    out = tmp_path / "ps.json"
+    run("program_size.py", "--env", "toy_point_goal", "--run-envs", 4, "--run-steps", 3, "--run-batch", 8,
+        "--run-capacity", 200, "--repeats", 2, "--out", out, "--", *TINY_AGENT, *TINY_LOOP, "--loop.num-envs", 4,
+        "--loop.batch-size", 16)
+    res = json.loads(out.read_text())
+    [row] = res["checkouts"]
+    assert set(row["programs"]) == {"init", "chunk"}  # one program with the evaluation inside, and init
+    assert all(p["ops"] > 0 and p["compile_s"] > 0 for p in row["programs"].values())
+    assert row["parts"]["env step (vectorised)"] > 0 and row["run"]["env_steps_per_s"] > 0
+    assert len(row["run"]["all_chunk_ms"]) == len(row["run"]["all_evaluate_ms"]) == 2
+    assert "| chunk |" in out.with_suffix(".md").read_text()
 
 
 def test_bench_update(tmp_path):
@@ -94,7 +137,7 @@ def test_time_to_solve_here_and_other_checkout(tmp_path):
         assert row["reached"] and row["env_steps_to_threshold"] == 100 and row["metric"] == "eval_success"
         assert 0 < row["first_chunk_seconds"] <= row["seconds_to_threshold"]
     new, old_row = rows
-    assert new["code"] == "this checkout" and new["compile_seconds"] > 0 and "evaluate" in new["compile_times"]
+    assert new["code"] == "this checkout" and new["compile_seconds"] > 0 and set(new["compile_times"]) == {"chunk"}
     assert old_row["git_rev"] == "fake0001" and old_row["compile_seconds"] is None and old_row["exit_status"] == 0
     assert old_row["env_steps_total"] < 100_000  # stopped at the threshold, not run to --total-steps
 

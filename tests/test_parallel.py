@@ -21,8 +21,9 @@ import toy_envs
 from tqc_platform import configure_cpu_xla_flags
 from tqc_jax.cli import EXIT_BAD_INPUT, maybe_initialize_distributed, parse_train_args, train_main
 from tqc_jax.config import BufferConfig, LoopConfig, NormalizerConfig, TQCConfig, TrainConfig
-from tqc_jax.parallel import DataParallelTrainer, parse_devices, resolve_devices
-from tqc_jax.programs import Trainer
+from tqc_jax.parallel import DataParallelTrainer, check_divisible, parse_devices, resolve_devices
+from tqc_jax.programs import Trainer, seed_list
+from tqc_platform.errors import InputValueError
 
 TESTS = Path(__file__).parent
 SMALL_AGENT = TQCConfig(n_quantiles=5, n_critics=2, drop_per_critic=1, actor_hidden=(16,), critic_hidden=(16,))
@@ -79,13 +80,18 @@ def test_one_device_is_bit_identical_to_trainer():
 
 
 def test_devices_values_and_errors():
+    """Bad --devices values are the user's input errors (`InputValueError`: one line, exit status 2)."""
     assert parse_devices("all") == "all" and parse_devices("2") == 2 and parse_devices(3) == 3
     for bad in ("0", "-1", "two", "1.5"):
-        with pytest.raises(ValueError, match="--devices must be a positive integer or 'all'"):
+        with pytest.raises(InputValueError, match="--devices must be a positive integer or 'all'"):
             parse_devices(bad)
     assert resolve_devices("all") == jax.devices() and resolve_devices(1) == jax.devices()[:1]
-    with pytest.raises(ValueError, match=r"--devices 5: only 1 cpu device\(s\) are visible"):
+    with pytest.raises(InputValueError, match=r"--devices 5: only 1 cpu device\(s\) are visible"):
         resolve_devices(5)
+    with pytest.raises(InputValueError, match="loop.num_envs=3 is not divisible by the 2 devices"):
+        check_divisible(TrainConfig(env="toy_point_goal", loop=LoopConfig(num_envs=3, batch_size=4)), 2)
+    with pytest.raises(InputValueError, match="num_seeds must be a positive integer, got 0"):
+        seed_list(0, 0)
 
 
 def test_cli_devices_on_one_device(tmp_path, capsys):
@@ -205,7 +211,7 @@ for f in ("count", "mean", "m2"):
 cfg = goal_cfg(eval_every=150)
 dp = DataParallelTrainer(cfg, env=toy_envs.PointGoalEnv())
 assert dp.n_devices == 2 and dp.local_num_envs == 2 and dp.batch_size == 16
-assert dp.plan.rows == dp.global_plan.rows == 200 and dp.plan.num_envs == 2
+assert dp.loop.plan.rows == dp.loop.global_plan.rows == 200 and dp.loop.plan.num_envs == 2
 carry = dp.init()
 
 def check_layout(carry):
@@ -233,7 +239,7 @@ for a, b in zip(jax.tree_util.tree_leaves(single.agent), jax.tree_util.tree_leav
 
 carry, history = dp.run(carry)
 check_layout(carry)
-assert dp.chunk._cache_size() == 1, "one compilation for all chunks"
+assert dp.chunk_program._cache_size() == 1, "one compilation for all chunks (evaluations included)"
 assert [h["env_steps"] for h in history] == [100, 200, 300]
 last = history[-1]
 assert "eval_success" in last and "eval_return" in last and np.isfinite(last["critic_loss"])
@@ -292,7 +298,7 @@ q = {}
 for n in (1, 2):
     t = DataParallelTrainer(ccfg, env=toy_envs.CountingEnv(episode_length=1000, terminate_at=5), devices=devs[:n])
     c, h = t.run()
-    atoms = t.agent.critic_atoms(c.agent, jnp.array([[0.0, 0.0], [0.8, 0.0]]), jnp.zeros((2, 1)))
+    atoms = t.loop.agent.critic_atoms(c.agent, jnp.array([[0.0, 0.0], [0.8, 0.0]]), jnp.zeros((2, 1)))
     q[n] = np.asarray(atoms.mean(axis=(0, 2)))
     assert h[-1]["train_return"] == 5.0
 print("Q", q)
@@ -307,6 +313,69 @@ print("OK")
 def test_two_devices_learn_the_known_q_values(tmp_path):
     """The 2-device run learns the counting env's known Q values like the 1-device run."""
     run_two_devices(LEARNING_SCRIPT, tmp_path)
+
+
+EVAL_SCRIPT = r"""
+import conftest  # noqa: F401 - registers the toy envs
+import jax
+import toy_envs
+from tqc_jax.config import BufferConfig, LoopConfig, NormalizerConfig, TQCConfig, TrainConfig
+from tqc_jax.loop import eval_key
+from tqc_jax.parallel import DataParallelTrainer
+from tqc_jax.programs import select_seed
+
+assert jax.device_count() == 2, jax.devices()
+SMALL = TQCConfig(n_quantiles=5, n_critics=2, drop_per_critic=1, actor_hidden=(16,), critic_hidden=(16,))
+
+def goal_cfg(**loop):
+    base = dict(num_envs=4, total_steps=300, learning_starts=40, batch_size=32, grad_updates_per_step=2,
+                steps_per_chunk=25, eval_every=0, num_eval_envs=4, seed=0)
+    base.update(loop)
+    return TrainConfig(env="point_goal", agent=SMALL, buffer=BufferConfig(capacity=800),
+                       normalizer=NormalizerConfig(enabled=True), loop=LoopConfig(**base))
+
+# 3 episodes (one round, device 1's last row masked) and 6 (two rounds) on 2 rows per device, one seed and
+# 2 seeds x devices: each run's metrics are those of the separate rollout (`Loop.evaluate`) of its agent with
+# its key.
+for n_eval, k in ((3, 1), (6, 1), (6, 2)):
+    ecfg = goal_cfg(num_eval_envs=n_eval, eval_every=100, seed=1)
+    et = DataParallelTrainer(ecfg, env=toy_envs.PointGoalEnv(episode_length=9, terminate_on_success=True),
+                             num_seeds=k)
+    assert et.loop.eval_rounds == (1 if n_eval == 3 else 2) and et.loop.num_envs == 2
+    reference = jax.jit(et.loop.evaluate)
+    agent_of = (lambda a, i: select_seed(a, i)) if k > 1 else (lambda a, i: a)
+    want = {}
+
+    def hook(c, step, ms):
+        for i, s in enumerate(et.seeds):
+            want[step, s] = {kk: float(v) for kk, v in reference(agent_of(c.agent, i), eval_key(s, step)).items()}
+
+    ec, eh = et.run(on_chunk=hook)
+    hists = eh if k > 1 else [eh]
+    for s, hist in zip(et.seeds, hists):
+        evaluated = [h for h in hist if "eval_return" in h]
+        assert [h["env_steps"] for h in evaluated] == [100, 200, 300]
+        for h in evaluated:
+            assert {kk: h[kk] for kk in want[h["env_steps"], s]} == want[h["env_steps"], s], (n_eval, k, s, h)
+    ec, evs = et.evaluate(ec, 4321)
+    for i, (s, ev) in enumerate(zip(et.seeds, evs)):
+        assert ev == {kk: float(v) for kk, v in reference(agent_of(ec.agent, i), eval_key(s, 4321)).items()}
+# the data-parallel program traces the env's step once (see tests/test_train_loop.py)
+ct = DataParallelTrainer(goal_cfg(), env=toy_envs.CountingEnv())
+cc = ct.init()
+mid = dict(toy_envs.TRACES)
+assert set(ct.compile(cc).compile_times) == {"chunk"}
+assert toy_envs.TRACES["step"] - mid["step"] == 1 and toy_envs.TRACES["reset"] - mid["reset"] == 1
+
+print("OK")
+"""
+
+
+def test_two_devices_evaluation(tmp_path):
+    """Two fake CPU devices, one seed and 2 seeds x devices: the evaluation inside the chunk's program (each
+    device evaluating its rows' episodes, gathered) gives every run the metrics of its separate rollout, for
+    3 episodes (a row masked) and 6 (two rounds); the program traces the env's step once."""
+    run_two_devices(EVAL_SCRIPT, tmp_path)
 
 
 CLI_SCRIPT = r"""

@@ -1,9 +1,10 @@
 """The one host driver: chunks, the evaluation schedule, the non-finite guard, progress, hooks, stop.
 
 `run(program, carry)` works for every program (`tqc_jax.programs`: one run, seeds, devices; and the
-host-env path of `tqc_jax.host_loop`): it calls `program.chunk` until `total_env_steps`, turns each chunk's
-metrics into one dict of floats per run (`ChunkReport`), evaluates when due, and after every chunk calls
-`progress_fn(step, dicts)` and `on_chunk(carry, step, dicts)`; `on_chunk` returning True stops the run.
+host-env path of `tqc_jax.host_loop`): it calls `program.chunk` until `total_env_steps`, asking each chunk
+for the evaluation when one is due at the step the chunk ends at (the evaluation runs inside the chunk's
+program), turns each chunk's metrics into one dict of floats per run (`ChunkReport`), and after every chunk
+calls `progress_fn(step, dicts)` and `on_chunk(carry, step, dicts)`; `on_chunk` returning True stops the run.
 """
 
 from __future__ import annotations
@@ -71,21 +72,26 @@ class ChunkReport:
 
 def run(program, carry=None, progress_fn: Optional[ProgressFn] = None, on_chunk: Optional[ChunkHook] = None,
         started_at: Optional[float] = None):
-    """Runs `program` from `carry` (default `program.init()`) to `program.total_env_steps` (whole chunks).
+    """Runs `program` from `carry` (default `program.init()`) to `program.loop.total_env_steps` (whole chunks).
     `started_at` (a `time.perf_counter()` value, default now) is where the `wall_time` metric counts from.
 
     Returns the carry and one metric history per run (lists of per-chunk dicts; with K > 1 each dict also
     has `seed`). A NaN/Inf loss raises `NonFiniteError` naming the step, the metric and (K > 1) the seed."""
-    loop = program.cfg.loop
+    loop, total = program.loop.cfg.loop, program.loop.total_env_steps
     carry = program.init() if carry is None else carry
     start = program.env_steps(carry)
     batched = program.num_runs > 1
-    reports = [ChunkReport(program.agent.metric_shapes(), loop.eval_every, start, program.total_env_steps, started_at)
+    reports = [ChunkReport(program.loop.agent.metric_shapes(), loop.eval_every, start, total, started_at)
                for _ in program.seeds]
     histories: List[List[Dict[str, float]]] = [[] for _ in program.seeds]
-    while program.env_steps(carry) < program.total_env_steps:
-        carry, metrics = program.chunk(carry)
+    step = start
+    while step < total:
+        begin, end = step, program.chunk_end(step)
+        due = reports[0].eval_due(end)  # every run has the same schedule
+        carry, metrics = program.chunk(carry, eval_step=end if due else None)
         step = program.env_steps(carry)
+        if step != end:
+            raise RuntimeError(f"the chunk from env step {begin} ended at {step}, not at {end}")
         ms = []
         for seed, report, host in zip(program.seeds, reports, program.split_metrics(metrics)):
             try:
@@ -94,9 +100,6 @@ def run(program, carry=None, progress_fn: Optional[ProgressFn] = None, on_chunk:
                 if batched:
                     raise NonFiniteError(f"seed {seed}: {e}") from None
                 raise
-        if reports[0].eval_due(step):  # every run has the same schedule
-            for m, ev in zip(ms, program.evaluate(carry, step)):
-                m.update(ev)
         for seed, m, report, hist in zip(program.seeds, ms, reports, histories):
             report.finish(m, step)
             if batched:

@@ -4,31 +4,36 @@
 device's share of the envs, the eval env, the agent, the replay buffer plan, the batch size per sampling
 call) and exposes pure, jittable functions of the carry:
 
-* `init(key) -> TrainCarry`: agent, vector env, empty replay buffer, loop key, step counter;
-* `chunk(carry) -> (carry, metrics)`: K iterations inside one `lax.scan`. One iteration = one vector env
-  step (uniform random actions for the first `learning_starts` env steps, the stochastic policy
-  afterwards) + one insert into the replay buffer + G gradient updates on batches sampled once as (G, B);
-* `evaluate(agent_state, key) -> metrics`: deterministic episodes on separate eval envs;
-* `act` / `learn` / `summarize`: the pieces of an iteration, for the host-env path (`tqc_jax.host_loop`),
-  which steps a Gymnasium env on the host between them.
+* `init(key) -> TrainCarry`: agent, vector env (reset by the first chunk), empty replay buffer, loop key, step
+  counter;
+* `chunk(carry, do_train, do_eval, eval_key) -> (carry, metrics, eval metrics)`: the one program to compile,
+  a single loop whose body runs the vectorised physics (`env.step`) and reset once each, on `num_envs`
+  rows: the training iterations, then the evaluation episodes (see `chunk` for the phases);
+* `act` / `learn` / `summarize`: the pieces of a training iteration, also used by the host-env path
+  (`tqc_jax.host_loop`), which steps a Gymnasium env on the host between them;
+* `evaluate(agent_state, key)`: the same evaluation as a separate rollout (`tqc_jax.evaluation`), the
+  reference the in-program evaluation is tested against.
 
 `axis_name` is the data-parallel mesh axis (None on one device): the agent averages its gradients over it,
-the normaliser merges its statistics over it, and `chunk` gathers the per-env episode outputs over it
-before summarising. How these functions are compiled (one run, vmapped seeds, sharded devices, both) is
-`tqc_jax.programs`; the host loop between chunks is `tqc_jax.driver`.
+the normaliser merges its statistics over it, and `chunk` gathers the per-env episode outputs (and the
+evaluation episodes) over it before summarising. `seed_axis` names the vmap axis of vmapped seeds, over
+which the auto-reset's predicate is reduced (so its `lax.cond` stays a branch). How these functions are
+compiled (one run, vmapped seeds, sharded devices, both) is `tqc_jax.programs`; the host loop between
+chunks is `tqc_jax.driver`.
 """
 
 from __future__ import annotations
 
 import math
-from typing import Dict, Optional
+from typing import Dict, Optional, Sequence
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 import envs as envs_lib
-from envs import TimeLimit, VectorEnv, VecState
+from envs import State, TimeLimit, VectorEnv, VecState
 from tqc_jax import buffer as rb
 from tqc_jax import her
 from tqc_jax.agents import registry
@@ -48,11 +53,14 @@ EVAL_SUCCESS = "eval_success"
 ENV_OUTPUTS = ("done", "episode_return", "episode_length", "is_success", "reward")
 
 
-def planned_env_steps(cfg: TrainConfig) -> int:
-    """The env steps a run of `cfg` takes: `total_steps` rounded up to whole chunks (per seed)."""
+def planned_env_steps(cfg: TrainConfig, whole_chunks: bool = True) -> int:
+    """The env steps a run of `cfg` takes (per seed): `total_steps` rounded up to whole vector steps, and with
+    `whole_chunks` (every compiled program: a chunk has a static length) to whole chunks."""
     loop = cfg.loop
-    chunks = math.ceil(math.ceil(loop.total_steps / loop.num_envs) / loop.steps_per_chunk)
-    return chunks * loop.steps_per_chunk * loop.num_envs
+    vec_steps = math.ceil(loop.total_steps / loop.num_envs)
+    if whole_chunks:
+        vec_steps = math.ceil(vec_steps / loop.steps_per_chunk) * loop.steps_per_chunk
+    return vec_steps * loop.num_envs
 
 
 def main_metric(goal_env: bool) -> str:
@@ -72,6 +80,20 @@ class TrainCarry(struct.PyTreeNode):
     vec_step: jax.Array  # () int32, vector env steps taken
 
 
+class EvalCarry(struct.PyTreeNode):
+    """The evaluation phase of a chunk: the eval rows' env states and this round's running episode
+    statistics (num_envs,), and every round's results (rounds, num_envs)."""
+
+    state: State
+    alive: jax.Array
+    ret: jax.Array
+    length: jax.Array
+    success: jax.Array
+    returns: jax.Array
+    lengths: jax.Array
+    successes: jax.Array
+
+
 def masked_mean(x, mask):
     n = jnp.sum(mask)
     return jnp.where(n > 0, jnp.sum(x * mask) / jnp.maximum(n, 1), jnp.nan)
@@ -87,10 +109,11 @@ class Loop:
 
     `num_shards` > 1: this is one device's share of a data-parallel run (`num_envs / num_shards` envs, that
     share of every batch and of the buffer; `axis_name` names the mesh axis). `agent_factory(cfg.agent,
-    obs_size, action_size, axis_name=...)` replaces the agent of `cfg.algo`."""
+    obs_size, action_size, axis_name=...)` replaces the agent of `cfg.algo`. `whole_chunks=False` (the host-env
+    path, whose chunks are Python loops) lets the last chunk end at `total_steps` (`planned_env_steps`)."""
 
     def __init__(self, cfg: TrainConfig, env: Optional[envs_lib.Env] = None, agent_factory=None,
-                 axis_name: Optional[str] = None, num_shards: int = 1):
+                 axis_name: Optional[str] = None, num_shards: int = 1, whole_chunks: bool = True):
         self.cfg = cfg
         loop = cfg.loop
         self.axis_name = axis_name
@@ -104,7 +127,8 @@ class Loop:
         self.action_size = int(self.env.action_size)
         self.goal_env = bool(self.env.is_goal_env)
         self.use_her = self.goal_env and cfg.her.strategy != "none" and cfg.her.n_sampled_goal > 0
-        self.obs_example = jax.eval_shape(self.env.reset, jax.random.PRNGKey(0)).obs
+        self.state_example = jax.eval_shape(self.eval_env.reset, jax.random.PRNGKey(0))  # one env's State
+        self.obs_example = self.state_example.obs
         self.obs_size = flat_size(self.obs_example)
         if agent_factory is None:
             self.agent = make_agent(cfg, self.obs_size, self.action_size, axis_name)
@@ -116,8 +140,13 @@ class Loop:
                      rb.plan(self.global_plan.rows * self.num_envs, self.num_envs, self.obs_example, self.action_size))
         self.learning_starts_vec = math.ceil(loop.learning_starts / loop.num_envs)
         self.env_steps_per_chunk = loop.steps_per_chunk * loop.num_envs
-        self.total_env_steps = planned_env_steps(cfg)
-        self.num_chunks = self.total_env_steps // self.env_steps_per_chunk
+        self.total_env_steps = planned_env_steps(cfg, whole_chunks)
+        self.num_chunks = math.ceil(self.total_env_steps / self.env_steps_per_chunk)
+        # Evaluation inside the chunk: num_eval_envs episodes on the num_envs rows (of all shards), in rounds
+        # of episode_length steps, after one iteration that resets the rows for the first round.
+        self.eval_rounds = math.ceil(loop.num_eval_envs / loop.num_envs)
+        self.eval_steps = 1 + self.eval_rounds * self.episode_length
+        self.chunk_iterations = 1 + loop.steps_per_chunk + self.eval_steps  # see `chunk`
 
     @property
     def main_metric(self) -> str:
@@ -139,10 +168,19 @@ class Loop:
         return jax.random.split(key, 3)
 
     def init(self, key: jax.Array) -> TrainCarry:
-        """The carry of a run started from `key` (pure; vmappable). PRNGKey(s) gives the run with seed s."""
+        """The carry of a run started from `key` (pure; vmappable). PRNGKey(s) gives the run with seed s.
+
+        Its env states are placeholders until the first chunk resets them, as `vec_env.reset(k_env)` would
+        (`unreset_env`): the env's reset is compiled once, in the chunk's program, not here too."""
         key, k_agent, k_env = self.split_init_key(key)
-        return TrainCarry(agent=self.init_agent(k_agent), env=self.vec_env.reset(k_env), buffer=self.init_buffer(),
+        return TrainCarry(agent=self.init_agent(k_agent), env=self.unreset_env(k_env), buffer=self.init_buffer(),
                           key=key, vec_step=jnp.zeros((), jnp.int32))
+
+    def unreset_env(self, key: jax.Array) -> VecState:
+        """The vector env before its first reset: zeros shaped like its states, and the key `vec_env.reset`
+        takes. A chunk starting at vec_step 0 resets every row from it first (`chunk`)."""
+        states = jax.tree_util.tree_map(lambda s: jnp.zeros((self.num_envs,) + s.shape, s.dtype), self.state_example)
+        return VecState(env=states, key=key)
 
     # ------------------------------------------------------------------------------- sampling
     def sample_batches(self, buffer: rb.BufferState, key: jax.Array, n_batches: int):
@@ -178,22 +216,29 @@ class Loop:
         k_rand, k_pi = jax.random.split(key)
         random_action = jax.random.uniform(k_rand, (obs.shape[0], self.action_size), minval=-1.0, maxval=1.0)
         policy_action = self.agent.act(carry.agent, obs, k_pi)
+        # Both computed: a lax.cond would skip the policy's forward pass during warm-up only (a few chunks of a
+        # run) and changes how XLA lays out the actor's products (the last bit of the params differs).
         return jnp.where(carry.vec_step < self.learning_starts_vec, random_action, policy_action)
 
-    def learn(self, carry: TrainCarry, tr, key: jax.Array) -> tuple[TrainCarry, dict]:
+    def learn(self, carry: TrainCarry, tr, key: jax.Array, active=None) -> tuple[TrainCarry, dict]:
         """Insert one vector step's transitions, update the normaliser, then G gradient updates (after warm-up).
 
         `tr` is an `envs.Transition` (or anything with its fields). Returns the carry with the agent, buffer
-        and step advanced (env and key untouched) and the per-step outputs `summarize` reduces."""
+        and step advanced (env and key untouched) and the per-step outputs `summarize` reduces. `active` (a
+        traced bool; None: always): where it is false nothing changes (buffer, normaliser, agent and step
+        stay; the outputs are meaningless): the chunk's iterations that do not train."""
         loop = self.cfg.loop
         k_sample, k_update = jax.random.split(key)
-        buffer = rb.add(
-            carry.buffer,
-            {"obs": tr.obs, "action": tr.action, "reward": tr.reward, "terminated": tr.terminated,
-             "truncated": tr.truncated, "next_obs": tr.next_obs},
-            tr.done,
-        )
-        agent = carry.agent.replace(obs_norm=carry.agent.obs_norm.update(flat_obs(tr.obs), self.axis_name))
+        record = {"obs": tr.obs, "action": tr.action, "reward": tr.reward, "terminated": tr.terminated,
+                  "truncated": tr.truncated, "next_obs": tr.next_obs}
+        if active is None:
+            buffer = rb.add(carry.buffer, record, tr.done)
+        else:  # a branch that writes the buffer in place, or passes it through
+            buffer = jax.lax.cond(active, lambda b: rb.add(b, record, tr.done), lambda b: b, carry.buffer)
+        norm = carry.agent.obs_norm.update(flat_obs(tr.obs), self.axis_name)
+        if active is not None:
+            norm = jax.tree_util.tree_map(lambda new, old: jnp.where(active, new, old), norm, carry.agent.obs_norm)
+        agent = carry.agent.replace(obs_norm=norm)
 
         def do_update(a):
             batches = self.sample_batches(buffer, k_sample, loop.grad_updates_per_step)
@@ -204,6 +249,8 @@ class Loop:
             return a, zeros
 
         updating = carry.vec_step + 1 >= self.learning_starts_vec
+        if active is not None:
+            updating = updating & active
         agent, metrics = jax.lax.cond(updating, do_update, skip, agent)
         out = {
             "updated": updating.astype(jnp.float32),
@@ -214,23 +261,98 @@ class Loop:
             "is_success": tr.is_success,
             "reward": tr.reward,
         }
-        return carry.replace(agent=agent, buffer=buffer, vec_step=carry.vec_step + 1), out
+        step = carry.vec_step + (1 if active is None else jnp.asarray(active, jnp.int32))
+        return carry.replace(agent=agent, buffer=buffer, vec_step=step), out
 
-    def iteration(self, carry: TrainCarry, _=None):
-        key, k_act, k_learn = jax.random.split(carry.key, 3)
-        action = self.act(carry, flat_obs(carry.env.env.obs), k_act)
-        env_state, tr = self.vec_env.step(carry.env, action)
-        carry, out = self.learn(carry, tr, k_learn)
-        return carry.replace(env=env_state, key=key), out
+    def chunk(self, carry: TrainCarry, do_train, do_eval, eval_key: jax.Array, seed_axis: Optional[str] = None):
+        """One chunk: `steps_per_chunk` training iterations, then the evaluation of the agent they leave.
 
-    def chunk(self, carry: TrainCarry):
-        """`steps_per_chunk` iterations in one `lax.scan`; returns the carry and the chunk's metrics."""
-        carry, out = jax.lax.scan(self.iteration, carry, None, length=self.cfg.loop.steps_per_chunk)
+        One loop whose body runs the vectorised physics (`env.step`) and then at most one vectorised reset,
+        both on `num_envs` rows, so the program holds one copy of each (and the rest of the run none: `init`
+        leaves the envs to the first chunk). Its iterations, in order (`chunk_iterations` in all):
+
+        * 0: at vec_step 0 (a new run), resets every training row from `carry.env` (`unreset_env`) with the
+          keys `vec_env.reset` would use; skipped otherwise;
+        * 1 .. steps_per_chunk, training: stochastic actions (uniform during warm-up), physics, auto-reset of
+          the finished envs, buffer insert, updates;
+        * the evaluation: one iteration that resets every row for round 0, then `eval_rounds` rounds of
+          `episode_length` deterministic steps on all rows (of every shard), the last step of each round
+          resetting them for the next: `num_eval_envs` episodes with the keys `split(eval_key,
+          num_eval_envs)` (as `evaluation.rollout_episodes`), the rows past the last episode left out. Never
+          written to the buffer. The reset-only iterations discard their physics step.
+
+        `do_train` and `do_eval` (bool scalars, never batched: vmap them with in_axes=None, replicate them
+        under shard_map) choose which phases run: the loop's bounds, so a phase that does not run costs
+        nothing, and `do_train=False, do_eval=True` is evaluation only, the carry returned as it came. The
+        phase of an iteration selects its rows' states and keys (`jnp.where`) and masks what it writes
+        (`learn`'s `active`, the evaluation's statistics): no `lax.cond` passes the carry through, which XLA
+        would copy (the buffer, the agent) every iteration. `seed_axis`: the vmap axis of vmapped seeds (the
+        auto-reset's predicate is reduced over it, so its `lax.cond` stays a branch).
+
+        Returns the carry, the training summary of the training iterations (`summarize`) and the evaluation
+        metrics (`eval_metrics`); each is meaningless where its phase did not run."""
+        steps, length, rounds = self.cfg.loop.steps_per_chunk, self.episode_length, self.eval_rounds
+        vec = self.vec_env
+        round_keys = self.eval_round_keys(eval_key)
+        reduce_axes: Sequence[str] = () if seed_axis is None else (seed_axis,)
+        all_rows = jnp.ones((self.num_envs,), bool)
+        pick = lambda p, a, b: jax.tree_util.tree_map(lambda x, y: jnp.where(p, x, y), a, b)  # noqa: E731
+
+        def body(i, c):
+            tc, ec, outs = c
+            in_training = i <= steps  # iteration 0 (the first reset) and the training iterations
+            start = i == 0
+            training = in_training & ~start
+            j = i - steps - 2  # the evaluation step; -1: the iteration that resets the rows for round 0
+            eval_start = j == -1
+            rnd, t = jnp.maximum(j, 0) // length, jnp.maximum(j, 0) % length
+            key, k_act, k_learn = jax.random.split(tc.key, 3)
+            env_key, train_keys = vec.reset_keys(tc.env.key)
+
+            state = pick(in_training, tc.env.env, ec.state)
+            obs = flat_obs(state.obs)
+            action = jax.lax.cond(in_training, lambda: self.act(tc, obs, k_act),
+                                  lambda: self.agent.act(tc.agent, obs, deterministic=True))
+            nxt = jax.vmap(vec.env.step)(state, action)  # the physics, once in the program
+            done = vec.done(nxt)
+            # the one reset: the finished training envs, or every row (a new run, or an evaluation round)
+            reset_only = start | eval_start  # these discard their physics step (from the states they replace)
+            next_round = jnp.where(eval_start, 0, jnp.minimum(rnd + 1, rounds - 1))
+            pred = jnp.where(in_training, start | vec.any_done(done, reduce_axes),
+                             eval_start | ((t == length - 1) & (rnd + 1 < rounds)))
+            after = vec.reset_where(pred, jnp.where(reset_only, all_rows, done),
+                                    jnp.where(in_training, train_keys, round_keys[next_round]), nxt)
+
+            tc2, out = self.learn(tc, vec.transition(state, action, nxt), k_learn, active=training)
+            tc2 = tc2.replace(env=pick(in_training, VecState(env=after, key=env_key), tc.env),
+                              key=jnp.where(training, key, tc.key))
+            ec2 = pick(in_training | eval_start, ec, self.eval_record(ec, nxt, t, rnd))
+            ec2 = ec2.replace(state=pick(in_training, ec.state, after))
+            outs = jax.tree_util.tree_map(  # iteration i's outputs at row i - 1; the others' at the spare row
+                lambda o, x: jax.lax.dynamic_update_index_in_dim(o, x, jnp.where(training, i - 1, steps), 0),
+                outs, out)
+            return tc2, ec2, outs
+
+        outs = jax.tree_util.tree_map(lambda z: jnp.zeros((steps + 1,) + z.shape, z.dtype), self.idle_outputs())
+        first = jnp.where(do_train, jnp.where(carry.vec_step == 0, 0, 1), steps + 1)
+        last = jnp.where(do_eval, self.chunk_iterations, steps + 1)
+        carry, ec, out = jax.lax.fori_loop(first, last, body, (carry, self.init_eval(carry.env.env), outs))
+        out = jax.tree_util.tree_map(lambda x: x[:steps], out)  # the training iterations' outputs
         if self.axis_name is not None:  # (steps, this shard's envs) -> (steps, all envs), in global env order
             out = dict(out)
             for k in ENV_OUTPUTS:
                 out[k] = jax.lax.all_gather(out[k], self.axis_name, axis=1, tiled=True)
-        return carry, self.summarize(out)
+        return carry, self.summarize(out), self.eval_metrics(ec)
+
+    def idle_outputs(self) -> dict:
+        """Zeros shaped like `learn`'s per-step outputs (of one iteration)."""
+        ex, n = self.state_example, self.num_envs
+        zeros = lambda dtype: jnp.zeros((n,), dtype)  # noqa: E731
+        return {"updated": jnp.zeros((), jnp.float32),
+                "metrics": jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), self.agent.metric_shapes()),
+                "done": zeros(jnp.float32), "episode_return": zeros(ex.info["episode_return"].dtype),
+                "episode_length": zeros(jnp.float32), "is_success": zeros(ex.info.get("is_success", ex.reward).dtype),
+                "reward": zeros(ex.reward.dtype)}
 
     def summarize(self, out: dict) -> Dict[str, jax.Array]:
         """Chunk metrics from the stacked per-step outputs of `learn`."""
@@ -249,12 +371,62 @@ class Loop:
         return metrics
 
     # ------------------------------------------------------------------------------------ eval
-    def evaluate(self, agent_state, key: jax.Array) -> Dict[str, jax.Array]:
-        """`num_eval_envs` deterministic episodes from `key`: mean/std return, mean length (and success)."""
-        ep = rollout_episodes(self.eval_env, lambda o: self.agent.act(agent_state, o, deterministic=True), key,
-                              self.cfg.loop.num_eval_envs)
+    def eval_round_keys(self, key: jax.Array) -> jax.Array:
+        """This shard's reset keys per round, (rounds, num_envs, 2): episode e = round * (all envs) + global
+        row starts from `split(key, num_eval_envs)[e]`, as in `rollout_episodes`; the rows past the last
+        episode repeat keys, and `eval_metrics` leaves their episodes out."""
+        n_all, n_eval, rounds = self.cfg.loop.num_envs, self.cfg.loop.num_eval_envs, self.eval_rounds
+        episode = np.arange(rounds * n_all).reshape(rounds, n_all)
+        keys = jax.random.split(key, n_eval)[episode % n_eval]
+        if self.axis_name is not None:  # this shard's rows
+            first = jax.lax.axis_index(self.axis_name) * self.num_envs
+            keys = jax.lax.dynamic_slice_in_dim(keys, first, self.num_envs, axis=1)
+        return keys
+
+    def init_eval(self, placeholder: State) -> EvalCarry:
+        """An empty evaluation phase; `placeholder` (any batch of num_envs valid env states) fills the states
+        until the phase's first iteration resets them."""
+        row = jnp.zeros((self.num_envs,), jnp.float32)
+        rounds = jnp.zeros((self.eval_rounds, self.num_envs), jnp.float32)
+        return EvalCarry(state=placeholder, alive=row, ret=row, length=row, success=row, returns=rounds,
+                         lengths=rounds, successes=rounds)
+
+    def eval_record(self, ec: EvalCarry, nxt: State, t, rnd) -> EvalCarry:
+        """Step t of round `rnd` done (`nxt`, before any reset): the round's running statistics, as
+        `rollout_episodes` keeps them (steps after an episode's end masked out), stored in the round's row of
+        the results. The states are the caller's to set."""
+        fresh = t == 0
+        alive = jnp.where(fresh, 1.0, ec.alive)
+        ret, length, success = (jnp.where(fresh, 0.0, x) for x in (ec.ret, ec.length, ec.success))
+        done = jnp.maximum(nxt.terminated, nxt.truncated)
+        ret = ret + alive * nxt.reward
+        length = length + alive
+        success = jnp.where((alive > 0) & (done > 0), nxt.info.get("is_success", jnp.zeros_like(ret)), success)
+        store = lambda rows, x: jax.lax.dynamic_update_index_in_dim(rows, x, rnd, 0)  # noqa: E731
+        return EvalCarry(state=nxt, alive=alive * (1.0 - done), ret=ret, length=length, success=success,
+                         returns=store(ec.returns, ret), lengths=store(ec.lengths, length),
+                         successes=store(ec.successes, success))
+
+    def eval_metrics(self, ec: EvalCarry) -> Dict[str, jax.Array]:
+        """The metrics of a finished evaluation phase: its rounds' rows gathered over the shards, in episode
+        order, the first num_eval_envs of them."""
+        rows = {"return": ec.returns, "length": ec.lengths, "success": ec.successes}
+        if self.axis_name is not None:
+            rows = {k: jax.lax.all_gather(v, self.axis_name, axis=1, tiled=True) for k, v in rows.items()}
+        n = self.cfg.loop.num_eval_envs
+        return self.eval_summary({k: v.reshape(-1)[:n] for k, v in rows.items()})
+
+    def eval_summary(self, ep: Dict[str, jax.Array]) -> Dict[str, jax.Array]:
+        """Mean/std return, mean length (and success) of per-episode `return`, `length`, `success`."""
         out = {EVAL_RETURN: jnp.mean(ep["return"]), "eval_return_std": jnp.std(ep["return"]),
                "eval_length": jnp.mean(ep["length"])}
         if self.goal_env:
             out[EVAL_SUCCESS] = jnp.mean(ep["success"])
         return out
+
+    def evaluate(self, agent_state, key: jax.Array) -> Dict[str, jax.Array]:
+        """`num_eval_envs` deterministic episodes from `key` as a separate rollout (`rollout_episodes` on all
+        of them at once): what `chunk`'s evaluation phase computes, for tests and tools outside training."""
+        ep = rollout_episodes(self.eval_env, lambda o: self.agent.act(agent_state, o, deterministic=True), key,
+                              self.cfg.loop.num_eval_envs)
+        return self.eval_summary(ep)

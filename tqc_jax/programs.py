@@ -1,11 +1,21 @@
 """Ways to compile the loop (`tqc_jax.loop.Loop`): one run, K vmapped seeds, N data-parallel devices, or both.
 
-Every program has the same host-facing interface, which the one host driver (`tqc_jax.driver.run`) and the
-run-directory writer (`tqc_jax.runs`) use without knowing the mode:
+Every mode compiles ONE program (besides the small `init`), `chunk_program = jit(... loop.chunk ...)`: a
+training chunk with the evaluation inside it (the env's physics and reset traced and compiled once; see
+`Loop.chunk`), called with two flags (train, evaluate) that are never batched. Every program has the same
+host-facing interface, which the one host driver (`tqc_jax.driver.run`) and the run-directory writer
+(`tqc_jax.runs`) use without knowing the mode:
 
+* `loop`: the run's static parts, read there (`program.loop.cfg`, `.agent`, `.env`, `.plan`,
+  `.total_env_steps`, ...);
 * `seeds` (the integer seed of each run, K of them) and `num_runs`;
-* `init() -> carry`, `chunk(carry) -> (carry, device metrics)`, `split_metrics(metrics) -> K dicts`;
-* `evaluate(carry, step) -> K dicts of floats` (deterministic episodes with each run's evaluation key);
+* `init() -> carry`; `chunk(carry, eval_step=None) -> (carry, device metrics)`: one chunk, and with
+  `eval_step` (the env step the chunk ends at, `chunk_end`) the evaluation of the agent it leaves, with
+  each run's evaluation key at that step, its metrics among the chunk's; `split_metrics(metrics) -> K dicts`;
+* `evaluate(carry, step) -> (carry, K dicts of floats)`: the same program with training switched off
+  (the carry is donated and comes back unchanged: use the returned one);
+* `compile(carry) -> program`: the program compiled ahead of time (a copy; this one stays uncompiled), its
+  seconds in `compile_times["chunk"]`;
 * `env_steps(carry)`, `agent_state(carry, i)` (run i's un-batched agent, e.g. to export its policy),
   `restore_template()` (the carry's shapes, dtypes and shardings, for `Checkpointer.restore`), `check_fits()`
   and `describe()`.
@@ -14,9 +24,10 @@ Modes:
 
 * `Trainer`: `jit(loop.chunk)` with the carry donated; K = 1.
 * `SeedTrainer`: `jit(vmap(loop.chunk))` over a leading seed axis K on every leaf of the carry except
-  `vec_step`, which all seeds share (they step in lockstep), so the loop's warm-up `lax.cond` stays a
-  real branch. Under vmap a `lax.cond` with a batched predicate becomes a `select` computing both branches:
-  the vector env's auto-reset then runs every step (about one extra physics step). Batched matrix products
+  `vec_step`, which all seeds share (they step in lockstep), so the loop's warm-up `lax.cond` (in `learn`)
+  stays a real branch; the phase flags are not mapped either, and the vector env's auto-reset reduces its
+  predicate over the named seed axis (`SEED_AXIS`), so that `lax.cond` stays a branch too (under vmap a
+  `lax.cond` with a batched predicate becomes a `select` computing both branches). Batched matrix products
   may round differently from un-batched ones: seed i matches the single run with that seed to float
   tolerance over a short run, and in distribution over a long one. Seed i of base seed s uses exactly the
   keys of a single run with seed s + i.
@@ -27,26 +38,40 @@ Modes:
 
 from __future__ import annotations
 
-from typing import Any, Dict, List, Optional
+import copy
+import functools
+import time
+import types
+from typing import Any, Dict, List, Mapping, Optional
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from tqc_jax import buffer as rb
 from tqc_jax.config import TrainConfig
 from tqc_jax.loop import TrainCarry, Loop, eval_key
+from tqc_platform.errors import InputValueError
 
 
 def seed_list(base_seed: int, num_seeds: int) -> List[int]:
     """The integer seeds of a K-seed run: base_seed, base_seed + 1, ..., base_seed + K - 1."""
     if not isinstance(num_seeds, int) or isinstance(num_seeds, bool) or num_seeds < 1:
-        raise ValueError(f"num_seeds must be a positive integer, got {num_seeds!r}")
+        raise InputValueError(f"num_seeds must be a positive integer, got {num_seeds!r}")
     return [int(base_seed) + i for i in range(num_seeds)]
 
 
 def select_seed(tree: Any, i: int) -> Any:
     """Seed i of a seed-batched pytree (e.g. `carry.agent`), as a pytree of un-batched arrays."""
     return jax.tree_util.tree_map(lambda x: x[i], tree)
+
+
+SEED_AXIS = "seed"  # the vmap axis of vmapped seeds
+
+
+def flags(do_train: bool, do_eval: bool):
+    """The phase flags `Loop.chunk` takes, as host bool scalars (the same types every call)."""
+    return np.asarray(bool(do_train)), np.asarray(bool(do_eval))
 
 
 def seed_axes() -> TrainCarry:
@@ -56,68 +81,12 @@ def seed_axes() -> TrainCarry:
 
 class Program:
     """The interface shared by every compile mode (see the module docstring). Subclasses set `loop`,
-    `seeds`, and the compiled `_init`, `chunk` and `_evaluate`."""
+    `seeds`, and the compiled `_init` and `chunk_program` (`Loop.chunk`'s arguments and results)."""
 
-    loop: Loop
+    loop: Loop  # the run's static parts (config, env, agent, buffer plan, sizes): `program.loop.cfg`, ...
     seeds: List[int]
     batched = False  # whether the carry and the metrics have a leading seed axis
-
-    # --- what a caller needs to know about the run (the loop's static parts)
-    @property
-    def cfg(self) -> TrainConfig:
-        return self.loop.cfg
-
-    @property
-    def env(self):
-        return self.loop.env
-
-    @property
-    def agent(self):
-        return self.loop.agent
-
-    @property
-    def eval_env(self):
-        return self.loop.eval_env
-
-    @property
-    def obs_example(self):
-        return self.loop.obs_example
-
-    @property
-    def obs_size(self) -> int:
-        return self.loop.obs_size
-
-    @property
-    def action_size(self) -> int:
-        return self.loop.action_size
-
-    @property
-    def goal_env(self) -> bool:
-        return self.loop.goal_env
-
-    @property
-    def use_her(self) -> bool:
-        return self.loop.use_her
-
-    @property
-    def episode_length(self) -> int:
-        return self.loop.episode_length
-
-    @property
-    def plan(self) -> rb.BufferPlan:
-        return self.loop.plan
-
-    @property
-    def global_plan(self) -> rb.BufferPlan:
-        return self.loop.global_plan
-
-    @property
-    def num_chunks(self) -> int:
-        return self.loop.num_chunks
-
-    @property
-    def total_env_steps(self) -> int:
-        return self.loop.total_env_steps
+    compile_times: Mapping[str, float] = types.MappingProxyType({})  # seconds per program, set by `compile`
 
     @property
     def num_runs(self) -> int:
@@ -141,22 +110,37 @@ class Program:
         return jnp.stack(keys) if self.batched else keys[0]
 
     def env_steps(self, carry: TrainCarry) -> int:
-        return int(carry.vec_step) * self.cfg.loop.num_envs
+        return int(carry.vec_step) * self.loop.cfg.loop.num_envs
 
     def split_metrics(self, metrics) -> List[Dict[str, Any]]:
-        """The chunk's device metrics as one dict of host values per run."""
+        """The chunk's device metrics as one dict of host values per run (the evaluation's last, as logged)."""
         m = jax.device_get(metrics)
+        m = {k: m[k] for k in sorted(m, key=lambda k: k.startswith("eval_"))}
         if not self.batched:
             return [m]
         return [{k: v[i] for k, v in m.items()} for i in range(self.num_runs)]
 
-    def evaluate(self, carry: TrainCarry, step: int) -> List[Dict[str, float]]:
-        """Deterministic evaluation of every run's agent with its evaluation key at `step`."""
-        self.wait_compiled()
-        ev = jax.device_get(self._evaluate(carry.agent, self.eval_keys(step)))
+    def chunk_end(self, step: int) -> int:
+        """The env step a chunk started at `step` ends at (the last chunk cut at `total_env_steps`)."""
+        loop = self.loop.cfg.loop
+        return min(step + loop.steps_per_chunk * loop.num_envs, self.loop.total_env_steps)
+
+    def chunk(self, carry: TrainCarry, eval_step: Optional[int] = None):
+        """One training chunk; with `eval_step` (the env step it ends at) also the evaluation of the agent it
+        leaves, with every run's evaluation key at that step: its metrics join the chunk's."""
+        due = eval_step is not None
+        carry, metrics, ev = self.chunk_program(carry, *flags(True, due), self.eval_keys(eval_step if due else 0))
+        return carry, (dict(metrics, **ev) if due else metrics)
+
+    def evaluate(self, carry: TrainCarry, step: int):
+        """Deterministic evaluation of every run's agent with its evaluation key at `step`, by the chunk's
+        program with training switched off. Returns (carry, one dict of floats per run): the carry is
+        donated and given back unchanged."""
+        carry, _, ev = self.chunk_program(carry, *flags(False, True), self.eval_keys(step))
+        ev = jax.device_get(ev)
         if not self.batched:
-            return [{k: float(v) for k, v in ev.items()}]
-        return [{k: float(v[i]) for k, v in ev.items()} for i in range(self.num_runs)]
+            return carry, [{k: float(v) for k, v in ev.items()}]
+        return carry, [{k: float(v[i]) for k, v in ev.items()} for i in range(self.num_runs)]
 
     def agent_state(self, carry: TrainCarry, i: int = 0):
         return select_seed(carry.agent, i) if self.batched else carry.agent
@@ -173,54 +157,28 @@ class Program:
 
     def check_fits(self) -> None:
         """Raises `BufferTooLargeError` when the buffers do not fit the configured memory fraction."""
-        rb.check_fits(self.buffer_plan(), self.cfg.buffer.max_memory_fraction, self.device())
+        rb.check_fits(self.buffer_plan(), self.loop.cfg.buffer.max_memory_fraction, self.device())
 
     def device(self):
         return None
 
-    def compile(self, carry: TrainCarry, background_eval: bool = True) -> Dict[str, float]:
-        """Compiles the chunk (ahead of time, timed) and starts compiling the evaluation in a background thread
-        (XLA compiles outside the GIL), so the first chunk runs while the evaluation program is still being
-        built; the first evaluation waits for it only if it is not done by then. Returns the seconds each took
-        (the evaluation's once it is done: see `compile_times`). With the persistent compilation cache on
+    def compile(self, carry: TrainCarry) -> "Program":
+        """This program compiled ahead of time for `carry`'s shapes, dtypes and shardings: a copy whose
+        `chunk_program` is the compiled chunk (its evaluation inside) and whose `compile_times` is
+        {"chunk": seconds}. This program is left as it is (its `chunk_program` a `jax.jit`, compiled at its
+        first call), so it can be compiled again. With the persistent compilation cache on
         (`tqc_platform.enable_compile_cache`), a program compiled by an earlier run is loaded instead."""
-        import threading
-        import time
-
-        self.compile_times: Dict[str, float] = {}
-        agent_shapes = jax.tree_util.tree_map(
-            lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=getattr(x, "sharding", None)), carry.agent)
-        keys = self.eval_keys(0)
-
-        def build_eval():
-            t = time.perf_counter()
-            self._evaluate_compiled = self._evaluate.lower(agent_shapes, keys).compile()
-            self.compile_times["evaluate"] = time.perf_counter() - t
-
-        self._eval_thread = threading.Thread(target=build_eval, name="compile-evaluate", daemon=True)
-        if background_eval:
-            self._eval_thread.start()
         t = time.perf_counter()
-        compiled = self.chunk.lower(carry).compile()
-        self.compile_times["chunk"] = time.perf_counter() - t
-        self.chunk = compiled
-        if not background_eval:
-            build_eval()
-        return dict(self.compile_times)
-
-    def wait_compiled(self) -> None:
-        """Blocks until a background compilation started by `compile` is done."""
-        thread = getattr(self, "_eval_thread", None)
-        if thread is not None and thread.is_alive():
-            thread.join()
-        compiled = getattr(self, "_evaluate_compiled", None)
-        if compiled is not None:
-            self._evaluate = compiled
+        executable = self.chunk_program.lower(carry, *flags(True, False), self.eval_keys(0)).compile()
+        compiled = copy.copy(self)
+        compiled.chunk_program = executable
+        compiled.compile_times = {"chunk": time.perf_counter() - t}
+        return compiled
 
     def describe(self) -> str:
         return f"one run (seed {self.seeds[0]})" if self.num_runs == 1 else f"{self.num_runs} seeds {self.seeds} vmapped"
 
-    # --- compatibility: the driver with the callbacks of the time before `tqc_jax.driver`
+    # --- the driver with per-run callbacks (one run's dict, not a list of one), for scripts and tests
     def run(self, carry: Optional[TrainCarry] = None, progress_fn=None, on_chunk=None):
         """Runs to `total_steps` with `tqc_jax.driver.run`. Returns (carry, history) for one run, (carry,
         histories) for K seeds; the callbacks get the chunk's dict (one run) or its K dicts (seeds)."""
@@ -240,12 +198,9 @@ class Trainer(Program):
         self.loop = Loop(cfg, env=env, agent_factory=agent_factory)
         self.seeds = [cfg.loop.seed if seed is None else int(seed)]
         self._init = jax.jit(self.loop.init)
-        self.chunk = jax.jit(self.loop.chunk, donate_argnums=0)
-        self._evaluate = jax.jit(self.loop.evaluate)
+        self.chunk_program = jax.jit(self.loop.chunk, donate_argnums=0)
 
-    def init(self, seed: Optional[int] = None, check_memory: bool = False) -> TrainCarry:
-        if check_memory:
-            self.check_fits()
+    def init(self, seed: Optional[int] = None) -> TrainCarry:
         return self._init(jax.random.PRNGKey(self.seeds[0] if seed is None else seed))
 
 
@@ -262,26 +217,24 @@ class SeedTrainer(Program):
         self.num_seeds = num_seeds
         axes = seed_axes()
         self._init = jax.jit(jax.vmap(self.loop.init, out_axes=axes))
-        self.chunk = jax.jit(jax.vmap(self.loop.chunk, in_axes=(axes,), out_axes=(axes, 0)), donate_argnums=0)
-        self._evaluate = jax.jit(jax.vmap(self.loop.evaluate))
-
-    @property
-    def trainer(self) -> "SeedTrainer":  # the old attribute: the object holding the loop's static parts
-        return self
+        chunk = functools.partial(self.loop.chunk, seed_axis=SEED_AXIS)
+        self.chunk_program = jax.jit(jax.vmap(chunk, in_axes=(axes, None, None, 0), out_axes=(axes, 0, 0),
+                                              axis_name=SEED_AXIS), donate_argnums=0)
 
 
 def describe_buffer(program: Program) -> str:
     """The buffer plan line the CLI prints: global sizes, per seed, and what fits."""
-    p = program.global_plan
-    k = program.num_runs
+    loop, k = program.loop, program.num_runs
+    p = loop.global_plan
     line = p.describe() + (f" per seed, x{k} seeds" if k > 1 else "")
-    largest, where = rb.largest_capacity(program.plan, program.cfg.buffer.max_memory_fraction, program.device())
+    largest, where = rb.largest_capacity(loop.plan, loop.cfg.buffer.max_memory_fraction, program.device())
     if largest is not None:
-        per_device_envs = program.plan.num_envs
+        per_device_envs = loop.plan.num_envs
         fits = largest // k * (p.num_envs // per_device_envs)
-        line += (f" (planned before allocation; limit {program.cfg.buffer.max_memory_fraction:.0%} of free memory; "
+        line += (f" (planned before allocation; limit {loop.cfg.buffer.max_memory_fraction:.0%} of free memory; "
                  f"the largest that fits: {fits:,} transitions{' per seed' if k > 1 else ''} ({where}))")
     return line
 
 
-__all__ = ["Program", "Trainer", "SeedTrainer", "seed_list", "select_seed", "seed_axes", "describe_buffer"]
+__all__ = ["Program", "Trainer", "SeedTrainer", "SEED_AXIS", "flags", "seed_list", "select_seed", "seed_axes",
+           "describe_buffer"]
