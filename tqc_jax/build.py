@@ -51,7 +51,7 @@ def her_note(spec: RunSpec, program) -> Optional[str]:
     """None, or the line saying that HER is off because the env has no goals. Explicit --her.* flags on such
     an env are refused."""
     her = spec.cfg.her
-    if program.goal_env or her.strategy == "none":
+    if program.loop.goal_env or her.strategy == "none":
         return None
     if spec.her_flags_given:
         raise ConfigError(f"--her.strategy {her.strategy}: {spec.cfg.env} is not a goal-conditioned env (no achieved/"

@@ -44,7 +44,7 @@ def start_lines(spec: RunSpec, program, device: str, process_count: int = 1, her
         lines.append(her_note)
     lines.append(describe_buffer(program))
     loop = cfg.loop
-    lines.append(f"{program.total_env_steps:,} env steps{' per seed' if k > 1 else ''} in chunks of "
+    lines.append(f"{program.loop.total_env_steps:,} env steps{' per seed' if k > 1 else ''} in chunks of "
                  f"{loop.steps_per_chunk} vector steps x {loop.num_envs} envs; {loop.grad_updates_per_step} updates "
                  f"of batch {loop.batch_size} per vector step")
     return lines

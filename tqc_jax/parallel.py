@@ -31,7 +31,9 @@ run resumes only on as many devices as it was trained on.
 
 Metrics: update metrics are averaged over devices; episode metrics are gathered over all envs before the
 chunk summary (inside `Loop.chunk`), so the host driver (`tqc_jax.driver`) is the same as for one device.
-Evaluation runs the replicated agent (each device computes the same small eval batch).
+Evaluation (inside the chunk's program) runs the replicated agent on every device's env rows: episode e
+of an evaluation is global row e mod num_envs of round e // num_envs, on the device that owns that row,
+with the same key as on one device; the episodes' statistics are gathered before they are reduced.
 
 Seeds x devices: with `num_seeds=K` every leaf of the carry but `vec_step` gets a leading seed axis (not
 sharded) and each device runs `vmap` of its local chunk over the K seeds; seed i uses the keys of the
@@ -56,6 +58,7 @@ into an updates/s ceiling per interconnect).
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import Optional, Sequence, Union
 
@@ -69,7 +72,8 @@ from tqc_jax import buffer as rb
 from tqc_jax import distributed
 from tqc_jax.config import TrainConfig
 from tqc_jax.loop import Loop, TrainCarry
-from tqc_jax.programs import Program, seed_axes, seed_list
+from tqc_jax.programs import SEED_AXIS, Program, seed_axes, seed_list
+from tqc_platform.errors import InputValueError
 
 AXIS = "data"
 
@@ -85,7 +89,7 @@ def shard_map(f, mesh: Mesh, in_specs, out_specs):
 
 
 def parse_devices(value: Union[int, str]) -> Union[int, str]:
-    """A `--devices` value: a positive int, or "all". Raises ValueError otherwise."""
+    """A `--devices` value: a positive int, or "all". Raises `InputValueError` otherwise."""
     if isinstance(value, str) and value.strip().lower() == "all":
         return "all"
     try:
@@ -93,7 +97,7 @@ def parse_devices(value: Union[int, str]) -> Union[int, str]:
     except (TypeError, ValueError):
         n = 0
     if n < 1 or isinstance(value, bool) or (isinstance(value, float) and value != n):
-        raise ValueError(f"--devices must be a positive integer or 'all', got {value!r}")
+        raise InputValueError(f"--devices must be a positive integer or 'all', got {value!r}")
     return n
 
 
@@ -105,11 +109,11 @@ def resolve_devices(devices: Union[None, int, str, Sequence] = None) -> list:
         if n == "all":
             return list(visible)
         if n > len(visible):
-            raise ValueError(f"--devices {n}: only {len(visible)} {jax.default_backend()} device(s) are visible")
+            raise InputValueError(f"--devices {n}: only {len(visible)} {jax.default_backend()} device(s) are visible")
         return list(visible[:n])
     devices = list(devices)
     if not devices:
-        raise ValueError("DataParallelTrainer needs at least one device")
+        raise InputValueError("DataParallelTrainer needs at least one device")
     return devices
 
 
@@ -117,7 +121,7 @@ def check_divisible(cfg: TrainConfig, n_devices: int) -> None:
     loop = cfg.loop
     for name, value in (("num_envs", loop.num_envs), ("batch_size", loop.batch_size)):
         if value % n_devices:
-            raise ValueError(
+            raise InputValueError(
                 f"loop.{name}={value} is not divisible by the {n_devices} devices: each device takes "
                 f"{name} / {n_devices} of it; use a multiple of {n_devices}"
             )
@@ -169,16 +173,19 @@ class DataParallelTrainer(Program):
         self.replicated = NamedSharding(self.mesh, P())
         local_chunk = self._local_chunk
         if self.batched:
-            local_chunk = jax.vmap(local_chunk, in_axes=(seed_axes(),), out_axes=(seed_axes(), 0))
+            local_chunk = jax.vmap(functools.partial(local_chunk, seed_axis=SEED_AXIS),
+                                   in_axes=(seed_axes(), None, None, 0), out_axes=(seed_axes(), 0, 0),
+                                   axis_name=SEED_AXIS)
+        rep = self.replicated
         # The carry's shardings spelled out for jit too: XLA would give zero-size leaves (MJX's empty per-env
         # arrays, e.g. act [num_envs, 0]) a replicated output sharding, which the next call then refuses.
-        self.chunk = jax.jit(shard_map(local_chunk, self.mesh, (self.specs,), (self.specs, P())), donate_argnums=0,
-                             in_shardings=(self.shardings,), out_shardings=(self.shardings, self.replicated))
+        self.chunk_program = jax.jit(
+            shard_map(local_chunk, self.mesh, (self.specs, P(), P(), P()), (self.specs, P(), P())),
+            in_shardings=(self.shardings, rep, rep, rep), out_shardings=(self.shardings, rep, rep), donate_argnums=0)
         one = carry_specs(False)
         self._local_init_fn = shard_map(self._local_init, self.mesh, (P(AXIS),), (one.env, one.buffer))
         init = jax.vmap(self._init_one, out_axes=seed_axes()) if self.batched else self._init_one
         self._init = jax.jit(init, out_shardings=self.shardings)
-        self._evaluate = jax.jit(jax.vmap(self.loop.evaluate) if self.batched else self.loop.evaluate)
 
     @property
     def num_devices(self) -> int:
@@ -195,26 +202,24 @@ class DataParallelTrainer(Program):
     def describe(self) -> str:
         seeds = f", {self.num_runs} seeds vmapped on each" if self.batched else ""
         return (f"data parallel over {self.n_devices} {self.devices[0].platform} devices{seeds}: "
-                f"{self.local_num_envs} envs, batch {self.batch_size} and {self.plan.describe()} per device"
+                f"{self.local_num_envs} envs, batch {self.batch_size} and {self.loop.plan.describe()} per device"
                 f"{' per seed' if self.batched else ''}")
 
     # ------------------------------------------------------------------------------------ init
     def _local_init(self, env_key):
-        env = self.loop.vec_env.reset(env_key[0])
-        return env.replace(key=env.key[None]), self.loop.init_buffer()
+        return self.loop.unreset_env(env_key), self.loop.init_buffer()  # the envs: reset by the first chunk
 
     def _init_one(self, key: jax.Array) -> TrainCarry:
         """The carry of the run started from `key`: the same keys as `Loop.init`; the agent replicated, env
-        and buffer created sharded on device, per-device loop keys (`device_keys`)."""
+        (not reset yet: `Loop.unreset_env`, with per-device keys) and buffer created sharded on device,
+        per-device loop keys (`device_keys`)."""
         n = self.n_devices
         key, k_agent, k_env = self.loop.split_init_key(key)
         env, buffer = self._local_init_fn(device_keys(k_env, n))
         return TrainCarry(agent=self.loop.init_agent(k_agent), env=env, buffer=buffer, key=device_keys(key, n),
                           vec_step=jnp.zeros((), jnp.int32))
 
-    def init(self, seed: Optional[int] = None, check_memory: bool = False) -> TrainCarry:
-        if check_memory:
-            self.check_fits()
+    def init(self, seed: Optional[int] = None) -> TrainCarry:
         if seed is not None and not self.batched:
             return self._init(jax.random.PRNGKey(seed))
         return self._init(self.keys())
@@ -228,13 +233,13 @@ class DataParallelTrainer(Program):
             self.shardings, shapes, is_leaf=lambda x: isinstance(x, NamedSharding))
 
     # ----------------------------------------------------------------------------------- chunk
-    def _local_chunk(self, carry: TrainCarry):
+    def _local_chunk(self, carry: TrainCarry, do_train, do_eval, eval_key, seed_axis: Optional[str] = None):
         """One device's chunk: its envs, its buffer slice, its keys; collectives inside the agent's update and
-        the loop's gather of episode outputs."""
+        the loop's gathers of episode outputs and evaluation episodes."""
         carry = carry.replace(key=carry.key[0], env=carry.env.replace(key=carry.env.key[0]))
-        carry, metrics = self.loop.chunk(carry)
+        carry, metrics, ev = self.loop.chunk(carry, do_train, do_eval, eval_key, seed_axis=seed_axis)
         carry = carry.replace(key=carry.key[None], env=carry.env.replace(key=carry.env.key[None]))
-        return carry, metrics
+        return carry, metrics, ev
 
 
 @dataclass(frozen=True)

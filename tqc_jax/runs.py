@@ -91,7 +91,7 @@ class TrainingRun:
         check_sinks(spec.log.tensorboard, spec.log.wandb_project)  # before anything compiles
         self.program = build_program(spec) if program is None else program
         if spec.resume:
-            check_resume_steps(self.run_dir, self.program.total_env_steps, self.cfg.loop.total_steps, self.k)
+            check_resume_steps(self.run_dir, self.program.loop.total_env_steps, self.cfg.loop.total_steps, self.k)
             for d in seed_dirs(self.run_dir, self.program.seeds):
                 check_logs(d)  # a damaged metrics.jsonl is named now, not after the compilation
         self.her_note = her_note(spec, self.program)
@@ -125,9 +125,10 @@ class TrainingRun:
             if self.primary:
                 self.run_dir.mkdir(parents=True, exist_ok=True)
             carry = program.init()
-        times = program.compile(carry)
+        self.program = program = program.compile(carry)  # the compiled copy: what trains and evaluates
+        times = program.compile_times
         if "chunk" in times:
-            self.say(f"compiled the training chunk in {times['chunk']:.1f} s; the evaluation compiles in the background")
+            self.say(f"compiled the training chunk (its evaluation inside) in {times['chunk']:.1f} s")
         self.loggers = open_loggers(spec, program, self.run_dir, self.versions, self.device,
                                     program.env_steps(carry) if spec.resume else None, writes=self.primary)
         return carry
@@ -164,7 +165,7 @@ class TrainingRun:
         from tqc_jax.driver import run
 
         start = self.program.env_steps(carry)
-        self.progress = Progress(self.program.total_env_steps, start, self.spec.log.progress_bar,
+        self.progress = Progress(self.program.loop.total_env_steps, start, self.spec.log.progress_bar,
                                  quiet=not self.primary)
         self.totals = [sum(h.get("updates", 0) for h in hist) for hist in self.histories]
         self.offsets = [hist[-1]["wall_time"] if hist else 0.0 for hist in self.histories]
@@ -187,9 +188,6 @@ class TrainingRun:
             self.totals[i] += m.get("updates", 0)
             m["total_updates"] = self.totals[i]
             m["wall_time"] = m["wall_time"] + self.offsets[i]
-        if "evaluate" in times and "compile_evaluate_s" not in self.reported:
-            self.reported["compile_evaluate_s"] = times["evaluate"]
-            self.say(f"evaluation program compiled in {times['evaluate']:.1f} s (in the background)")
         if "chunk" in times and "first_chunk_s" not in self.reported:
             self.reported["first_chunk_s"] = time.monotonic() - self.t_run
             self.say(f"first chunk done {self.reported['first_chunk_s']:.1f} s after the run started")
@@ -201,7 +199,7 @@ class TrainingRun:
             {key: mean_std([m.get(key) for m in ms])["mean"] for key in ("eval_return", "eval_success", "sps")
              if any(key in m for m in ms)}, total_updates=self.totals[0])
         self.progress.update(step, shown)
-        if self.next_ckpt is not None and self.next_ckpt <= step < program.total_env_steps:
+        if self.next_ckpt is not None and self.next_ckpt <= step < program.loop.total_env_steps:
             self.ckpt.save(step, carry, self.meta())  # every process (its shards) in a multi-process run
             while self.next_ckpt <= step:
                 self.next_ckpt += self.spec.checkpoint.every
@@ -231,7 +229,8 @@ class TrainingRun:
         final_step = program.env_steps(carry)
         if histories[0] and not has_eval(histories[0][-1]):
             # Stopped early (--max-minutes, Ctrl-C, a hook): evaluate the final policy too, so the summary reports it.
-            for hist, logger, ev in zip(histories, self.loggers, program.evaluate(carry, final_step)):
+            carry, evs = program.evaluate(carry, final_step)  # the carry is donated: use the returned one
+            for hist, logger, ev in zip(histories, self.loggers, evs):
                 hist[-1].update(ev)
                 logger.amend(final_step, ev)  # joins the last chunk's row (logged at final_step)
         if self.ckpt.latest_step() != final_step:
@@ -263,7 +262,7 @@ class TrainingRun:
             from tqc_jax.policy import export_policy
 
             if self.primary:
-                export_policy(self.program, self.program.agent_state(carry, i), logger.run_dir / "policy",
+                export_policy(self.program.loop, self.program.agent_state(carry, i), logger.run_dir / "policy",
                               overwrite=True)
             summary["policy"] = str(logger.run_dir / "policy")
         logger.close(summary)
