@@ -11,9 +11,10 @@
     buffer  = insert the transition (terminated and truncated kept apart)             `Loop.learn`
     agent   = G gradient updates on (G, B) batches, HER-relabeled for goal envs       `agent.update_many`
 
-and, on the evaluation schedule the host driver uses (every `eval_every` env steps and after the last chunk),
-`Loop.evaluate`: `num_eval_envs` deterministic episodes. Nothing here re-implements the loop: this module
-only strings its pieces together. The algorithm itself is the agent of `cfg.algo` (`tqc_jax.agents`).
+then, on the evaluation schedule the host driver uses (every `eval_every` env steps and after the last chunk),
+the chunk's evaluation phase: `num_eval_envs` deterministic episodes (those of `Loop.evaluate`). Nothing here
+re-implements the loop: this module only strings its pieces together. The algorithm itself is the agent of
+`cfg.algo` (`tqc_jax.agents`).
 
 Returns the final `TrainCarry` and the metrics history: one (num_chunks,) array per metric, the names the
 driver logs (`Loop.summarize`'s training metrics, the evaluation metrics, `env_steps`). Where the driver
@@ -61,16 +62,12 @@ def make_train(cfg: TrainConfig, env=None, agent_factory=None):
     loop = Loop(cfg, env=env, agent_factory=agent_factory)
     steps = jnp.arange(1, loop.num_chunks + 1, dtype=jnp.int32) * loop.env_steps_per_chunk  # after each chunk
     do_eval = jnp.asarray(eval_schedule(loop))
-    eval_shapes = jax.eval_shape(loop.evaluate, jax.eval_shape(loop.init_agent, jax.random.PRNGKey(0)),
-                                 jax.random.PRNGKey(0))
 
     def train(key: jax.Array) -> Tuple[TrainCarry, Dict[str, jax.Array]]:
         def chunk(carry, xs):
             step, evaluate = xs
-            carry, metrics = loop.chunk(carry)
-            ev = jax.lax.cond(evaluate, lambda a: loop.evaluate(a, eval_key(key, step)),
-                              lambda a: {k: jnp.full(s.shape, jnp.nan, s.dtype) for k, s in eval_shapes.items()},
-                              carry.agent)
+            carry, metrics, ev = loop.chunk(carry, True, evaluate, eval_key(key, step))
+            ev = {k: jnp.where(evaluate, v, jnp.nan) for k, v in ev.items()}
             return carry, {**metrics, **ev, "env_steps": step}
 
         return jax.lax.scan(chunk, loop.init(key), (steps, do_eval))
