@@ -6,13 +6,17 @@ One env step is what ``MujocoFetchEnv.step`` does:
 2. gripper (PickAndPlace only, the other tasks have no actuators): ``ctrl[i] = qpos[finger_i] + a[3]``;
 3. mocap: ``mocap_pos = xpos[gripper_link] + pos_ctrl``, ``mocap_quat = xquat[gripper_link] + (1, 0, 1, 0)``
    (unnormalised; MuJoCo and MJX normalise it in kinematics), from the positions left by the previous step;
-4. 20 physics substeps of 0.002 s (`mjx.step` plus C MuJoCo's weld J̇v term, see `envs.fetch.physics`);
+4. 20 physics substeps of 0.002 s (`mjx.step` plus C MuJoCo's weld J̇v term, see `envs.fetch.physics`); the
+   ``substeps`` override takes fewer, longer ones with the same 0.04 s control period (docs/ENV_FETCH.md);
 5. ``block_gripper`` tasks (Reach, Push, Slide): both finger joints set to 0, then positions recomputed
    (the original calls ``mj_forward``; only its position stage is observable, see `_refresh_positions`);
 6. observation as ``generate_mujoco_observations`` (velocities x dt = 0.04), reward and ``is_success``.
 
 Reset restores the state ``_env_setup`` reached (computed once with C MuJoCo on the original model), moves
-the object to a random xy at least 0.1 from the gripper and samples a goal, with the original's ranges.
+the object to a random xy at least 0.1 from the gripper and samples a goal, with the original's ranges. The
+setup state's position stage (``mjx.kinematics`` + ``mjx.com_pos``) is computed once; a reset rewrites only
+the entries that depend on the object's xy (`FetchEnv.reset_to`), which gives the state the full position
+stage gives (`FetchEnv.reset_to_full`, the reference; tests/test_fetch_physics_options.py).
 
 The goal is carried in ``obs["desired_goal"]``; ``info`` holds ``is_success`` only, with the same shape
 after `reset` and `step`. The model is the original MJCF with the collision edits of
@@ -29,6 +33,8 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 from mujoco import mjx
+
+from mujoco.mjx._src import math as mjx_math
 
 from envs.core import GoalEnv, State, make_state
 from envs.fetch import model as fm
@@ -71,6 +77,69 @@ def _check_positive_float(name: str, value) -> float:
     return value
 
 
+class _FreeBody:
+    """The position-stage entries of one free-jointed child of the world without children (the object).
+
+    ``mjx.kinematics`` gives such a body ``xpos = qpos[:3]`` and ``xquat = normalize(qpos[3:7])``, and places its
+    inertial frame, geoms and sites from them; ``mjx.com_pos`` gives it its own subtree centre of mass (it is
+    its own root), the world's subtree centre of mass a mass-weighted share of it, and computes its cinert and
+    its 6 cdof rows relative to that centre. `move` recomputes exactly these entries, with those functions'
+    formulas, for a new xy (the orientation and z stay the cached state's); nothing else in the tree depends
+    on the body. The world's subtree centre of mass is moved by the mass-weighted shift instead of re-summed
+    over the tree (equal to float32 rounding; it is read by no observation and recomputed by every substep).
+    """
+
+    def __init__(self, model: mujoco.MjModel, joint: str):
+        jnt = model.joint(joint)
+        body = int(jnt.bodyid[0])
+        if jnt.type[0] != mujoco.mjtJoint.mjJNT_FREE or int(model.body_jntnum[body]) != 1:
+            raise NotImplementedError(f"{joint!r}: a body with one free joint is expected")
+        if model.body_parentid[body] != 0 or np.any(model.body_parentid[1:] == body):
+            raise NotImplementedError(f"{joint!r}: the body must be a child of the world, without children")
+        self.body, self.joint = body, int(jnt.id)
+        self.qpos = int(jnt.qposadr[0])
+        self.dof = int(jnt.dofadr[0])
+        self.geoms = np.nonzero(model.geom_bodyid == body)[0]
+        self.sites = np.nonzero(model.site_bodyid == body)[0]
+        self.mass = float(model.body_mass[body])
+        self.world_share = self.mass / float(model.body_mass.sum())
+
+    def move(self, m: mjx.Model, d: mjx.Data, xy: jax.Array) -> mjx.Data:
+        b, a = self.body, self.qpos
+        qpos = d.qpos.at[a : a + 2].set(xy)
+        pos = qpos[a : a + 3]
+        quat, xmat = d.xquat[b], d.xmat[b]
+        place = jax.vmap(lambda local: pos + mjx_math.rotate(local, quat))
+        xipos = pos + mjx_math.rotate(m.body_ipos[b], quat)
+        mass = m.body_mass[b]
+        com = (xipos * mass) / jnp.maximum(mass, mujoco.mjMINVAL)
+        world_com = d.subtree_com[0] + (com - d.subtree_com[b]) * self.world_share
+
+        # cinert (com_pos's inert_com): inertia about the subtree com, in the world frame
+        off = xipos - com
+        h = jnp.cross(off, -jnp.eye(3))
+        inert = mjx_math.matmul_unroll(d.ximat[b] * m.body_inertia[b], d.ximat[b].T)
+        inert = inert + mjx_math.matmul_unroll(h, h.T) * mass
+        inert = inert[(np.array([0, 1, 2, 0, 0, 1]), np.array([0, 1, 2, 1, 2, 2]))]
+        cinert = jnp.concatenate([inert, off * mass, mass[None]])
+        # cdof (com_pos's cdof_fn for a free joint): 3 translations, then rotations about the xmat axes
+        offset = com - pos
+        rot = jax.vmap(lambda axis: jnp.concatenate([axis, jnp.cross(axis, offset)]))(xmat.T)
+        cdof = d.cdof.at[self.dof + 3 : self.dof + 6].set(rot)
+
+        d = d.replace(
+            qpos=qpos,
+            xpos=d.xpos.at[b].set(pos),
+            xanchor=d.xanchor.at[self.joint].set(pos),
+            xipos=d.xipos.at[b].set(xipos),
+            geom_xpos=d.geom_xpos.at[self.geoms].set(place(m.geom_pos[self.geoms])),
+            site_xpos=d.site_xpos.at[self.sites].set(place(m.site_pos[self.sites])),
+            subtree_com=d.subtree_com.at[b].set(com).at[0].set(world_com),
+            cdof=cdof,
+        )
+        return d.tree_replace({"_impl.cinert": d._impl.cinert.at[b].set(cinert)})
+
+
 class FetchEnv(GoalEnv):
     """One Fetch task in MJX. See the module docstring for the step semantics."""
 
@@ -83,6 +152,7 @@ class FetchEnv(GoalEnv):
         ls_iterations: int = DEFAULT_LS_ITERATIONS,
         distance_threshold: float | None = None,
         episode_length: int = fm.EPISODE_LENGTH,
+        substeps: int = fm.N_SUBSTEPS,
     ):
         self.spec = fm.task_spec(task)
         if reward_type not in ("sparse", "dense"):
@@ -95,14 +165,16 @@ class FetchEnv(GoalEnv):
         threshold = self.spec.distance_threshold if distance_threshold is None else distance_threshold
         self.distance_threshold = _check_positive_float("distance_threshold", threshold)
         self.episode_length = _check_int("episode_length", episode_length, 1)
+        self.n_substeps = fm.check_substeps(substeps)
 
         # Reset state: the original _env_setup, run on the original (unedited) model.
-        setup = fm.env_setup(fm.original_model(task), task)
+        original = fm.original_model(task)
+        setup = fm.env_setup(original, task)
         self.initial_gripper_xpos = setup.initial_gripper_xpos
         self.height_offset = setup.height_offset
 
         # The edited model MJX steps.
-        self.mj_model = fm.mjx_model(task, self.solver_iterations, self.ls_iterations)
+        self.mj_model = fm.mjx_model(task, self.solver_iterations, self.ls_iterations, self.n_substeps)
         m = self.mj_model
         self.mjx_model = mjx.put_model(m)
         # mjx.step plus C MuJoCo's weld Jdot*v term (envs.fetch.physics).
@@ -112,8 +184,8 @@ class FetchEnv(GoalEnv):
             fixes.append(gate)
         island = ObjectIsland(m, fm.OBJECT_JOINT) if task == "Slide" else None
         self.substep = make_step(m, self.mjx_model, contact_fixes=fixes, island=island)  # one physics substep
-        self.n_substeps = fm.N_SUBSTEPS
-        self.dt = float(m.opt.timestep) * self.n_substeps
+        # The control period, the original's 20 x 0.002 s whatever the substeps (obs velocities are x dt).
+        self.dt = float(original.opt.timestep) * fm.N_SUBSTEPS
 
         # Ids, once.
         self.grip_body = m.body(fm.GRIPPER_BODY).id  # the mocap-driven gripper link
@@ -129,6 +201,7 @@ class FetchEnv(GoalEnv):
             self._obj_site = m.site(fm.OBJECT_SITE).id
             self._obj_site_body = int(m.site_bodyid[self._obj_site])
             self._obj_qpos = int(m.joint(fm.OBJECT_JOINT).qposadr[0])
+            self._object = _FreeBody(m, fm.OBJECT_JOINT)
 
         # Template data: what mj_resetData + the restored qpos/qvel/time give (mocap at the model's pose,
         # ctrl, act and warm start zero).
@@ -138,6 +211,7 @@ class FetchEnv(GoalEnv):
             qvel=jnp.asarray(setup.qvel, data0.qvel.dtype),
             time=jnp.asarray(setup.time, data0.time.dtype),
         )
+        self._setup_positions = None  # the position stage of _data0, computed on first use (`_setup_data`)
         self._grip0 = jnp.asarray(self.initial_gripper_xpos, jnp.float32)
         self._target_offset = jnp.asarray(self.spec.target_offset, jnp.float32)
 
@@ -206,17 +280,38 @@ class FetchEnv(GoalEnv):
             object_xy = jnp.zeros((2,), jnp.float32)  # Reach has no object; ignored by `reset_to`
         return object_xy, self._sample_goal(k_goal)
 
-    def reset_to(self, object_xy: jax.Array, goal: jax.Array) -> State:
-        """The reset state with a given object xy (ignored for Reach) and goal. Pure and jittable."""
-        qpos = self._data0.qpos
-        if self.spec.has_object:
-            xy = jnp.asarray(object_xy, qpos.dtype)
-            qpos = qpos.at[self._obj_qpos : self._obj_qpos + 2].set(xy)
-        data = self._refresh_positions(self._data0.replace(qpos=qpos))
+    def _setup_data(self) -> mjx.Data:
+        """The setup state through the position stage, object where ``_env_setup`` left it: a constant,
+        computed once (eagerly, also when first asked for inside a trace) by the same jitted MJX code."""
+        if self._setup_positions is None:
+            with jax.ensure_compile_time_eval():
+                self._setup_positions = jax.jit(self._refresh_positions)(self._data0)
+        return self._setup_positions
+
+    def _reset_state(self, data: mjx.Data, goal: jax.Array) -> State:
         goal = jnp.asarray(goal, jnp.float32)
         obs = self._get_obs(data, goal)
         success = self.compute_success(obs["achieved_goal"], goal)
         return make_state(data, obs, reward=0.0, terminated=0.0, info={"is_success": success})
+
+    def reset_to(self, object_xy: jax.Array, goal: jax.Array) -> State:
+        """The reset state with a given object xy (ignored for Reach) and goal. Pure and jittable.
+
+        Only the object (a free body) differs between resets: its entries of the cached setup state's
+        position stage are rewritten (`_FreeBody.move`), the rest of the tree is the constant."""
+        data = self._setup_data()
+        if self.spec.has_object:
+            data = self._object.move(self.mjx_model, data, jnp.asarray(object_xy, data.qpos.dtype))
+        return self._reset_state(data, goal)
+
+    def reset_to_full(self, object_xy: jax.Array, goal: jax.Array) -> State:
+        """`reset_to` by the full position stage (kinematics and com_pos of the whole tree, as the original's
+        ``mj_forward``): the reference the cheaper `reset_to` is checked and measured against."""
+        qpos = self._data0.qpos
+        if self.spec.has_object:
+            xy = jnp.asarray(object_xy, qpos.dtype)
+            qpos = qpos.at[self._obj_qpos : self._obj_qpos + 2].set(xy)
+        return self._reset_state(self._refresh_positions(self._data0.replace(qpos=qpos)), goal)
 
     def reset(self, key: jax.Array) -> State:
         return self.reset_to(*self.sample_reset(key))
@@ -305,6 +400,7 @@ def make_fetch(
     ls_iterations: int = DEFAULT_LS_ITERATIONS,
     distance_threshold: float | None = None,
     episode_length: int = fm.EPISODE_LENGTH,
+    substeps: int = fm.N_SUBSTEPS,
 ) -> FetchEnv:
     """Builds ``Fetch<task>`` (``Fetch<task>Dense`` with ``reward_type="dense"``).
 
@@ -313,6 +409,8 @@ def make_fetch(
       ls_iterations: line-search iterations per Newton iteration (the original uses 50).
       distance_threshold: success radius in metres (0.05).
       episode_length: the time limit `TimeLimit` applies (50).
+      substeps: physics substeps per env step (20, the original's); one of 1, 2, 4, 5, 10, 20, each substep
+        then 0.04 s / substeps long, so the env step stays 0.04 s (fidelity per value: docs/ENV_FETCH.md).
     """
     return FetchEnv(
         task,
@@ -321,4 +419,5 @@ def make_fetch(
         ls_iterations=ls_iterations,
         distance_threshold=distance_threshold,
         episode_length=episode_length,
+        substeps=substeps,
     )

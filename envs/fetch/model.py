@@ -26,7 +26,7 @@ import mujoco
 import numpy as np
 
 N_SUBSTEPS = 20
-"""Physics substeps per env step (``n_substeps`` of every Fetch env)."""
+"""Physics substeps per env step of the original (``n_substeps`` of every Fetch env): 20 x 0.002 s = 0.04 s."""
 EPISODE_LENGTH = 50
 """``max_episode_steps`` of every registered ``Fetch*-v4`` env."""
 POS_CTRL_SCALE = 0.05
@@ -454,12 +454,34 @@ def reset_mocap_welds(model: mujoco.MjModel) -> None:
             model.eq_data[i, :7] = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
 
 
-def mjx_model(task: str, solver_iterations: int, ls_iterations: int) -> mujoco.MjModel:
-    """The compiled, edited C model that `mjx.put_model` receives."""
+def substep_divisors() -> Tuple[int, ...]:
+    """The substep counts an env step can be split into with the original's 0.04 s control period kept:
+    the divisors of `N_SUBSTEPS` (each substep then lasts a whole number of the original's 0.002 s steps)."""
+    return tuple(n for n in range(1, N_SUBSTEPS + 1) if N_SUBSTEPS % n == 0)
+
+
+def check_substeps(value) -> int:
+    """`value` as an int if it is one of `substep_divisors()`, else a one-line ValueError naming it."""
+    choices = substep_divisors()
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or int(value) not in choices:
+        raise ValueError(f"substeps must divide {N_SUBSTEPS} (one of {', '.join(map(str, choices))}: the env step "
+                         f"stays {N_SUBSTEPS} x 0.002 s = 0.04 s), got {value!r}")
+    return int(value)
+
+
+def mjx_model(task: str, solver_iterations: int, ls_iterations: int, substeps: int = N_SUBSTEPS) -> mujoco.MjModel:
+    """The compiled, edited C model that `mjx.put_model` receives.
+
+    `substeps` (a divisor of `N_SUBSTEPS`): physics steps per env step; the timestep becomes the original's
+    x ``N_SUBSTEPS / substeps``, so that substeps x timestep stays the original's control period (0.04 s).
+    The default leaves the model's timestep untouched."""
+    substeps = check_substeps(substeps)
     model = mjx_spec(task).compile()
     reset_mocap_welds(model)
     model.opt.iterations = int(solver_iterations)
     model.opt.ls_iterations = int(ls_iterations)
+    if substeps != N_SUBSTEPS:
+        model.opt.timestep = model.opt.timestep * (N_SUBSTEPS // substeps)
     return model
 
 
