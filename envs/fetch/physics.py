@@ -122,9 +122,15 @@ class ObjectIsland:
     accelerations with a small exact Newton method of its own; rows that also act on the hand use the
     hand's acceleration from the global solution as known (one block Gauss-Seidel step). The object's dofs
     and rows take that solution; the rest keeps the global one.
+
+    The object's rows are gathered first (at most `max_rows`, in row order): the solve works on those
+    instead of every constraint row of the model (Slide: <= 64 of 207; its puck has at most 50 potential
+    rows, 4 foot and 4 floor contacts of 4 pyramidal rows and 3 hand contacts of 6, and at most 28 were
+    active in scripted episodes).
     """
 
-    def __init__(self, model: mujoco.MjModel, joint: str, newton_iterations: int = 6, bisections: int = 24):
+    def __init__(self, model: mujoco.MjModel, joint: str, newton_iterations: int = 6, bisections: int = 24,
+                 max_rows: int = 64):
         jnt = model.joint(joint)
         if jnt.type[0] != mujoco.mjtJoint.mjJNT_FREE:
             raise NotImplementedError("the object island is defined by a free joint")
@@ -136,34 +142,36 @@ class ObjectIsland:
         self.dofs[self.dof_idx] = True
         self.newton_iterations = int(newton_iterations)
         self.bisections = int(bisections)
+        self.max_rows = int(max_rows)
 
     def _solve(self, mass, jac, aref, dfac, a_smooth, a0):
-        """min_a 1/2 (a - a_s)' M (a - a_s) + sum_i 1/2 D_i min(J_i a - aref_i, 0)^2 (the pyramidal cost)."""
+        """min_a 1/2 (a - a_s)' M (a - a_s) + sum_i 1/2 D_i min(J_i a - aref_i, 0)^2 (the pyramidal cost).
 
-        def cost_grad_hess(a):
+        Newton steps with an exact line search: along a direction p the cost is convex and piecewise
+        quadratic in t, so its derivative g0 + t p'Mp + sum_i D_i (J p)_i min(J_i a - aref_i + t (J p)_i, 0)
+        is bisected on [0, 2]; the products it needs are formed once per direction, and the bisection is
+        unrolled (no loop: a fixed, short sequence of small elementwise operations)."""
+
+        def newton(a, _):
             jar = jac @ a - aref
             active = (jar < 0).astype(a.dtype)
             grad = mass @ (a - a_smooth) + jac.T @ (dfac * active * jar)
             hess = mass + (jac.T * (dfac * active)) @ jac
-            return grad, hess
-
-        def dphi(a, p, alpha):
-            x = a + alpha * p
-            jar = jac @ x - aref
-            return p @ (mass @ (x - a_smooth)) + jnp.sum(dfac * jnp.minimum(jar, 0.0) * (jac @ p))
-
-        def newton(a, _):
-            grad, hess = cost_grad_hess(a)
             p = -jnp.linalg.solve(hess, grad)
-            # Exact line search: phi is convex and piecewise quadratic, so bisect on phi' over [0, 2].
+            jp = jac @ p
+            g0 = p @ (mass @ (a - a_smooth))
+            pmp = p @ (mass @ p)
+            djp = dfac * jp
+
             def bisect(bounds, _):
                 lo, hi = bounds
                 mid = 0.5 * (lo + hi)
-                neg = dphi(a, p, mid) < 0
+                neg = g0 + mid * pmp + jnp.sum(djp * jnp.minimum(jar + mid * jp, 0.0)) < 0
                 return (jnp.where(neg, mid, lo), jnp.where(neg, hi, mid)), None
 
             hi0 = jnp.asarray(2.0, a.dtype)
-            (lo, hi), _ = jax.lax.scan(bisect, (jnp.zeros((), a.dtype), hi0), None, length=self.bisections)
+            bounds = (jnp.zeros((), a.dtype), hi0)
+            (lo, hi), _ = jax.lax.scan(bisect, bounds, None, length=self.bisections, unroll=True)
             return a + 0.5 * (lo + hi) * p, None
 
         a, _ = jax.lax.scan(newton, a0, None, length=self.newton_iterations)
@@ -180,19 +188,25 @@ class ObjectIsland:
         row = jnp.arange(nefc)
         inequality = row >= (d_pre._impl.ne + d_pre._impl.nf)
         rows = jnp.any((jac != 0) & dofs, axis=1) & inequality
+        # the object's rows first, in row order (a float key: top_k of the mask, ties broken by position)
+        _, sel = jax.lax.top_k(rows.astype(jnp.float32) - row.astype(jnp.float32) / nefc, min(nefc, self.max_rows))
+        picked = rows[sel]
+        jac_rows = jac[sel]
         # Rows that also act on other dofs (hand on the object): their other-dof part is taken from the
         # global solution, as a known acceleration (a block Gauss-Seidel step; the hand is driven by the
         # far stiffer weld and arm, whose solution the global solver does get right).
-        offset = jac @ jnp.where(dofs, 0.0, d_global.qacc)
+        offset = jac_rows @ jnp.where(dofs, 0.0, d_global.qacc)
         idx = jnp.asarray(self.dof_idx)
         mass = mjx.full_m(m, d_pre)[idx][:, idx]
-        dfac = jnp.where(rows, d_pre._impl.efc_D, 0.0)
+        dfac = jnp.where(picked, d_pre._impl.efc_D[sel], 0.0)
         a_obj, f_obj = self._solve(
-            mass, jac[:, idx], d_pre._impl.efc_aref - offset, dfac, d_pre.qacc_smooth[idx], d_global.qacc[idx]
+            mass, jac_rows[:, idx], d_pre._impl.efc_aref[sel] - offset, dfac, d_pre.qacc_smooth[idx],
+            d_global.qacc[idx],
         )
         qacc = d_global.qacc.at[idx].set(a_obj)
-        qfrc = d_global.qfrc_constraint.at[idx].set(jac[:, idx].T @ f_obj)
-        force = jnp.where(rows, f_obj, d_global._impl.efc_force)
+        qfrc = d_global.qfrc_constraint.at[idx].set(jac_rows[:, idx].T @ f_obj)
+        global_force = d_global._impl.efc_force
+        force = global_force.at[sel].set(jnp.where(picked, f_obj, global_force[sel]))
         return d_global.tree_replace({"qacc": qacc, "qfrc_constraint": qfrc, "_impl.efc_force": force})
 
 
