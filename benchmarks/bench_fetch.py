@@ -16,6 +16,17 @@ and, with ``--out``, writes the numbers (and the device, versions and arguments)
     python benchmarks/bench_fetch.py                      # all tasks, 1024 4096 16384 envs
     python benchmarks/bench_fetch.py --tasks Push --num-envs 64 256 --repeats 3 --out /tmp/fetch.json
 
+Three comparisons (``--what``) time variants against each other in one run, every variant compiled first and
+then timed in interleaved rounds (variant A, B, C, A, B, C, ...), so that a change of the machine's load
+hits all of them alike; they report ratios to the first variant:
+
+* ``reset``: the cheap reset (`FetchEnv.reset_to`) against the full position stage (`FetchEnv.reset_to_full`):
+  StableHLO op counts of ``jit(env.reset)``, of the batched reset and of the vector env's step (whose
+  auto-reset traces the reset), and the time of one batched reset of ``--num-envs`` envs;
+* ``substeps``: env steps/s (``VectorEnv.step``, as ``env`` above) for each ``--substeps`` value;
+* ``substep-cost``: one physics substep (`FetchEnv.substep`, vmapped) of every task, and of Slide with each
+  of its extras switched off (`slide_variants`): StableHLO op count and substeps/s.
+
 Import order matters on a CPU: ``envs`` is imported before JAX computes anything, so that the XLA CPU flag
 MJX needs is set when (and only when) it is safe; never set XLA_FLAGS for a GPU run.
 """
@@ -25,6 +36,7 @@ from __future__ import annotations
 import argparse
 import json
 import platform
+import re
 import statistics
 import sys
 import time
@@ -38,7 +50,30 @@ import jax.numpy as jnp  # noqa: E402
 from mujoco import mjx  # noqa: E402
 
 from envs.fetch import TASKS, make_fetch  # noqa: E402
+from envs.fetch import model as fm  # noqa: E402
+from envs.fetch.physics import BoxBoxContacts, make_step  # noqa: E402
 from envs.wrappers import VectorEnv  # noqa: E402
+
+_OP = re.compile(r"^\s*(?:%[^=]*=\s*)?\"?(?:stablehlo|chlo)\.")
+
+
+def stablehlo_ops(fn, *args) -> dict:
+    """Op count (lines that are StableHLO/CHLO operations), text size and trace+lower seconds of jit(fn)(*args)."""
+    t0 = time.perf_counter()
+    text = jax.jit(fn).lower(*args).as_text()
+    lower_s = time.perf_counter() - t0
+    return {"ops": sum(1 for line in text.splitlines() if _OP.match(line)), "bytes": len(text), "lower_s": lower_s}
+
+
+def interleaved(calls: dict, repeats: int) -> dict:
+    """Median seconds per call of each (already compiled) zero-argument function, timed round-robin."""
+    times = {name: [] for name in calls}
+    for _ in range(repeats):
+        for name, call in calls.items():
+            t0 = time.perf_counter()
+            jax.block_until_ready(call())
+            times[name].append(time.perf_counter() - t0)
+    return {name: {"median_s": statistics.median(t), "times_s": t} for name, t in times.items()}
 
 
 def _time_calls(fn, carry, repeats):
@@ -50,6 +85,33 @@ def _time_calls(fn, carry, repeats):
         jax.block_until_ready(carry)
         times.append(time.perf_counter() - t0)
     return statistics.median(times), times, carry
+
+
+def compile_env_steps(env, num_envs, steps, seed):
+    """(compiled `steps` vector env steps with random actions, its first carry, compile seconds)."""
+    venv = VectorEnv(env, num_envs)
+
+    def run(carry):
+        vstate, key = carry
+
+        def body(c, _):
+            vs, k = c
+            k, k_act = jax.random.split(k)
+            actions = jax.random.uniform(k_act, (num_envs, env.action_size), minval=-1.0, maxval=1.0)
+            vs, _ = venv.step(vs, actions)
+            return (vs, k), None
+
+        (vstate, key), _ = jax.lax.scan(body, (vstate, key), None, length=steps)
+        return vstate, key
+
+    key = jax.random.PRNGKey(seed)
+    carry = (jax.jit(venv.reset)(key), key)
+    jax.block_until_ready(carry)
+    t0 = time.perf_counter()
+    compiled = jax.jit(run).lower(carry).compile()
+    compile_s = time.perf_counter() - t0
+    jax.block_until_ready(compiled(carry))  # warm-up
+    return compiled, carry, compile_s
 
 
 def bench_env(env, num_envs, steps, repeats, seed):
@@ -113,6 +175,221 @@ def bench_physics(env, num_envs, substeps, repeats, seed, ours: bool):
     }
 
 
+# ---------------------------------------------------------------------------------------------------------
+# Comparisons (--what reset | substeps | substep-cost)
+
+
+def with_full_reset(env):
+    """`env` resetting through the full position stage (`FetchEnv.reset_to_full`): the reference reset."""
+    import copy
+
+    ref = copy.copy(env)
+    ref.reset = lambda key: env.reset_to_full(*env.sample_reset(key))
+    return ref
+
+
+def compare_reset(task, num_envs, repeats, seed, overrides, steps=0):
+    """Op counts and batched-reset time of the cheap reset vs the full position stage (ratios full / cheap);
+    with `steps` > 0 also the vector env's env steps/s over calls of `steps` steps (auto-resets included)."""
+    env = make_fetch(task, **overrides)
+    variants = {"full": with_full_reset(env), "cheap": env}
+    key = jax.random.PRNGKey(seed)
+    keys = jax.random.split(key, num_envs)
+    row = {"task": task, "num_envs": num_envs, "variants": {}}
+    calls = {}
+    for name, e in variants.items():
+        t0 = time.perf_counter()
+        jax.block_until_ready(jax.jit(e.reset)(key))  # the cheap reset's one-time position stage included
+        first_s = time.perf_counter() - t0
+        venv = VectorEnv(e, num_envs)
+        vstate = jax.jit(venv.reset)(key)
+        actions = jnp.zeros((num_envs, 4))
+        r = {
+            "reset": stablehlo_ops(e.reset, key),
+            "batched_reset": stablehlo_ops(jax.vmap(e.reset), keys),
+            "vector_step": stablehlo_ops(venv.step, vstate, actions),
+        }
+        t0 = time.perf_counter()
+        compiled = jax.jit(jax.vmap(e.reset)).lower(keys).compile()
+        r["batched_reset"]["compile_s"] = time.perf_counter() - t0
+        r["reset"]["first_call_s"] = first_s
+        jax.block_until_ready(compiled(keys))
+        calls[name] = (lambda c=compiled: c(keys))
+        if steps:
+            env_run, carry, r["env_steps_compile_s"] = compile_env_steps(e, num_envs, steps, seed)
+            calls[name + ":env"] = (lambda c=env_run, x=carry: c(x))
+        row["variants"][name] = r
+        print(f"{task:<13} {name:<6} ops: reset {r['reset']['ops']:>6}, batched reset {r['batched_reset']['ops']:>6}, "
+              f"vector step {r['vector_step']['ops']:>6}; batched reset compile {r['batched_reset']['compile_s']:.1f}s",
+              flush=True)
+    timed = interleaved(calls, repeats)
+    for name in variants:
+        row["variants"][name]["batched_reset"].update(timed[name])
+        if steps:
+            row["variants"][name]["env_steps"] = dict(timed[name + ":env"], steps=steps,
+                                                      steps_per_s=num_envs * steps / timed[name + ":env"]["median_s"])
+    full, cheap = row["variants"]["full"], row["variants"]["cheap"]
+    row["ratio_full_over_cheap"] = {
+        "reset_ops": full["reset"]["ops"] / cheap["reset"]["ops"],
+        "batched_reset_ops": full["batched_reset"]["ops"] / cheap["batched_reset"]["ops"],
+        "vector_step_ops": full["vector_step"]["ops"] / cheap["vector_step"]["ops"],
+        "batched_reset_s": full["batched_reset"]["median_s"] / cheap["batched_reset"]["median_s"],
+        "batched_reset_compile_s": full["batched_reset"]["compile_s"] / cheap["batched_reset"]["compile_s"],
+        "first_reset_call_s": full["reset"]["first_call_s"] / cheap["reset"]["first_call_s"],
+    }
+    if steps:
+        row["ratio_full_over_cheap"]["env_steps_s"] = full["env_steps"]["median_s"] / cheap["env_steps"]["median_s"]
+    print(f"{task:<13} full/cheap: " + ", ".join(f"{k} {v:.2f}" for k, v in row["ratio_full_over_cheap"].items()),
+          flush=True)
+    return row
+
+
+def compare_substeps(task, substeps, num_envs, steps, repeats, seed, overrides):
+    """Env steps/s of the vector env at each substep count (ratios to the first)."""
+    calls, row = {}, {"task": task, "num_envs": num_envs, "steps": steps, "variants": {}}
+    for n in substeps:
+        env = make_fetch(task, substeps=n, **overrides)
+        compiled, carry, compile_s = compile_env_steps(env, num_envs, steps, seed)
+        calls[n] = (lambda c=compiled, x=carry: c(x))
+        row["variants"][n] = {"compile_s": compile_s}
+        print(f"{task:<13} substeps {n:>2}: compiled in {compile_s:.1f}s", flush=True)
+    timed = interleaved(calls, repeats)
+    base = substeps[0]
+    for n in substeps:
+        v = row["variants"][n]
+        v.update(timed[n])
+        v["steps_per_s"] = num_envs * steps / v["median_s"]
+        v["speedup_vs_first"] = timed[base]["median_s"] / v["median_s"]
+        print(f"{task:<13} substeps {n:>2}: {v['steps_per_s']:>9,.0f} env steps/s, x{v['speedup_vs_first']:.2f} "
+              f"vs {base}", flush=True)
+    return row
+
+
+def slide_variants(overrides):
+    """Slide's substep with each of its extras switched off: (name, edited model, contact fixes, island).
+
+    * ``full``: the env's substep (E4 puck geometry, `FootprintGate`, `ObjectIsland`);
+    * ``no_island``: without the object-island re-solve;
+    * ``no_gate``: without the table-top footprint gate (the plane then extends beyond the table);
+    * ``no_E4``: the puck a plain prism mesh on the table box (no foot, table-top plane or hand sphere; the
+      physics is then not Slide's, only its cost is of interest), no gate, no island.
+    """
+    from envs.fetch.physics import ObjectIsland
+
+    it = overrides.get("solver_iterations", 4)
+    ls = overrides.get("ls_iterations", 8)
+    m = fm.mjx_model("Slide", it, ls)
+    gate = fm.table_top_gate(m)
+    island = ObjectIsland(m, fm.OBJECT_JOINT)
+    box = BoxBoxContacts(m)
+    out = [("full", m, [box, gate], island), ("no_island", m, [box, gate], None), ("no_gate", m, [box], island)]
+    out.append(("no_E4", prism_slide_model(it, ls), None, None))
+    cyl = cylinder_floor_slide_model(it, ls)
+    out.append(("cylinder_floor", cyl, [BoxBoxContacts(cyl), fm.table_top_gate(cyl)], ObjectIsland(cyl, fm.OBJECT_JOINT)))
+    return out
+
+
+def cylinder_floor_slide_model(solver_iterations, ls_iterations):
+    """Slide's edited model with the puck's floor contact through the cylinder itself (MJX has plane-cylinder)
+    instead of the prism mesh; the rest of E4 (foot, table-top plane, hand sphere) unchanged."""
+    import mujoco
+
+    original = fm.original_model("Slide")
+    cyl = original.geom(fm.OBJECT_GEOM)
+    spec = fm.mjx_spec("Slide")
+    puck = spec.geom(fm.OBJECT_GEOM)
+    puck.type = mujoco.mjtGeom.mjGEOM_CYLINDER
+    puck.meshname = ""
+    puck.size, puck.pos, puck.quat = cyl.size.tolist(), cyl.pos.tolist(), cyl.quat.tolist()
+    model = spec.compile()
+    fm.reset_mocap_welds(model)
+    model.opt.iterations, model.opt.ls_iterations = solver_iterations, ls_iterations
+    return model
+
+
+def prism_slide_model(solver_iterations, ls_iterations):
+    """Slide's edited model without E4: the puck a plain 16-gon prism mesh that touches the table box and the
+    hand directly (all margins 0, as MJX requires for mesh pairs). Same bodies and joints, so states copy."""
+    import mujoco
+
+    spec = fm.mjx_spec("Slide")
+    for name in (fm.PUCK_FOOT_GEOM, fm.TABLE_TOP_GEOM, fm.PUCK_HAND_GEOM):
+        spec.delete(spec.geom(name))
+    for pair in list(spec.pairs):
+        spec.delete(pair)
+    puck_body = fm.original_model("Slide").body(fm.original_model("Slide").geom(fm.OBJECT_GEOM).bodyid[0]).name
+    for ex in list(spec.excludes):
+        if puck_body in (ex.bodyname1, ex.bodyname2):
+            spec.delete(ex)
+    for geom in spec.geoms:
+        geom.margin = 0.0
+    model = spec.compile()
+    fm.reset_mocap_welds(model)
+    model.opt.iterations, model.opt.ls_iterations = solver_iterations, ls_iterations
+    return model
+
+
+def compare_substep_cost(tasks, num_envs, substeps, repeats, seed, overrides):
+    """One vmapped physics substep per task and per Slide variant: op counts and substeps/s (ratio to Push)."""
+    from mujoco import mjx as mjx_lib
+
+    rows, calls = {}, {}
+    reset_data = {}
+    for task in tasks:
+        env = make_fetch(task, **overrides)
+        states = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(seed), num_envs))
+        data = states.data.replace(
+            mocap_pos=states.data.mocap_pos.at[:, 0].set(states.data.xpos[:, env.grip_body]),
+            mocap_quat=states.data.mocap_quat.at[:, 0].set(states.data.xquat[:, env.grip_body] + jnp.asarray(fm.ROT_CTRL)),
+        )
+        reset_data[task] = data
+        variants = [(task, env.substep)]
+        if task == "Slide":
+            for name, m, fixes, island in slide_variants(overrides):
+                if name == "full":
+                    continue
+                mx = mjx_lib.put_model(m)
+                if fixes is None:
+                    fixes = [BoxBoxContacts(m)]
+                variants.append((f"Slide:{name}", make_step(m, mx, contact_fixes=fixes, island=island)))
+        for name, step in variants:
+            d = data
+            if name in ("Slide:no_E4", "Slide:cylinder_floor"):
+                # same qpos layout (bodies and joints unchanged): rebuild the data on the variant's model
+                build = prism_slide_model if name == "Slide:no_E4" else cylinder_floor_slide_model
+                m = build(overrides.get("solver_iterations", 4), overrides.get("ls_iterations", 8))
+                d0 = mjx_lib.make_data(mjx_lib.put_model(m))
+                d = jax.vmap(lambda q, v, mp, mq: d0.replace(qpos=q, qvel=v, mocap_pos=mp, mocap_quat=mq))(
+                    data.qpos, data.qvel, data.mocap_pos, data.mocap_quat)
+
+            def run(dd, step=step):
+                return jax.lax.fori_loop(0, substeps, lambda _, x: jax.vmap(step)(x), dd)
+
+            ops = stablehlo_ops(jax.vmap(step), d)
+            t0 = time.perf_counter()
+            compiled = jax.jit(run).lower(d).compile()
+            compile_s = time.perf_counter() - t0
+            d1 = compiled(d)  # warm-up; timed calls start from the stepped state (contacts active)
+            jax.block_until_ready(d1)
+            calls[name] = (lambda c=compiled, x=d1: c(x))
+            ncon = int(d._impl.contact.dist.shape[-1]) if hasattr(d._impl, "contact") else None
+            nefc = int(d._impl.efc_J.shape[-2])
+            rows[name] = {"substep_ops": ops["ops"], "substep_bytes": ops["bytes"], "compile_s": compile_s,
+                          "ncon": ncon, "nefc": nefc}
+            print(f"{name:<16} substep ops {ops['ops']:>6}, contacts {ncon}, constraint rows {nefc}, "
+                  f"compile {compile_s:.1f}s", flush=True)
+    timed = interleaved(calls, repeats)
+    base = "Push" if "Push" in rows else next(iter(rows))
+    for name, r in rows.items():
+        r.update(timed[name])
+        r["substeps_per_s"] = num_envs * substeps / r["median_s"]
+        r["time_ratio_to_" + base] = r["median_s"] / timed[base]["median_s"]
+        r["ops_ratio_to_" + base] = r["substep_ops"] / rows[base]["substep_ops"]
+        print(f"{name:<16} {r['substeps_per_s']:>9,.0f} substeps/s, time x{r['time_ratio_to_' + base]:.2f} and ops "
+              f"x{r['ops_ratio_to_' + base]:.2f} of {base}", flush=True)
+    return rows
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--tasks", nargs="+", default=list(TASKS), choices=list(TASKS))
@@ -124,10 +401,21 @@ def main(argv=None):
     p.add_argument("--no-mjx", action="store_true", help="skip the raw mjx.step measurement")
     p.add_argument("--substep", action="store_true", help="also time our physics substep alone")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--what", choices=["throughput", "reset", "substeps", "substep-cost"], default="throughput",
+                   help="throughput (default): env and mjx.step rates; or one of the comparisons above")
+    p.add_argument("--substeps", nargs="+", type=int, default=[20, 10, 5],
+                   help="--what substeps: the substep counts to compare (ratios to the first)")
+    p.add_argument("--env-steps", type=int, default=0,
+                   help="--what reset: also time the vector env over calls of this many steps (50: one auto-reset each)")
     p.add_argument("--out", type=Path, default=None, help="write the results as JSON here")
     args = p.parse_args(argv)
     if min(args.num_envs) <= 0 or args.steps <= 0 or args.repeats <= 0:
         p.error("--num-envs, --steps and --repeats must be positive")
+    for n in args.substeps:
+        try:
+            fm.check_substeps(n)
+        except ValueError as e:
+            p.error(str(e))
 
     overrides = {}
     if args.solver_iterations is not None:
@@ -149,6 +437,24 @@ def main(argv=None):
     except Exception:  # pragma: no cover
         pass
     print(f"# device {meta['device']}, jax {meta['jax']}, mujoco {meta.get('mujoco')}", flush=True)
+    if args.what != "throughput":
+        import os
+
+        meta["load_average_at_start"] = os.getloadavg()
+        n = args.num_envs[0]
+        if args.what == "reset":
+            rows = [compare_reset(t, n, args.repeats, args.seed, overrides, steps=args.env_steps) for t in args.tasks]
+        elif args.what == "substeps":
+            rows = [compare_substeps(t, args.substeps, n, args.steps, args.repeats, args.seed, overrides)
+                    for t in args.tasks]
+        else:
+            rows = compare_substep_cost(args.tasks, n, args.steps, args.repeats, args.seed, overrides)
+        meta["load_average_at_end"] = os.getloadavg()
+        if args.out:
+            args.out.parent.mkdir(parents=True, exist_ok=True)
+            args.out.write_text(json.dumps({"meta": meta, "results": rows}, indent=2, default=str))
+            print(f"# wrote {args.out}")
+        return rows
 
     rows = []
     header = (

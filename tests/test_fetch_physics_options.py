@@ -129,3 +129,20 @@ def test_bad_substeps_are_refused_in_one_line(bad):
     assert "\n" not in msg and repr(bad) in msg and "1, 2, 4, 5, 10, 20" in msg
     with pytest.raises(ValueError, match="substeps"):
         fm.mjx_model("Push", 4, 8, substeps=bad)
+
+
+def test_substeps_train_script_refuses_bad_input_in_one_line():
+    """benchmarks/fetch_substeps_train.py: a bad --substeps or a non-Fetch env ends with exit 2, one line, no run."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    script = root / "benchmarks" / "fetch_substeps_train.py"
+    for args, word in ([["--substeps", "3", "--", "--env", "FetchReach"], "substeps"],
+                       [["--substeps", "10", "--", "--env", "inverted_pendulum"], "Fetch"]):
+        proc = subprocess.run([sys.executable, str(script), *args], capture_output=True, text=True, cwd=root,
+                              timeout=300)
+        assert proc.returncode == 2, proc.stderr
+        lines = [line for line in proc.stderr.splitlines() if line.startswith("error:")]
+        assert len(lines) == 1 and word in lines[0], proc.stderr
