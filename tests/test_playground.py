@@ -123,6 +123,10 @@ def compare_with_playground(ours, reference, episode_length, num_envs=2, num_ste
     key, k = jax.random.split(key)  # VectorEnv's key schedule: one split per reset and per step
     ref = [ref_reset(k_i) for k_i in jax.random.split(k, num_envs)]
     steps, returns, crossed = [0] * num_envs, [0.0] * num_envs, {"terminated": 0, "truncated": 0}
+    # Ours and Playground run the same MJX code in one process; only the batching (VectorEnv's vmap vs one
+    # env) changes XLA's fused code, hence the last float32 bits. Worst |ours - ref| / (atol + rtol |ref|)
+    # over these 60 steps: 6.5e-3 native (Xeon, AVX-512), 6.1e-3 with --xla_cpu_max_isa=SSE4_2 (margin > 150x);
+    # returns (rtol 1e-4): 1.5e-3 of the bound on both.
     close = dict(rtol=1e-5, atol=1e-5)
     for t in range(num_steps):
         vstate, tr = vec_step(vstate, actions[t])
@@ -158,6 +162,7 @@ def test_matches_playground_step_for_step_across_time_limits(suite):
     assert crossed == {"terminated": 0, "truncated": 2 * 2}  # 60 steps: each env truncated at 25 and 50
 
 
+@pytest.mark.slow  # compiles Playground's CartpoleBalance again (the time-limit comparison is the smoke test)
 def test_matches_playground_step_for_step_across_terminations(suite):
     reference = TerminatesWhenTipped(suite.load("CartpoleBalance", config_overrides={"impl": "jax"}))
     ours = playground.PlaygroundTask(reference, "tipping_cartpole", episode_length=30)
@@ -165,6 +170,7 @@ def test_matches_playground_step_for_step_across_terminations(suite):
     assert crossed["terminated"] >= 2 and crossed["truncated"] >= 1, crossed
 
 
+@pytest.mark.slow  # compiles CartpoleBalance with action repeats (4 MJX programs)
 def test_action_repeat_sums_rewards_and_stops_at_termination(suite):
     raw = suite.load("CartpoleBalance", config_overrides={"impl": "jax"})
     ours = envs.make("playground:CartpoleBalance", action_repeat=3)
@@ -179,6 +185,7 @@ def test_action_repeat_sums_rewards_and_stops_at_termination(suite):
         for _ in range(3):
             ref = ref_step(ref, a)
             total += float(ref.reward)
+        # As in compare_with_playground: summed rewards use 4e-3 of rtol 1e-5, native and SSE4_2 alike.
         np.testing.assert_allclose(state.obs, ref.obs, rtol=1e-5, atol=1e-5)
         np.testing.assert_allclose(state.reward, total, rtol=1e-5)
         assert float(state.terminated) == 0.0
@@ -212,6 +219,7 @@ def test_presets_resolve_on_the_cli(suite):
     assert (cfg.loop.total_steps, cfg.agent.critic_lr, cfg.agent.critic_layer_norm) == (10_000_000, 1e-3, True)
 
 
+@pytest.mark.slow  # compiles the training chunk and evaluation over MJX CartpoleBalance
 def test_tiny_training_run_on_the_cli(suite, tmp_path):
     d = tmp_path / "run"
     argv = [

@@ -22,9 +22,10 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Dict, List, Literal, Optional, Sequence, Tuple
+from typing import Any, Callable, Dict, List, Literal, Optional, Sequence, Tuple
 
-from tqc_jax.config import (ALGO_CONFIGS, CheckpointConfig, ConfigError, LogConfig, TQCConfig, TrainConfig,
+from tqc_jax.agents import registry
+from tqc_jax.config import (CheckpointConfig, ConfigError, LogConfig, TQCConfig, TrainConfig,
                             agent_config_for)
 
 
@@ -75,8 +76,8 @@ class GridConfig:
         if not self.algos:
             raise ConfigError("GridConfig.algos must name at least one algorithm")
         for a in self.algos:
-            if a not in ALGO_CONFIGS:
-                raise ConfigError(f"GridConfig.algos: {a!r} is not one of {', '.join(ALGO_CONFIGS)}")
+            if a not in registry.names():
+                raise ConfigError(f"GridConfig.algos: {a!r} is not one of {', '.join(registry.names())}")
         for name in ("n_quantiles", "n_critics"):
             for v in getattr(self, name):
                 if not isinstance(v, int) or isinstance(v, bool) or v <= 0:
@@ -167,27 +168,25 @@ PROBE = "probe_"  # prefix of the bias probe's statistics in the cells' metric l
 def cell_state(grid: GridConfig, cell: Cell) -> str:
     """'new' (no directory), 'done' (trained to the end: its summary says so), 'partial' (checkpointed, to be
     resumed) or 'broken' (neither: stopped before its first checkpoint)."""
-    import json
-
     from tqc_jax.loop import planned_env_steps
+    from tqc_jax.runs import finished_steps
 
     d = cell_dir(grid, cell)
     if not d.exists():
         return "new"
-    if (d / "summary.json").exists():
-        summary = json.loads((d / "summary.json").read_text())
-        summary = summary.get("summary", summary)  # one seed: the logger's wrapper
-        if int(summary.get("env_steps", 0)) >= planned_env_steps(cell.cfg):
-            return "done"
+    if finished_steps(d) >= planned_env_steps(cell.cfg):  # its summary.json says so (an unreadable one does not)
+        return "done"
     ckpt = d / "checkpoints"
     if ckpt.is_dir() and any(p.name.isdigit() for p in ckpt.iterdir()):
         return "partial"
     return "broken"
 
 
-def run_cell(cell: Cell, grid: GridConfig, log=print, deadline: Optional[float] = None) -> Optional[Dict[str, Any]]:
+def run_cell(cell: Cell, grid: GridConfig, log=print, deadline: Optional[float] = None,
+             clock: Callable[[], float] = time.monotonic) -> Optional[Dict[str, Any]]:
     """Trains (or resumes) one cell's K seeds in its run directory; returns its results entry, or None when the
-    grid's time budget stopped it first (its checkpoint is kept; the next call resumes it)."""
+    grid's time budget stopped it first (its checkpoint is kept; the next call resumes it). The budget is checked
+    after every chunk: `clock() > deadline` stops the cell there."""
     from tqc_jax.experiments.overestimation import BiasProbe
     from tqc_jax.runs import RunSpec, build_program, train_run
 
@@ -219,7 +218,7 @@ def run_cell(cell: Cell, grid: GridConfig, log=print, deadline: Optional[float] 
                 if "soft_bias_mean" in stats[0]:
                     line += " | soft " + " ".join(f"{st['soft_bias_mean']:.2f}" for st in stats)
             log(line + f" | {time.monotonic() - t0:.0f} s")
-        if deadline is not None and time.time() > deadline:
+        if deadline is not None and clock() > deadline:
             stopped["by_budget"] = True
             return True
         return False
@@ -265,10 +264,13 @@ def cell_entry(cell: Cell, grid: GridConfig, histories, program, wall_time_s: fl
     return entry
 
 
-def run_grid(grid: GridConfig, base: Optional[TrainConfig] = None, log=print) -> Dict[str, Any]:
+def run_grid(grid: GridConfig, base: Optional[TrainConfig] = None, log=print,
+             clock: Callable[[], float] = time.monotonic) -> Dict[str, Any]:
     """Runs every cell in order (finished cells are kept, a checkpointed one resumes), rewriting OUT_DIR's
     results and figures after each; returns the results. With `max_minutes`, the cell running when the
-    budget ends is checkpointed and the grid stops; the next call continues it."""
+    budget ends is checkpointed and the grid stops; the next call continues it. `clock` (seconds) is what the
+    budget is measured with: the budget starts at the first `clock()` and is checked before each cell and after
+    each chunk (tests pass a clock they advance themselves)."""
     import jax
 
     from tqc_jax.config import to_dict
@@ -290,7 +292,7 @@ def run_grid(grid: GridConfig, base: Optional[TrainConfig] = None, log=print) ->
     }
     log(f"grid on {cfg0.env}: {len(todo)} cells x {grid.num_seeds} seeds: " + "; ".join(c.label for c in todo))
     t0 = time.monotonic()
-    deadline = time.time() + 60 * grid.max_minutes if grid.max_minutes is not None else None
+    deadline = clock() + 60 * grid.max_minutes if grid.max_minutes is not None else None
     for cell in todo:
         state = cell_state(grid, cell)
         if state == "done" and cell.label in previous:
@@ -299,11 +301,11 @@ def run_grid(grid: GridConfig, base: Optional[TrainConfig] = None, log=print) ->
         elif state == "done":
             raise ConfigError(f"grid cell {cell.label!r}: {cell_dir(grid, cell)} is finished but {results_path} has no "
                               "entry for it (another grid's output?); use another --out-dir")
-        elif deadline is not None and time.time() > deadline:
+        elif deadline is not None and clock() > deadline:
             log(f"[{cell.label}] not started: the grid's time budget is spent")
             break
         else:
-            entry = run_cell(cell, grid, log, deadline)
+            entry = run_cell(cell, grid, log, deadline, clock)
             if entry is None:
                 break
             log(f"[{cell.label}] done in {entry['wall_time_s']:.0f} s: final {entry['metric']} "
@@ -331,15 +333,58 @@ def write_outputs(results: Dict[str, Any], out_dir: Path) -> None:
         plots.plot_bias(biases, out_dir / "bias.png", title=f"{results['env']}: critic estimate − MC return")
 
 
+def check_results(out_dir: Path) -> None:
+    """OUT_DIR/results.json, if there, is a grid's results (the finished cells a rerun keeps)."""
+    import json
+
+    path = out_dir / "results.json"
+    if not path.exists():
+        return
+    try:
+        results = json.loads(path.read_text())
+        ok = isinstance(results, dict) and isinstance(results.get("cells", []), list)
+    except (OSError, ValueError) as e:
+        raise ConfigError(f"--out-dir {out_dir}: {path.name} is unreadable ({type(e).__name__}: {e}); move it away or "
+                          "choose another --out-dir") from None
+    if not ok:
+        raise ConfigError(f"--out-dir {out_dir}: {path.name} is not a grid's results; choose another --out-dir")
+
+
+def check_cells(grid: GridConfig, todo: List[Cell]) -> None:
+    """Refuses, before any cell runs, what `run_grid` would refuse when it reaches a cell: a cell directory
+    without checkpoint or summary, or a finished cell that OUT_DIR/results.json does not list."""
+    import json
+
+    results_path = Path(grid.out_dir) / "results.json"
+    listed = set()
+    if results_path.exists():
+        listed = {c.get("label") for c in json.loads(results_path.read_text()).get("cells", []) if isinstance(c, dict)}
+    for cell in todo:
+        state = cell_state(grid, cell)
+        if state == "broken":
+            raise ConfigError(f"grid cell {cell.label!r}: {cell_dir(grid, cell)} holds a run without a checkpoint or "
+                              "summary (stopped before its first checkpoint); delete that directory to run the cell again")
+        if state == "done" and cell.label not in listed:
+            raise ConfigError(f"grid cell {cell.label!r}: {cell_dir(grid, cell)} is finished but {results_path} has no "
+                              "entry for it (another grid's output?); use another --out-dir")
+
+
 def main(argv: Optional[Sequence[str]] = None) -> int:
-    import tyro
+    """The grid's command line. Bad input (`tqc_platform.errors.InputError`) is one line and exit status 2, before
+    anything is written; anything else keeps its traceback."""
+    from tqc_jax.cliutil import report_input_error, tyro_cli
+    from tqc_jax.runs import check_can_create
+    from tqc_platform.errors import InputError
 
     try:
-        grid = tyro.cli(GridConfig, args=None if argv is None else list(argv), prog="tqc-grid")
+        grid = tyro_cli(GridConfig, sys.argv[1:] if argv is None else list(argv), "tqc-grid")
         import envs
 
         if grid.env not in envs.list_envs():
-            envs.make(grid.env)  # raises the registry's error, which lists the valid names
+            envs.override_names(grid.env)  # resolves the name without building the env: the registry's error
+        check_can_create(Path(grid.out_dir), "--out-dir")
+        check_results(Path(grid.out_dir))
+        check_cells(grid, cells(grid))  # every cell's config, validated, and its directory usable
         if grid.dry_run:
             todo = cells(grid)
             loop = todo[0].cfg.loop
@@ -349,9 +394,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                 print("  " + c.label)
             return 0
         run_grid(grid)
-    except (ConfigError, ValueError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    except InputError as e:  # anything else is a bug: its traceback stays
+        return report_input_error(e)
     return 0
 
 
