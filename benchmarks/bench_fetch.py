@@ -284,27 +284,7 @@ def slide_variants(overrides):
     box = BoxBoxContacts(m)
     out = [("full", m, [box, gate], island), ("no_island", m, [box, gate], None), ("no_gate", m, [box], island)]
     out.append(("no_E4", prism_slide_model(it, ls), None, None))
-    cyl = cylinder_floor_slide_model(it, ls)
-    out.append(("cylinder_floor", cyl, [BoxBoxContacts(cyl), fm.table_top_gate(cyl)], ObjectIsland(cyl, fm.OBJECT_JOINT)))
     return out
-
-
-def cylinder_floor_slide_model(solver_iterations, ls_iterations):
-    """Slide's edited model with the puck's floor contact through the cylinder itself (MJX has plane-cylinder)
-    instead of the prism mesh; the rest of E4 (foot, table-top plane, hand sphere) unchanged."""
-    import mujoco
-
-    original = fm.original_model("Slide")
-    cyl = original.geom(fm.OBJECT_GEOM)
-    spec = fm.mjx_spec("Slide")
-    puck = spec.geom(fm.OBJECT_GEOM)
-    puck.type = mujoco.mjtGeom.mjGEOM_CYLINDER
-    puck.meshname = ""
-    puck.size, puck.pos, puck.quat = cyl.size.tolist(), cyl.pos.tolist(), cyl.quat.tolist()
-    model = spec.compile()
-    fm.reset_mocap_welds(model)
-    model.opt.iterations, model.opt.ls_iterations = solver_iterations, ls_iterations
-    return model
 
 
 def prism_slide_model(solver_iterations, ls_iterations):
@@ -354,10 +334,9 @@ def compare_substep_cost(tasks, num_envs, substeps, repeats, seed, overrides):
                 variants.append((f"Slide:{name}", make_step(m, mx, contact_fixes=fixes, island=island)))
         for name, step in variants:
             d = data
-            if name in ("Slide:no_E4", "Slide:cylinder_floor"):
+            if name == "Slide:no_E4":
                 # same qpos layout (bodies and joints unchanged): rebuild the data on the variant's model
-                build = prism_slide_model if name == "Slide:no_E4" else cylinder_floor_slide_model
-                m = build(overrides.get("solver_iterations", 4), overrides.get("ls_iterations", 8))
+                m = prism_slide_model(overrides.get("solver_iterations", 4), overrides.get("ls_iterations", 8))
                 d0 = mjx_lib.make_data(mjx_lib.put_model(m))
                 d = jax.vmap(lambda q, v, mp, mq: d0.replace(qpos=q, qvel=v, mocap_pos=mp, mocap_quat=mq))(
                     data.qpos, data.qvel, data.mocap_pos, data.mocap_quat)

@@ -7,24 +7,25 @@
    own spread when the object starts 1 mm away (the chaos yardstick), and the success rates.
 
 3. Substeps (``--sections substeps``, the env's ``substeps`` option): for each task and ``--substeps`` value,
-   with the fidelity tests' own measure (tests/test_fetch_env.py, imported): the per-block observation errors
-   vs the original over the steps before the hand first moves the object, and the gripper error over whole
-   episodes, on the tests' 12 random-action episodes (their keys and actions); then the scripted expert's
-   final success in our env and in the original from ``--scripted-episodes`` further reset states (with its
-   binomial standard error), the final object error vs the original and C MuJoCo's own 1 mm spread.
+   the fidelity tests themselves (tests/test_fetch_env.py, imported): their run (`compute_run`, their keys,
+   B random-action and B scripted episodes, the original from the same states) with the env built at that
+   substep count, and their per-task gates (reset, trajectories, scripted episodes, rewards) called on it:
+   pass or fail, every measured value with its bound, and the scripted expert's final success in our env
+   and in the original with its binomial standard error.
 
 Every variant is one jitted ``vmap(scan(step))`` over ``--episodes`` episodes from our reset states; on a CPU
 each compile takes 30-90 s. Results go to stdout and, with ``--out``, JSON.
 
     python benchmarks/fetch_mjx_ablation.py --episodes 16 --out docs/results/fetch/mjx_ablation_cpu.json
-    python benchmarks/fetch_mjx_ablation.py --sections substeps --substeps 20 10 5 --scripted-episodes 244 \
-        --out docs/results/fetch/substeps_cpu.json
+    python benchmarks/fetch_mjx_ablation.py --sections substeps --tasks Push --substeps 20 10 5 \
+        --out docs/results/fetch/substeps_fidelity_cpu.json
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
 import time
 from pathlib import Path
@@ -94,92 +95,58 @@ def fidelity_measure():
     return importlib.import_module("test_fetch_env")
 
 
-def substeps_fidelity(task, substeps, scripted_episodes, seed):
-    """Section 3 for one task: {substeps: measures}, with the original's runs shared by every substep count."""
+GATES = ("test_reset_observation_matches_original", "test_trajectories_track_original",
+         "test_scripted_contact_rich_episodes", "test_rewards_and_success_match_original_away_from_threshold")
+_REPORT = re.compile(r"^fidelity (.*): (\S+) \(bound (\S+), margin")
+
+
+def substeps_fidelity(task, substeps, out=None, save=lambda: None):
+    """Section 3 for one task: {substeps: measures}. The fidelity tests' own run (`compute_run`: their keys,
+    their B random-action and B scripted episodes, the original's runs from the same states) with the env
+    built at each substep count, then their per-task gates called on it; every ``fidelity ...`` line they
+    print is recorded with its bound, and whether each gate passes."""
+    import contextlib
+    import io
+
     tfe = fidelity_measure()
-    n_rand = tfe.B
-    # The fidelity tests' 12 random-action episodes (their keys and actions), then scripted ones.
-    k_reset, k_act, _ = jax.random.split(jax.random.PRNGKey(1234), 3)
-    rand_keys = jax.random.split(k_reset, n_rand)
-    rand_acts = np.asarray(jax.random.uniform(k_act, (2 * T, n_rand, 4), minval=-1.0, maxval=1.0))[:T]
-    keys = jnp.concatenate([rand_keys, jax.random.split(jax.random.PRNGKey(seed), scripted_episodes)])
-    n = n_rand + scripted_episodes
-    actions = np.zeros((T, n, 4), np.float32)
-    actions[:, :n_rand] = rand_acts
-    scripted = jnp.arange(n) >= n_rand
-    has_object = fm.task_spec(task).has_object
-
-    orig = original_env(task)
-    reference = None
-    out = {}
+    out = {} if out is None else out
     for ns in substeps:
-        env = make_fetch(task, substeps=ns)
+        tfe.make_fetch = lambda t, _ns=ns, **kw: make_fetch(t, substeps=_ns, **kw)
         t0 = time.perf_counter()
-        s0 = jax.jit(jax.vmap(env.reset))(keys)
-        _, (obs, _, succ) = tfe._rollout_fn(env)(s0, jnp.asarray(actions), scripted)
-        obs = {k: np.asarray(v) for k, v in obs.items()}
+        run = tfe.compute_run(task)
         wall = time.perf_counter() - t0
-        ours = np.concatenate([np.asarray(s0.obs["observation"])[None], obs["observation"]], axis=0)  # (T+1, n, D)
-        if reference is None:  # the reset states do not depend on the substeps: the original runs once
-            q0, v0, g0 = (np.asarray(x) for x in (s0.data.qpos, s0.data.qvel, s0.obs["desired_goal"]))
-            rand = [tfe.original_rollout(orig, task, q0[b], v0[b], g0[b], rand_acts[:, b]) for b in range(n_rand)]
-            script = [tfe.original_scripted(orig, task, q0[b], v0[b], g0[b]) for b in range(n_rand, n)]
-            shifted = []
-            if has_object:
-                for b in range(n_rand, n):
-                    q = q0[b].astype(np.float64).copy()
-                    q[env._obj_qpos] += 1e-3
-                    shifted.append(tfe.original_scripted(orig, task, q, v0[b], g0[b]))
-            reference = (np.stack([r["observation"] for r in rand], axis=1), script, shifted)
-        theirs, script, shifted = reference
-
-        # The fidelity tests' measure (test_trajectories_track_original).
-        window = np.arange(T + 1)[:, None] < tfe._undisturbed_steps(task, theirs)[None, :]
-        mine = ours[:, :n_rand]
-        errs = tfe._errors(task, np.where(window[..., None], mine, 0.0), np.where(window[..., None], theirs, 0.0))
-        tol = {"pos": tfe.POS_TOL, "obj": tfe.POS_TOL, "vel": tfe.VEL_TOL, "rot": tfe.ROT_TOL}
-        over = {k: v for k, v in errs.items() if v > tol[tfe._TOL_BY_BLOCK[k]]}
-        grip_episode = float(np.linalg.norm(mine[..., :3] - theirs[..., :3], axis=-1).max())
-
-        # Scripted expert: final success, ours vs the original, same reset states.
-        succ_ours = np.asarray(succ)[-1, n_rand:]
-        succ_orig = np.array([s for _, s in script])
-        row = {
-            "undisturbed_steps": int(window.sum()),
-            "block_errors": errs,
-            "blocks_over_test_tolerance": over,
-            "grip_episode_error": grip_episode,
-            "grip_episode_over_test_tolerance": grip_episode > tfe.GRIP_TOL_EPISODE,
-            "scripted_episodes": int(scripted_episodes),
-            "scripted_success_ours": float(succ_ours.mean()),
-            "scripted_success_original": float(succ_orig.mean()),
-            "scripted_success_se_ours": float(np.sqrt(succ_ours.mean() * (1 - succ_ours.mean()) / scripted_episodes)),
-            "scripted_success_se_original": float(np.sqrt(succ_orig.mean() * (1 - succ_orig.mean()) / scripted_episodes)),
-            "scripted_success_both": float(np.mean(succ_ours * succ_orig)),
-            "compile_and_run_s": wall,
-        }
-        scripted_obs = ours[:, n_rand:]
-        final_theirs = np.stack([o[-1] for o, _ in script])
-        row["scripted_grip_error_max"] = float(
-            np.linalg.norm(np.stack([o[:, :3] for o, _ in script], axis=1) - scripted_obs[..., :3], axis=-1).max())
-        if has_object:
-            final = np.linalg.norm(scripted_obs[-1, :, 3:6] - final_theirs[:, 3:6], axis=-1)
-            spread = np.linalg.norm(np.stack([o[-1, 3:6] for o, _ in shifted]) - final_theirs[:, 3:6], axis=-1)
-            row.update(
-                scripted_object_final_error_median=float(np.median(final)),
-                scripted_object_final_error_max=float(final.max()),
-                c_spread_1mm_median=float(np.median(spread)),
-                travel_ours=float(np.linalg.norm(scripted_obs[-1, :, 3:6] - scripted_obs[0, :, 3:6], axis=-1).mean()),
-                travel_original=float(np.linalg.norm(final_theirs[:, 3:6] - scripted_obs[0, :, 3:6], axis=-1).mean()),
-            )
+        row = {"gates": {}, "measures": {}, "compute_run_s": wall, "times": run["times"]}
+        for gate in GATES:
+            buf = io.StringIO()
+            try:
+                with contextlib.redirect_stdout(buf):
+                    getattr(tfe, gate)(run)
+                row["gates"][gate] = "pass"
+            except AssertionError as e:
+                row["gates"][gate] = "FAIL: " + str(e).splitlines()[0][:200]
+            for line in buf.getvalue().splitlines():
+                m = _REPORT.match(line.strip())
+                if m:
+                    row["measures"][m.group(1)] = {"value": float(m.group(2)), "bound": float(m.group(3))}
+        succ_ours = np.asarray(run["scripted_success_ours"], float)
+        succ_orig = np.array([s for _, s in run["scripted_orig"]], float)
+        n = len(succ_ours)
+        row.update(
+            scripted_episodes=n,
+            scripted_success_ours=float(succ_ours.mean()),
+            scripted_success_original=float(succ_orig.mean()),
+            scripted_success_se_ours=float(np.sqrt(succ_ours.mean() * (1 - succ_ours.mean()) / n)),
+            scripted_success_se_original=float(np.sqrt(succ_orig.mean() * (1 - succ_orig.mean()) / n)),
+            scripted_success_agree=float(np.mean(succ_ours == succ_orig)),
+        )
         out[ns] = row
-        summary = ", ".join(f"{k} {v:.1e}" for k, v in errs.items())
-        print(f"{task:<13} substeps {ns:>2}: {summary}; gripper whole episodes {grip_episode:.1e}"
-              f"{' OVER ' + str(sorted(over)) if over else ''}; scripted success ours {row['scripted_success_ours']:.3f} "
-              f"original {row['scripted_success_original']:.3f} (se {row['scripted_success_se_original']:.3f}, "
-              f"n={scripted_episodes})"
-              + (f"; final object error median {row['scripted_object_final_error_median']:.4f} m (C 1 mm spread "
-                 f"{row['c_spread_1mm_median']:.4f} m)" if has_object else "") + f" [{wall:.0f}s]", flush=True)
+        save()
+        failed = [g for g, v in row["gates"].items() if v != "pass"]
+        print(f"{task:<13} substeps {ns:>2}: gates {'all pass' if not failed else 'FAIL ' + str(failed)}; "
+              f"scripted success ours {row['scripted_success_ours']:.3f} original "
+              f"{row['scripted_success_original']:.3f} (n={n}) [{wall:.0f}s]", flush=True)
+        for label, m in row["measures"].items():
+            print(f"    {label}: {m['value']:.3g} (bound {m['bound']:.3g})", flush=True)
     return out
 
 
@@ -193,13 +160,10 @@ def main(argv=None):
                    help="solver/line-search iteration pairs for the Push comparison")
     p.add_argument("--tasks", nargs="+", choices=list(TASKS), default=list(TASKS), help="tasks of section 3")
     p.add_argument("--substeps", nargs="+", type=int, default=[20, 10, 5], help="substep counts of section 3")
-    p.add_argument("--scripted-episodes", type=int, default=244, help="scripted episodes per task in section 3")
     p.add_argument("--out", type=Path, default=None)
     args = p.parse_args(argv)
     if args.episodes <= 0:
         p.error(f"--episodes must be positive, got {args.episodes}")
-    if args.scripted_episodes <= 0:
-        p.error(f"--scripted-episodes must be positive, got {args.scripted_episodes}")
     for n in args.substeps:
         try:
             fm.check_substeps(n)
@@ -213,8 +177,8 @@ def main(argv=None):
         results["load_average_at_start"] = os.getloadavg()
         results["substeps"] = {}
         for task in args.tasks:
-            results["substeps"][task] = substeps_fidelity(task, args.substeps, args.scripted_episodes, args.seed)
-            _write(args.out, results)
+            results["substeps"][task] = {}
+            substeps_fidelity(task, args.substeps, out=results["substeps"][task], save=lambda: _write(args.out, results))
         results["load_average_at_end"] = os.getloadavg()
     if "jdotv" in args.sections:
         reach_jdotv(args, results)
