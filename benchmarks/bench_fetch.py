@@ -290,8 +290,6 @@ def slide_variants(overrides):
 def prism_slide_model(solver_iterations, ls_iterations):
     """Slide's edited model without E4: the puck a plain 16-gon prism mesh that touches the table box and the
     hand directly (all margins 0, as MJX requires for mesh pairs). Same bodies and joints, so states copy."""
-    import mujoco
-
     spec = fm.mjx_spec("Slide")
     for name in (fm.PUCK_FOOT_GEOM, fm.TABLE_TOP_GEOM, fm.PUCK_HAND_GEOM):
         spec.delete(spec.geom(name))

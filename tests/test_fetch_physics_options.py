@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import envs  # noqa: F401  (sets the CPU XLA flag before any JAX computation)
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 
