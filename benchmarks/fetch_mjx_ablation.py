@@ -123,7 +123,7 @@ def substeps_fidelity(task, substeps, out=None, save=lambda: None):
                     getattr(tfe, gate)(run)
                 row["gates"][gate] = "pass"
             except AssertionError as e:
-                row["gates"][gate] = "FAIL: " + str(e).splitlines()[0][:200]
+                row["gates"][gate] = "FAIL: " + (str(e).splitlines() or ["(an assert without a message)"])[0][:200]
             for line in buf.getvalue().splitlines():
                 m = _REPORT.match(line.strip())
                 if m:
