@@ -6,16 +6,26 @@
    (solver, line-search) iteration counts: the final object position error vs the original, next to C MuJoCo's
    own spread when the object starts 1 mm away (the chaos yardstick), and the success rates.
 
+3. Substeps (``--sections substeps``, the env's ``substeps`` option): for each task and ``--substeps`` value,
+   the fidelity tests themselves (tests/test_fetch_env.py, imported): their run (`compute_run`, their keys,
+   B random-action and B scripted episodes, the original from the same states) with the env built at that
+   substep count, and their per-task gates (reset, trajectories, scripted episodes, rewards) called on it:
+   pass or fail, every measured value with its bound, and the scripted expert's final success in our env
+   and in the original with its binomial standard error.
+
 Every variant is one jitted ``vmap(scan(step))`` over ``--episodes`` episodes from our reset states; on a CPU
 each compile takes 30-90 s. Results go to stdout and, with ``--out``, JSON.
 
     python benchmarks/fetch_mjx_ablation.py --episodes 16 --out docs/results/fetch/mjx_ablation_cpu.json
+    python benchmarks/fetch_mjx_ablation.py --sections substeps --tasks Push --substeps 20 10 5 \
+        --out docs/results/fetch/substeps_fidelity_cpu.json
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
 import time
 from pathlib import Path
@@ -29,11 +39,13 @@ import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 from mujoco import mjx  # noqa: E402
 
-from envs.fetch import make_fetch  # noqa: E402
+from envs.fetch import TASKS, make_fetch  # noqa: E402
+from envs.fetch import model as fm  # noqa: E402
 from envs.fetch.original import original_env, run_episode  # noqa: E402
 from envs.fetch.scripted import scripted_policy  # noqa: E402
 
 T = 50
+SECTIONS = ("jdotv", "iterations", "substeps")
 
 
 def _rollout(env, scripted):
@@ -73,19 +85,116 @@ def run_variant(task, episodes, scripted, seed, plain_mjx=False, **overrides):
     return env, s0, np.asarray(actions), obs, wall
 
 
+def fidelity_measure():
+    """tests/test_fetch_env.py as a module: the fidelity tests' rollout, error measure and tolerances."""
+    import importlib
+
+    tests = str(Path(__file__).resolve().parents[1] / "tests")
+    if tests not in sys.path:
+        sys.path.insert(0, tests)
+    return importlib.import_module("test_fetch_env")
+
+
+GATES = ("test_reset_observation_matches_original", "test_trajectories_track_original",
+         "test_scripted_contact_rich_episodes", "test_rewards_and_success_match_original_away_from_threshold")
+_REPORT = re.compile(r"^fidelity (.*): (\S+) \(bound (\S+), margin")
+
+
+def substeps_fidelity(task, substeps, out=None, save=lambda: None):
+    """Section 3 for one task: {substeps: measures}. The fidelity tests' own run (`compute_run`: their keys,
+    their B random-action and B scripted episodes, the original's runs from the same states) with the env
+    built at each substep count, then their per-task gates called on it; every ``fidelity ...`` line they
+    print is recorded with its bound, and whether each gate passes."""
+    import contextlib
+    import io
+
+    tfe = fidelity_measure()
+    out = {} if out is None else out
+    for ns in substeps:
+        tfe.make_fetch = lambda t, _ns=ns, **kw: make_fetch(t, substeps=_ns, **kw)
+        t0 = time.perf_counter()
+        run = tfe.compute_run(task)
+        wall = time.perf_counter() - t0
+        row = {"gates": {}, "measures": {}, "compute_run_s": wall, "times": run["times"]}
+        for gate in GATES:
+            buf = io.StringIO()
+            try:
+                with contextlib.redirect_stdout(buf):
+                    getattr(tfe, gate)(run)
+                row["gates"][gate] = "pass"
+            except AssertionError as e:
+                row["gates"][gate] = "FAIL: " + (str(e).splitlines() or ["(an assert without a message)"])[0][:200]
+            for line in buf.getvalue().splitlines():
+                m = _REPORT.match(line.strip())
+                if m:
+                    row["measures"][m.group(1)] = {"value": float(m.group(2)), "bound": float(m.group(3))}
+        succ_ours = np.asarray(run["scripted_success_ours"], float)
+        succ_orig = np.array([s for _, s in run["scripted_orig"]], float)
+        n = len(succ_ours)
+        row.update(
+            scripted_episodes=n,
+            scripted_success_ours=float(succ_ours.mean()),
+            scripted_success_original=float(succ_orig.mean()),
+            scripted_success_se_ours=float(np.sqrt(succ_ours.mean() * (1 - succ_ours.mean()) / n)),
+            scripted_success_se_original=float(np.sqrt(succ_orig.mean() * (1 - succ_orig.mean()) / n)),
+            scripted_success_agree=float(np.mean(succ_ours == succ_orig)),
+        )
+        out[ns] = row
+        save()
+        failed = [g for g, v in row["gates"].items() if v != "pass"]
+        print(f"{task:<13} substeps {ns:>2}: gates {'all pass' if not failed else 'FAIL ' + str(failed)}; "
+              f"scripted success ours {row['scripted_success_ours']:.3f} original "
+              f"{row['scripted_success_original']:.3f} (n={n}) [{wall:.0f}s]", flush=True)
+        for label, m in row["measures"].items():
+            print(f"    {label}: {m['value']:.3g} (bound {m['bound']:.3g})", flush=True)
+    return out
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--sections", nargs="+", choices=SECTIONS, default=["jdotv", "iterations"],
+                   help="which comparisons to run (substeps: section 3, not run by default)")
     p.add_argument("--episodes", type=int, default=16)
     p.add_argument("--seed", type=int, default=3)
     p.add_argument("--iterations", nargs="+", default=["4/8", "16/16", "100/50"],
                    help="solver/line-search iteration pairs for the Push comparison")
+    p.add_argument("--tasks", nargs="+", choices=list(TASKS), default=list(TASKS), help="tasks of section 3")
+    p.add_argument("--substeps", nargs="+", type=int, default=[20, 10, 5], help="substep counts of section 3")
     p.add_argument("--out", type=Path, default=None)
     args = p.parse_args(argv)
     if args.episodes <= 0:
         p.error(f"--episodes must be positive, got {args.episodes}")
+    for n in args.substeps:
+        try:
+            fm.check_substeps(n)
+        except ValueError as e:
+            p.error(str(e))
     results = {"jax": jax.__version__, "mujoco": mujoco.__version__, "device": str(jax.devices()[0]),
-               "episodes": args.episodes, "seed": args.seed}
+               "episodes": args.episodes, "seed": args.seed, "sections": args.sections}
+    if "substeps" in args.sections:
+        import os
 
+        results["load_average_at_start"] = os.getloadavg()
+        results["substeps"] = {}
+        for task in args.tasks:
+            results["substeps"][task] = {}
+            substeps_fidelity(task, args.substeps, out=results["substeps"][task], save=lambda: _write(args.out, results))
+        results["load_average_at_end"] = os.getloadavg()
+    if "jdotv" in args.sections:
+        reach_jdotv(args, results)
+    if "iterations" in args.sections:
+        push_iterations(args, results)
+    _write(args.out, results)
+    return results
+
+
+def _write(out, results):
+    if out:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(results, indent=2, default=str))
+
+
+def reach_jdotv(args, results):
     # 1. J̇v term on Reach.
     orig = original_env("Reach")
     reach = {}
@@ -107,6 +216,8 @@ def main(argv=None):
               f"max {errs.max():.2e} m", flush=True)
     results["reach_jdotv"] = reach
 
+
+def push_iterations(args, results):
     # 2. Solver iterations on Push (scripted).
     orig = original_env("Push")
     push = {}
@@ -135,10 +246,6 @@ def main(argv=None):
               f"C spread under a 1 mm shift, median {shift_done:.4f} m", flush=True)
     results["push_iterations"] = push
     results["push_c_spread_1mm_median"] = shift_done
-    if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps(results, indent=2))
-    return results
 
 
 if __name__ == "__main__":
