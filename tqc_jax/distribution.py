@@ -231,6 +231,14 @@ def summary(data: Dict[str, Any]) -> Dict[str, float]:
 
 
 # ------------------------------------------------------------------------------------------------ figure
+def _label(ax, title: str, xlabel: str, ylabel: str, legend_size: int) -> None:
+    ax.set_title(title, fontsize=9)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.legend(fontsize=legend_size)
+    ax.grid(alpha=0.3)
+
+
 def plot_distribution(data: Dict[str, Any], path, title: str = "") -> Path:
     import matplotlib
     from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -247,12 +255,9 @@ def plot_distribution(data: Dict[str, Any], path, title: str = "") -> Path:
         if cut < len(levels):
             ax_ep.plot(levels[cut - 1:], atoms[cut - 1:], linestyle=":", linewidth=1, color=colour)
             ax_ep.plot(levels[cut:], atoms[cut:], marker="x", markersize=6, linestyle="none", color=colour)
-    ax_ep.set_title(f"pooled atoms along one episode (return {data['episode_return']:.2f}, {data['episode_length']} "
-                    f"steps)\nx: the top {data['n_truncated']}, which the critic target drops", fontsize=9)
-    ax_ep.set_xlabel("quantile level (i + 1/2) / (C N)")
-    ax_ep.set_ylabel("return (atom value)")
-    ax_ep.legend(fontsize=8)
-    ax_ep.grid(alpha=0.3)
+    _label(ax_ep, f"pooled atoms along one episode (return {data['episode_return']:.2f}, {data['episode_length']} "
+           f"steps)\nx: the top {data['n_truncated']}, which the critic target drops",
+           "quantile level (i + 1/2) / (C N)", "return (atom value)", legend_size=8)
 
     start = data["start_atoms"]
     ax_cal.plot(levels[:cut], start[:cut], marker="o", markersize=4, linestyle="none", color="tab:blue",
@@ -265,12 +270,9 @@ def plot_distribution(data: Dict[str, Any], path, title: str = "") -> Path:
         ax_cal.step((np.arange(r.size) + 0.5) / r.size, r, where="mid", color=colour, linewidth=1.3,
                     label=f"{name}, {r.size} episodes (mean {np.mean(r):.2f})")
     trunc = data["mc_truncated_fraction"]
-    ax_cal.set_title(f"start state: critics vs Monte-Carlo returns from it\n(gamma {data['gamma']}, alpha "
-                     f"{data['alpha']:.3g}, time-limited MC episodes {trunc:.0%})", fontsize=9)
-    ax_cal.set_xlabel("quantile level")
-    ax_cal.set_ylabel("discounted return")
-    ax_cal.legend(fontsize=7)
-    ax_cal.grid(alpha=0.3)
+    _label(ax_cal, f"start state: critics vs Monte-Carlo returns from it\n(gamma {data['gamma']}, alpha "
+           f"{data['alpha']:.3g}, time-limited MC episodes {trunc:.0%})", "quantile level", "discounted return",
+           legend_size=7)
     if title:
         fig.suptitle(title, fontsize=10)
     fig.tight_layout()
