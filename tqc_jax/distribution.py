@@ -34,6 +34,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from tqc_jax.evaluation import rollout
 from tqc_jax.logger import save_png_atomic
 from tqc_platform.errors import InputValueError
 
@@ -95,16 +96,14 @@ def _episode(loop, agent_state, key):
     env, tqc = loop.eval_env, loop.agent
     s0 = env.reset(key)
 
-    def body(c, _):
-        s, alive = c
-        obs = flat_obs(s.obs)[None]
-        a = tqc.act(agent_state, obs, deterministic=True)
-        atoms = tqc.critic_atoms(agent_state, obs, a)[:, 0]
-        nxt = env.step(s, a[0])
-        done = jnp.maximum(nxt.terminated, nxt.truncated)
-        return (nxt, alive * (1.0 - done)), {"atoms": atoms, "alive": alive, "reward": nxt.reward, "action": a[0]}
+    def act(s, t, x):
+        return tqc.act(agent_state, flat_obs(s.obs)[None], deterministic=True)[0], None
 
-    _, out = jax.lax.scan(body, (s0, jnp.ones((), jnp.float32)), None, length=env.episode_length)
+    def record(acc, step):
+        atoms = tqc.critic_atoms(agent_state, flat_obs(step.state.obs)[None], step.action[None])[:, 0]
+        return acc, {"atoms": atoms, "alive": step.alive, "reward": step.next.reward, "action": step.action}
+
+    _, out, _ = rollout(env.step, s0, act, record, None, env.episode_length)
     return s0, out
 
 
@@ -165,22 +164,21 @@ def mc_returns(loop, agent_state, s0, a0, key, n: int):
     states = redraw_env_keys(states, k_env)
     zeros = jnp.zeros((n,), jnp.float32)
 
-    def body(c, xs):
-        s, alive, disc, g, g_soft, truncated = c
-        t, k = xs
+    def act(s, t, k):  # aux: log pi(a | s)
         a, log_prob = tqc.sample(agent_state, flat_obs(s.obs), k)
-        first = t == 0
-        a = jnp.where(first, jnp.broadcast_to(a0, a.shape), a)
-        nxt = jax.vmap(env.step)(s, a)
-        g = g + alive * disc * nxt.reward
-        g_soft = g_soft + alive * disc * (nxt.reward - jnp.where(first, 0.0, alpha * log_prob))
-        done = jnp.maximum(nxt.terminated, nxt.truncated)
-        truncated = jnp.where((alive > 0) & (done > 0), (nxt.terminated == 0).astype(jnp.float32), truncated)
-        return (nxt, alive * (1.0 - done), disc * gamma, g, g_soft, truncated), None
+        return jnp.where(t == 0, jnp.broadcast_to(a0, a.shape), a), log_prob
 
-    steps = jnp.arange(env.episode_length)
-    init = (states, zeros + 1.0, jnp.ones((), jnp.float32), zeros, zeros, zeros)
-    (_, alive, _, g, g_soft, truncated), _ = jax.lax.scan(body, init, (steps, jax.random.split(k_act, env.episode_length)))
+    def record(acc, step):
+        disc, g, g_soft, truncated = acc
+        r, first = step.next.reward, step.t == 0
+        g = g + step.alive * disc * r
+        g_soft = g_soft + step.alive * disc * (r - jnp.where(first, 0.0, alpha * step.aux))
+        truncated = jnp.where(step.ending, (step.next.terminated == 0).astype(jnp.float32), truncated)
+        return (disc * gamma, g, g_soft, truncated), None
+
+    init = (jnp.ones((), jnp.float32), zeros, zeros, zeros)
+    (_, g, g_soft, truncated), _, alive = rollout(jax.vmap(env.step), states, act, record, init, env.episode_length,
+                                                  xs=jax.random.split(k_act, env.episode_length))
     return g, g_soft, jnp.maximum(truncated, alive)
 
 
@@ -233,6 +231,14 @@ def summary(data: Dict[str, Any]) -> Dict[str, float]:
 
 
 # ------------------------------------------------------------------------------------------------ figure
+def _label(ax, title: str, xlabel: str, ylabel: str, legend_size: int) -> None:
+    ax.set_title(title, fontsize=9)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.legend(fontsize=legend_size)
+    ax.grid(alpha=0.3)
+
+
 def plot_distribution(data: Dict[str, Any], path, title: str = "") -> Path:
     import matplotlib
     from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -249,12 +255,9 @@ def plot_distribution(data: Dict[str, Any], path, title: str = "") -> Path:
         if cut < len(levels):
             ax_ep.plot(levels[cut - 1:], atoms[cut - 1:], linestyle=":", linewidth=1, color=colour)
             ax_ep.plot(levels[cut:], atoms[cut:], marker="x", markersize=6, linestyle="none", color=colour)
-    ax_ep.set_title(f"pooled atoms along one episode (return {data['episode_return']:.2f}, {data['episode_length']} "
-                    f"steps)\nx: the top {data['n_truncated']}, which the critic target drops", fontsize=9)
-    ax_ep.set_xlabel("quantile level (i + 1/2) / (C N)")
-    ax_ep.set_ylabel("return (atom value)")
-    ax_ep.legend(fontsize=8)
-    ax_ep.grid(alpha=0.3)
+    _label(ax_ep, f"pooled atoms along one episode (return {data['episode_return']:.2f}, {data['episode_length']} "
+           f"steps)\nx: the top {data['n_truncated']}, which the critic target drops",
+           "quantile level (i + 1/2) / (C N)", "return (atom value)", legend_size=8)
 
     start = data["start_atoms"]
     ax_cal.plot(levels[:cut], start[:cut], marker="o", markersize=4, linestyle="none", color="tab:blue",
@@ -267,12 +270,9 @@ def plot_distribution(data: Dict[str, Any], path, title: str = "") -> Path:
         ax_cal.step((np.arange(r.size) + 0.5) / r.size, r, where="mid", color=colour, linewidth=1.3,
                     label=f"{name}, {r.size} episodes (mean {np.mean(r):.2f})")
     trunc = data["mc_truncated_fraction"]
-    ax_cal.set_title(f"start state: critics vs Monte-Carlo returns from it\n(gamma {data['gamma']}, alpha "
-                     f"{data['alpha']:.3g}, time-limited MC episodes {trunc:.0%})", fontsize=9)
-    ax_cal.set_xlabel("quantile level")
-    ax_cal.set_ylabel("discounted return")
-    ax_cal.legend(fontsize=7)
-    ax_cal.grid(alpha=0.3)
+    _label(ax_cal, f"start state: critics vs Monte-Carlo returns from it\n(gamma {data['gamma']}, alpha "
+           f"{data['alpha']:.3g}, time-limited MC episodes {trunc:.0%})", "quantile level", "discounted return",
+           legend_size=7)
     if title:
         fig.suptitle(title, fontsize=10)
     fig.tight_layout()
