@@ -72,22 +72,22 @@ def run_mode(mode: str, algo: str):
 
     cfgs = configs()
     if mode == "single":
-        carry, hist = Trainer(cfgs[f"toy_{algo}"]).run()
+        carry, hist = Trainer(cfgs[f"toy_{algo}"]).train()
         return [hist], carry.agent
     if mode == "seeds":
-        carry, hists = SeedTrainer(Trainer(cfgs[f"toy_{algo}"]), 3).run()
+        carry, hists = SeedTrainer(Trainer(cfgs[f"toy_{algo}"]), 3).train()
         return hists, carry.agent
     if mode == "devices":
         from tqc_jax.parallel import DataParallelTrainer
 
-        carry, hist = DataParallelTrainer(cfgs[f"toy_{algo}"], devices=2).run()
+        carry, hist = DataParallelTrainer(cfgs[f"toy_{algo}"], devices=2).train()
         return [hist], carry.agent
     if mode == "host":
         from tqc_jax.host_loop import HostTrainer
 
         ht = HostTrainer(cfgs[f"host_{algo}"], "FetchReach-v4")
         try:
-            carry, hist = ht.run()
+            carry, hist = ht.train()
         finally:
             ht.close()
         return [hist], carry.agent

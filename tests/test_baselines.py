@@ -111,7 +111,7 @@ def test_tiny_training_run_of_each_algo(algo):
                       loop=LoopConfig(num_envs=4, total_steps=2400, learning_starts=40, batch_size=64,
                                       grad_updates_per_step=4, steps_per_chunk=100, eval_every=0, num_eval_envs=2))
     trainer = Trainer(cfg, env=toy_envs.CountingEnv(episode_length=5, horizon=1e9))
-    carry, history = trainer.run()
+    carry, history = trainer.train()
     assert len(history) == 6 and history[-1]["eval_return"] == pytest.approx(5.0)
     q = trainer.loop.agent.q_values(carry.agent.critic_params, jnp.zeros((1, 2)), jnp.zeros((1, 1)))
     assert 8.0 < float(q.mean()) < 12.0, q

@@ -69,7 +69,7 @@ def run_a(tmp_path_factory):
         ckpt.save(step, carry, meta)  # the next chunk donates `carry`: save must have copied it
         saved[step] = (host_copy(carry), json.loads(json.dumps(meta)))
 
-    carry, history = trainer.run(on_chunk=on_chunk)
+    carry, history = trainer.train(on_chunk=on_chunk)
     ckpt.close()
     return dict(trainer=trainer, directory=directory, carry=carry, history=history, saved=saved)
 
@@ -112,7 +112,7 @@ def test_resume_is_equivalent_to_an_uninterrupted_run(run_a):
     fresh = Trainer(make_cfg(), env=toy_envs.PointGoalEnv())
     carry, meta = Checkpointer(run_a["directory"]).restore(fresh.init(), step=half)
     assert int(carry.vec_step) * 4 == half and int(carry.buffer.insert_count) == half // 4
-    carry, history = fresh.run(carry)
+    carry, history = fresh.train(carry)
     resumed = strip_timing(meta["history"]) + strip_timing(history)
     assert resumed == strip_timing(run_a["history"])
     assert "eval_success" in history[-1] and "critic_loss" in history[-1]

@@ -19,7 +19,7 @@ def reach_run():
                         steps_per_chunk=60, eval_every=120, num_eval_envs=2),
     )
     ht = HostTrainer(cfg, "FetchReach-v4")
-    carry, history = ht.run()
+    carry, history = ht.train()
     yield ht, carry, history
     ht.close()
 

@@ -25,6 +25,6 @@ def test_inverted_pendulum_reaches_900():
             evals.append((step, m["eval_return"]))
         return bool(evals) and evals[-1][1] >= 900
 
-    trainer.run(on_chunk=on_chunk)
+    trainer.train(on_chunk=on_chunk)
     print("eval returns (env step, return):", evals)
     assert evals and evals[-1][1] >= 900, evals

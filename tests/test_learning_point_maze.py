@@ -33,6 +33,6 @@ def test_point_maze_umaze_reaches_090_success():
             evals.append((step, round(m["eval_success"], 3)))
         return bool(evals) and evals[-1][1] >= 0.9
 
-    trainer.run(on_chunk=on_chunk)
+    trainer.train(on_chunk=on_chunk)
     print("eval success (env step, rate over 64 episodes):", evals)
     assert evals and evals[-1][1] >= 0.9, evals

@@ -41,7 +41,7 @@ def test_make_train_is_the_trainer_run(algo):
     hist = jax.device_get(hist)
 
     trainer = Trainer(cfg)
-    ref_carry, ref_hist = driver.run(trainer)
+    ref_carry, ref_hist = driver.train_chunks(trainer)
     ref_hist = ref_hist[0]
 
     # the same parameters, optimiser states, normaliser, buffer and keys, bit for bit

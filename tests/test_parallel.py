@@ -237,7 +237,7 @@ np.testing.assert_array_equal(np.asarray(carry.key)[0], np.asarray(single.key))
 for a, b in zip(jax.tree_util.tree_leaves(single.agent), jax.tree_util.tree_leaves(carry.agent)):
     np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
-carry, history = dp.run(carry)
+carry, history = dp.train(carry)
 check_layout(carry)
 assert dp.chunk_program._cache_size() == 1, "one compilation for all chunks (evaluations included)"
 assert [h["env_steps"] for h in history] == [100, 200, 300]
@@ -261,7 +261,7 @@ assert not np.array_equal(g[0], g[1])
 for algo in ("sac", "td3"):
     bcfg = dataclasses.replace(goal_cfg(total_steps=200), algo=algo, agent=agent_config_for(algo, SMALL))
     bt = DataParallelTrainer(bcfg, env=toy_envs.PointGoalEnv())
-    bc, bh = bt.run()
+    bc, bh = bt.train()
     assert bh[-1]["updates"] == 50 and np.isfinite(bh[-1]["critic_loss"]), (algo, bh[-1])
     for leaf in jax.tree_util.tree_leaves(bc.agent):
         s = shards(leaf)
@@ -297,7 +297,7 @@ ccfg = TrainConfig(env="counting", agent=agent, loop=LoopConfig(
 q = {}
 for n in (1, 2):
     t = DataParallelTrainer(ccfg, env=toy_envs.CountingEnv(episode_length=1000, terminate_at=5), devices=devs[:n])
-    c, h = t.run()
+    c, h = t.train()
     atoms = t.loop.agent.critic_atoms(c.agent, jnp.array([[0.0, 0.0], [0.8, 0.0]]), jnp.zeros((2, 1)))
     q[n] = np.asarray(atoms.mean(axis=(0, 2)))
     assert h[-1]["train_return"] == 5.0
@@ -350,7 +350,7 @@ for n_eval, k in ((3, 1), (6, 1), (6, 2)):
         for i, s in enumerate(et.seeds):
             want[step, s] = {kk: float(v) for kk, v in reference(agent_of(c.agent, i), eval_key(s, step)).items()}
 
-    ec, eh = et.run(on_chunk=hook)
+    ec, eh = et.train(on_chunk=hook)
     hists = eh if k > 1 else [eh]
     for s, hist in zip(et.seeds, hists):
         evaluated = [h for h in hist if "eval_return" in h]

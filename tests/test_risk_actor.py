@@ -118,7 +118,7 @@ def check_trained(agent, metrics, reference_agent):
 
 def test_risk_alpha_trains_single(mean_run):
     trainer = Trainer(cfg(0.25))
-    carry, history = trainer.run()
+    carry, history = trainer.train()
     assert trainer.env_steps(carry) == 300 and int(carry.agent.step) > 0
     check_trained(carry.agent, history[-1], mean_run[0].agent)
     assert "eval_success" in history[-1]
@@ -128,7 +128,7 @@ def test_risk_alpha_trains_seeds(mean_run):
     from tqc_jax.programs import SeedTrainer, select_seed
 
     st = SeedTrainer(Trainer(cfg(0.25)), 2)
-    carry, histories = st.run()
+    carry, histories = st.train()
     assert st.env_steps(carry) == 300
     for i, h in enumerate(histories):
         assert h[-1]["seed"] == st.seeds[i]
@@ -159,8 +159,8 @@ def test_risk_alpha_trains_host_env():
     ht = HostTrainer(c, "Pendulum-v1")
     ref_ht = HostTrainer(c.replace(agent=dataclasses.replace(c.agent, risk_alpha=1.0)), "Pendulum-v1")
     try:
-        carry, history = ht.run()
-        ref, _ = ref_ht.run()
+        carry, history = ht.train()
+        ref, _ = ref_ht.train()
     finally:
         ht.close()
         ref_ht.close()

@@ -35,7 +35,7 @@ def trainer():
 @pytest.fixture(scope="module")
 def seed_run(trainer):
     st = SeedTrainer(trainer, K)
-    carry, histories = st.run()
+    carry, histories = st.train()
     return trainer, st, carry, histories
 
 
@@ -71,7 +71,7 @@ def test_seed_i_matches_the_single_seed_run(seed_run):
     trainer, st, carry, histories = seed_run
     i = 1
     s = st.seeds[i]  # what `--seed s` does: init and eval keys from s
-    single, hist = Trainer(CFG, seed=s).run()
+    single, hist = Trainer(CFG, seed=s).train()
     for x, y in zip(_leaves(single.agent), _leaves(select_seed(carry.agent, i))):
         np.testing.assert_allclose(x, y, rtol=1e-4, atol=1e-5)
     for a, b in zip(hist, histories[i]):
@@ -97,7 +97,7 @@ def test_each_seeds_evaluation_is_its_separate_rollout():
         for i, s in enumerate(st.seeds):
             want[step, s] = {k: float(v) for k, v in reference(select_seed(carry.agent, i), eval_key(s, step)).items()}
 
-    carry, histories = st.run(on_chunk=hook)
+    carry, histories = st.train(on_chunk=hook)
     lengths = []
     for s, hist in zip(st.seeds, histories):
         evaluated = [h for h in hist if "eval_return" in h]

@@ -64,7 +64,7 @@ def test_the_training_program_traces_the_physics_once():
     compiled = dict(toy_envs.TRACES)
     again = trainer.compile(carry)
     assert set(again.compile_times) == {"chunk"} and again.chunk_program is not program.chunk_program
-    carry, history = program.run(carry)
+    carry, history = program.train(carry)
     assert ["eval_return" in h for h in history] == [False, True, True]
     carry, [ev] = program.evaluate(carry, 1200)
     assert ev == {k: history[-1][k] for k in ev}  # the same episodes as the run's final evaluation
@@ -96,7 +96,7 @@ def test_in_program_evaluation_is_the_separate_rollout(num_eval_envs):
     def hook(carry, step, m):  # the carry is still valid here: the next chunk has not taken it yet
         want[step] = {k: float(v) for k, v in reference(carry.agent, eval_key(2, step)).items()}
 
-    carry, history = trainer.run(on_chunk=hook)
+    carry, history = trainer.train(on_chunk=hook)
     evaluated = [h for h in history if "eval_return" in h]
     assert [h["env_steps"] for h in evaluated] == [100, 200, 300]
     for h in evaluated:
@@ -130,7 +130,7 @@ def trained():
     for kind, env in (("truncation", toy_envs.CountingEnv(episode_length=5, horizon=1e9)),
                       ("termination", toy_envs.CountingEnv(episode_length=1000, terminate_at=5))):
         trainer = Trainer(toy_cfg(), env=env)
-        carry, history = trainer.run()
+        carry, history = trainer.train()
         results[kind] = (trainer, carry, history)
     return results
 

@@ -1,6 +1,6 @@
 """The one host driver: chunks, the evaluation schedule, the non-finite guard, progress, hooks, stop.
 
-`run(program, carry)` works for every program (`tqc_jax.programs`: one run, seeds, devices; and the
+`train_chunks(program, carry)` works for every program (`tqc_jax.programs`: one run, seeds, devices; and the
 host-env path of `tqc_jax.host_loop`): it calls `program.chunk` until `total_env_steps`, asking each chunk
 for the evaluation when one is due at the step the chunk ends at (the evaluation runs inside the chunk's
 program), turns each chunk's metrics into one dict of floats per run (`ChunkReport`), and after every chunk
@@ -70,7 +70,7 @@ class ChunkReport:
         m.update(env_steps=step, wall_time=elapsed, sps=(step - self.start) / max(elapsed, 1e-9))
 
 
-def run(program, carry=None, progress_fn: Optional[ProgressFn] = None, on_chunk: Optional[ChunkHook] = None,
+def train_chunks(program, carry=None, progress_fn: Optional[ProgressFn] = None, on_chunk: Optional[ChunkHook] = None,
         started_at: Optional[float] = None):
     """Runs `program` from `carry` (default `program.init()`) to `program.loop.total_env_steps` (whole chunks).
     `started_at` (a `time.perf_counter()` value, default now) is where the `wall_time` metric counts from.

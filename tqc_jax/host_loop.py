@@ -5,9 +5,10 @@ auto-reset so the true final observation comes back in `info["final_obs"]`), and
 the loop's own pieces (`tqc_jax.loop.Loop`): the same jitted action sampling (`act`), replay buffer insert,
 HER relabeling (with a pure JAX `compute_reward`) and G updates per vector step (`learn`). `HostTrainer` is
 a program (`tqc_jax.programs.Program`) whose `chunk` steps the host env `steps_per_chunk` times between
-those, so the host driver (`tqc_jax.driver.run`) and the run writer are the same as for MJX envs. One host
-round trip per vector step is unavoidable here; evaluation runs deterministic episodes on a separate host env
-(after the chunk's steps when the driver asks for it, or alone through `evaluate`).
+those, so the host driver (`tqc_jax.driver.train_chunks`) and the training run (`tqc_jax.runs.TrainingRun`)
+are the same as for MJX envs. One host round trip per vector step is unavoidable here; evaluation runs
+deterministic episodes on a separate host env (after the chunk's steps when the driver asks for it, or alone
+through `evaluate`).
 
 Resume: the Gymnasium simulators' state is not part of the carry, so a resumed run cannot continue the
 episodes that were running when it stopped. Its first chunk ends each env's open episode in the restored

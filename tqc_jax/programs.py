@@ -3,8 +3,8 @@
 Every mode compiles ONE program (besides the small `init`), `chunk_program = jit(... loop.chunk ...)`: a
 training chunk with the evaluation inside it (the env's physics and reset traced and compiled once; see
 `Loop.chunk`), called with two flags (train, evaluate) that are never batched. Every program has the same
-host-facing interface, which the one host driver (`tqc_jax.driver.run`) and the run-directory writer
-(`tqc_jax.runs`) use without knowing the mode:
+host-facing interface, which the one host driver (`tqc_jax.driver.train_chunks`) and the training run
+(`tqc_jax.runs.TrainingRun`) use without knowing the mode:
 
 * `loop`: the run's static parts, read there (`program.loop.cfg`, `.agent`, `.env`, `.plan`,
   `.total_env_steps`, ...);
@@ -179,15 +179,15 @@ class Program:
         return f"one run (seed {self.seeds[0]})" if self.num_runs == 1 else f"{self.num_runs} seeds {self.seeds} vmapped"
 
     # --- the driver with per-run callbacks (one run's dict, not a list of one), for scripts and tests
-    def run(self, carry: Optional[TrainCarry] = None, progress_fn=None, on_chunk=None):
-        """Runs to `total_steps` with `tqc_jax.driver.run`. Returns (carry, history) for one run, (carry,
+    def train(self, carry: Optional[TrainCarry] = None, progress_fn=None, on_chunk=None):
+        """Runs to `total_steps` with `tqc_jax.driver.train_chunks`. Returns (carry, history) for one run, (carry,
         histories) for K seeds; the callbacks get the chunk's dict (one run) or its K dicts (seeds)."""
-        from tqc_jax.driver import run
+        from tqc_jax.driver import train_chunks
 
         single = not self.batched
         prog = (lambda step, ms: progress_fn(step, ms[0] if single else ms)) if progress_fn else None
         hook = (lambda c, step, ms: on_chunk(c, step, ms[0] if single else ms)) if on_chunk else None
-        carry, histories = run(self, carry, progress_fn=prog, on_chunk=hook)
+        carry, histories = train_chunks(self, carry, progress_fn=prog, on_chunk=hook)
         return carry, (histories[0] if single else histories)
 
 

@@ -162,7 +162,7 @@ class TrainingRun:
         print("\nstopping after this chunk (Ctrl-C again to abort without saving)", file=sys.stderr, flush=True)
 
     def train(self, carry, hooks: Sequence[ChunkHook] = ()):
-        from tqc_jax.driver import run
+        from tqc_jax.driver import train_chunks
 
         start = self.program.env_steps(carry)
         self.progress = Progress(self.program.loop.total_env_steps, start, self.spec.log.progress_bar,
@@ -174,7 +174,7 @@ class TrainingRun:
         self.hooks = list(hooks)
         previous = signal.signal(signal.SIGINT, self.on_sigint) if self.spec.handle_sigint else None
         try:
-            carry, _ = run(self.program, carry, on_chunk=self.on_chunk, started_at=self.t_run_perf)
+            carry, _ = train_chunks(self.program, carry, on_chunk=self.on_chunk, started_at=self.t_run_perf)
         finally:
             if previous is not None:
                 signal.signal(signal.SIGINT, previous)
