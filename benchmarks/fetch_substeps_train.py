@@ -29,9 +29,9 @@ def main(argv=None) -> int:
 
     import envs
     from envs.fetch import model as fm
-    from tqc_jax.cli import CLIError, parse_train_args, run_spec, setup_compile_cache
+    from tqc_jax.cli import CLIError, parse_train_args, setup_compile_cache, spec_from_args
     from tqc_jax.programs import Trainer
-    from tqc_jax.runs import train_run
+    from tqc_jax.runs import train_spec
 
     try:
         fm.check_substeps(args.substeps)
@@ -42,12 +42,12 @@ def main(argv=None) -> int:
         if not targs.env.startswith("Fetch"):
             raise CLIError(f"--env {targs.env}: substeps is an override of the Fetch envs only")
         setup_compile_cache(targs.compile_cache)
-        spec = run_spec(targs, train_args)
+        spec = spec_from_args(targs, train_args)
         env = envs.make(spec.cfg.env, substeps=args.substeps)
     except (CLIError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    result = train_run(spec, program=Trainer(spec.cfg, env=env))
+    result = train_spec(spec, program=Trainer(spec.cfg, env=env))
     (result.run_dir / "substeps.json").write_text(json.dumps({"env": spec.cfg.env, "substeps": args.substeps}) + "\n")
     print(f"trained {spec.cfg.env} at substeps {args.substeps}: {result.run_dir}")
     return 0
