@@ -34,6 +34,7 @@ def run(script, *args, toys=True, timeout=900):  # timeout: only a guard against
     return proc
 
 
+@pytest.mark.slow
 def test_profile_loop(tmp_path):
     sizes = ["--env", "toy_point_goal", "--num-envs", 4, "--batch-size", 32, "--updates", 2, "--steps", 5,
              "--eval-envs", 4, "--capacity", 400, "--repeats", 2]
@@ -83,6 +84,7 @@ def test_program_size_counts_ops_by_hand():
     assert count_ops(text) == {"ops": 7, "while": 1, "case": 0, "if": 0, "call": 1}
 
 
+@pytest.mark.slow
 def test_program_size(tmp_path):
     """The script end to end on the toy goal env (this checkout): programs lowered and compiled, parts, a small
     real run timed; the JSON and the table written."""
@@ -99,6 +101,7 @@ def test_program_size(tmp_path):
     assert "| chunk |" in out.with_suffix(".md").read_text()
 
 
+@pytest.mark.slow
 def test_bench_update(tmp_path):
     run("bench_update.py", "--env", "toy_point_goal", "--batches", 16, "--updates", 2, "--repeats", 1,
         "--out", tmp_path / "u.json", "--", *TINY_AGENT)
@@ -110,6 +113,7 @@ def test_bench_update(tmp_path):
     assert "| top_k+bf16 | 16 |" in res["markdown"]
 
 
+@pytest.mark.slow
 def test_time_to_solve_here_and_other_checkout(tmp_path):
     out = tmp_path / "tts.json"
     train = ["--", *TINY_AGENT, *TINY_LOOP, "--loop.num-envs", "4", "--loop.batch-size", "32",
@@ -149,6 +153,7 @@ def test_time_to_solve_rejects_unknown_env_threshold(tmp_path):
     assert not (tmp_path / "x.json").exists()
 
 
+@pytest.mark.slow
 def test_sweep_presets(tmp_path):
     # --max-env-steps ends each point; the time limit per point is far above what it takes, so a slow machine
     # does not stop a point early.

@@ -113,6 +113,7 @@ def test_grid_cells_and_bad_input():
         GridConfig(num_seeds=0)
 
 
+@pytest.mark.slow
 def test_grid_smoke(tmp_path):
     # Counting env: reward 1 per step, truncated after 5 steps; gamma 0.5 and tail_tol 0.2 give a tail horizon
     # of 3, so steps 0-2 of each episode count.

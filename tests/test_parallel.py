@@ -271,6 +271,7 @@ print("OK")
 """
 
 
+@pytest.mark.slow
 def test_two_devices_trainer(tmp_path):
     """Two fake CPU devices: bad input, exact collectives, carry shardings and shapes, params identical on both
     devices, normaliser statistics over every env."""
@@ -371,6 +372,7 @@ print("OK")
 """
 
 
+@pytest.mark.slow
 def test_two_devices_evaluation(tmp_path):
     """Two fake CPU devices, one seed and 2 seeds x devices: the evaluation inside the chunk's program (each
     device evaluating its rows' episodes, gathered) gives every run the metrics of its separate rollout, for

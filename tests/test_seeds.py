@@ -80,6 +80,7 @@ def test_seed_i_matches_the_single_seed_run(seed_run):
                 np.testing.assert_allclose(a[k], b[k], rtol=1e-4, atol=1e-5, err_msg=k)
 
 
+@pytest.mark.slow
 def test_each_seeds_evaluation_is_its_separate_rollout():
     """K = 2 seeds, 6 evaluation episodes on 4 rows (two rounds, the second half masked), success ending
     episodes early: every seed's in-program evaluation gives the metrics of `rollout_episodes` for its agent
