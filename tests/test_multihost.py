@@ -309,10 +309,9 @@ sys.exit(train_main(sys.argv[1:]))
 
 @pytest.mark.slow
 def test_a_sigterm_to_one_process_stops_both_with_a_checkpoint(tmp_path):
-    """SIGTERM to process 1 after its first checkpoint (JAX's preemption notifier catches it): both processes
-    stop after the same chunk, with the final evaluation, checkpoint, summary and policy, and exit 0. (Where
-    they stop depends on when the notice reaches the coordinator: some chunk after 100 and long before the
-    20,000 steps.)"""
+    """SIGTERM to process 1 after its first checkpoint (at env step 100, inside that chunk's bookkeeping): both
+    processes stop after that same chunk, with the final evaluation, checkpoint, summary and policy, and exit 0.
+    The chunk is determined: the flag the handler sets is reduced over the processes at the end of each chunk."""
     script = tmp_path / "sigterm_after_checkpoint.py"
     script.write_text(textwrap.dedent(SIGTERM_AFTER_CHECKPOINT))
     run_dir = tmp_path / "run"
@@ -321,7 +320,7 @@ def test_a_sigterm_to_one_process_stops_both_with_a_checkpoint(tmp_path):
     out = ok(launch(args, script=str(script)))
     summary = json.loads((run_dir / "summary.json").read_text())["summary"]
     stopped = summary["env_steps"]
-    assert 100 < stopped < 20000 and list_steps(run_dir / "checkpoints") == [stopped]
+    assert stopped == 100 and list_steps(run_dir / "checkpoints") == [100]
     assert f"[0] stopping at env step {stopped:,}: a process got SIGTERM (a preemption?)" in out.splitlines()
     assert rows(run_dir)[-1]["step"] == stopped and "eval_success" in rows(run_dir)[-1]
     assert (run_dir / "policy" / "actor.npz").is_file()

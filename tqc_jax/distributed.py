@@ -14,8 +14,7 @@ This module holds what makes that so:
   a damaged checkpoint shard) and makes the failure every process's: all raise, none waits forever in the
   next collective for one that has quit; `check_same` compares the run's settings across processes (one
   line naming the first difference); `any_process(flag)`: a stop one process decides (Ctrl-C,
-  --max-minutes, a hook) is taken by all; `preempted(step)`: a SIGTERM to any process, seen by all at the
-  same step;
+  --max-minutes, a SIGTERM, a hook) is taken by all;
 * `allgather_json`: small JSON values from every process (through `multihost_utils.process_allgather`);
 * `local_devices_first`: MJX's `put_model` (mujoco 3.x) puts a model on `jax.devices()[0]`, which in a
   multi-process run is process 0's device; envs built inside it get this process's first device instead;
@@ -187,23 +186,6 @@ def any_process(flag: bool) -> bool:
     return bool(np.asarray(multihost_utils.process_allgather(np.array([bool(flag)], np.int32))).any())
 
 
-def preempted(step: int) -> bool:
-    """Whether some process got SIGTERM (a preemption, `scancel`, the launcher stopping it): True on every
-    process at the same `step`, False otherwise. `step` must count the calls (1, 2, 3, ... on every process:
-    JAX picks the largest step any process has reached plus one as the one to stop at). `jax.distributed.initialize`
-    installs JAX's preemption notifier, which catches SIGTERM in every process of a multi-process run; this
-    is how the run hears of it (`multihost_utils.reached_preemption_sync_point`, through the coordinator).
-    One process, or a JAX without the sync manager: False."""
-    if process_count() == 1:
-        return False
-    from jax.experimental import multihost_utils
-
-    try:
-        return bool(multihost_utils.reached_preemption_sync_point(int(step)))
-    except (RuntimeError, AttributeError):  # no preemption sync manager in this JAX / set-up
-        return False
-
-
 def raised_everywhere(e: BaseException) -> bool:
     """Whether every process raised this error (through `agree`): then each exits on its own, none waits."""
     return bool(getattr(e, _ALL_PROCESSES, False))
@@ -289,4 +271,4 @@ def local_devices_first() -> Iterator[None]:
 
 
 __all__ = ["DistributedError", "DEFAULT_TIMEOUT_S", "initialize", "process_count", "process_index", "is_primary",
-           "allgather_json", "any_process", "preempted", "agree", "check_same", "raised_everywhere", "local_devices_first"]
+           "allgather_json", "any_process", "agree", "check_same", "raised_everywhere", "local_devices_first"]

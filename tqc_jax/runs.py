@@ -99,7 +99,7 @@ class TrainingRun:
         self.versions, self.device = package_versions(), describe_device()  # once per run, for every file
         self.reported: Dict[str, float] = {}
         self.stop_requested = False
-        self.chunks_seen = 0  # chunks this process has trained: the step id of JAX's preemption sync point
+        self.sigterm_received = False  # a multi-process run's SIGTERM (a preemption notice): stop after the chunk
         self.ckpt = None
 
     def close_checkpoints(self) -> None:
@@ -161,6 +161,14 @@ class TrainingRun:
         self.stop_requested = True
         print("\nstopping after this chunk (Ctrl-C again to abort without saving)", file=sys.stderr, flush=True)
 
+    def on_sigterm(self, signum, frame) -> None:
+        """SIGTERM in a multi-process run (a preemption notice, `scancel`, a launcher stopping the job): every
+        process stops after the chunk in which any process got it (`on_chunk` reduces the flag over processes),
+        with the final evaluation, checkpoint and export. In place of JAX's preemption notifier, which
+        `jax.distributed.initialize` installs: its notice reaches the other processes asynchronously, so the
+        chunk a run stopped after depended on timing."""
+        self.sigterm_received = True
+
     def train(self, carry, hooks: Sequence[ChunkHook] = ()):
         from tqc_jax.driver import train_chunks
 
@@ -173,11 +181,14 @@ class TrainingRun:
         self.next_ckpt = ((start // every) + 1) * every if every else None
         self.hooks = list(hooks)
         previous = signal.signal(signal.SIGINT, self.on_sigint) if self.spec.handle_sigint else None
+        previous_term = signal.signal(signal.SIGTERM, self.on_sigterm) if self.multi_process else None
         try:
             carry, _ = train_chunks(self.program, carry, on_chunk=self.on_chunk, started_at=self.t_run_perf)
         finally:
             if previous is not None:
                 signal.signal(signal.SIGINT, previous)
+            if previous_term is not None:
+                signal.signal(signal.SIGTERM, previous_term)
             self.progress.close()
         return carry
 
@@ -211,8 +222,7 @@ class TrainingRun:
             from tqc_jax import distributed
 
             here = stop
-            self.chunks_seen += 1
-            if distributed.preempted(self.chunks_seen):  # JAX catches SIGTERM in a multi-process run: like Ctrl-C
+            if distributed.any_process(self.sigterm_received):  # a SIGTERM to any process: all stop here
                 self.say(f"stopping at env step {step:,}: a process got SIGTERM (a preemption?)")
                 here = stop = True
             stop = distributed.any_process(stop)
