@@ -87,8 +87,9 @@ def _time_calls(fn, carry, repeats):
     return statistics.median(times), times, carry
 
 
-def compile_env_steps(env, num_envs, steps, seed):
-    """(compiled `steps` vector env steps with random actions, its first carry, compile seconds)."""
+def random_steps(env, num_envs, steps):
+    """(the vector env, `run((vstate, key)) -> (vstate, key)`: `steps` vector env steps with uniform random
+    actions), what the env benchmarks compile."""
     venv = VectorEnv(env, num_envs)
 
     def run(carry):
@@ -104,6 +105,12 @@ def compile_env_steps(env, num_envs, steps, seed):
         (vstate, key), _ = jax.lax.scan(body, (vstate, key), None, length=steps)
         return vstate, key
 
+    return venv, run
+
+
+def compile_env_steps(env, num_envs, steps, seed):
+    """(compiled `steps` vector env steps with random actions, its first carry, compile seconds)."""
+    venv, run = random_steps(env, num_envs, steps)
     key = jax.random.PRNGKey(seed)
     carry = (jax.jit(venv.reset)(key), key)
     jax.block_until_ready(carry)
@@ -115,21 +122,7 @@ def compile_env_steps(env, num_envs, steps, seed):
 
 
 def bench_env(env, num_envs, steps, repeats, seed):
-    venv = VectorEnv(env, num_envs)
-
-    def run(carry):
-        vstate, key = carry
-
-        def body(c, _):
-            vs, k = c
-            k, k_act = jax.random.split(k)
-            actions = jax.random.uniform(k_act, (num_envs, env.action_size), minval=-1.0, maxval=1.0)
-            vs, _ = venv.step(vs, actions)
-            return (vs, k), None
-
-        (vstate, key), _ = jax.lax.scan(body, (vstate, key), None, length=steps)
-        return vstate, key
-
+    venv, run = random_steps(env, num_envs, steps)
     key = jax.random.PRNGKey(seed)
     vstate = jax.jit(venv.reset)(key)
     carry = (vstate, key)
