@@ -141,6 +141,19 @@ def test_distributed_flags_call_jax_distributed_initialize(monkeypatch, capsys, 
 
 
 # -------------------------------------------------------------------------------------- two devices
+# The tiny TQC and the goal env's config both two-device scripts train (spliced into their text).
+GOAL_CFG_SRC = """
+SMALL = TQCConfig(n_quantiles=5, n_critics=2, drop_per_critic=1, actor_hidden=(16,), critic_hidden=(16,))
+
+def goal_cfg(**loop):
+    base = dict(num_envs=4, total_steps=300, learning_starts=40, batch_size=32, grad_updates_per_step=2,
+                steps_per_chunk=25, eval_every=0, num_eval_envs=4, seed=0)
+    base.update(loop)
+    return TrainConfig(env="point_goal", agent=SMALL, buffer=BufferConfig(capacity=800),
+                       normalizer=NormalizerConfig(enabled=True), loop=LoopConfig(**base))
+"""
+
+
 TRAINER_SCRIPT = r"""
 import dataclasses
 import conftest  # noqa: F401 - registers the toy envs
@@ -159,14 +172,7 @@ from tqc_jax.programs import Trainer
 
 assert jax.device_count() == 2, jax.devices()
 devs = jax.devices()
-SMALL = TQCConfig(n_quantiles=5, n_critics=2, drop_per_critic=1, actor_hidden=(16,), critic_hidden=(16,))
-
-def goal_cfg(**loop):
-    base = dict(num_envs=4, total_steps=300, learning_starts=40, batch_size=32, grad_updates_per_step=2,
-                steps_per_chunk=25, eval_every=0, num_eval_envs=4, seed=0)
-    base.update(loop)
-    return TrainConfig(env="point_goal", agent=SMALL, buffer=BufferConfig(capacity=800),
-                       normalizer=NormalizerConfig(enabled=True), loop=LoopConfig(**base))
+@GOAL_CFG@
 
 def shards(x):
     return [np.asarray(s.data) for s in sorted(x.addressable_shards, key=lambda s: s.device.id)]
@@ -269,6 +275,7 @@ for algo in ("sac", "td3"):
 
 print("OK")
 """
+TRAINER_SCRIPT = TRAINER_SCRIPT.replace("@GOAL_CFG@\n", GOAL_CFG_SRC.lstrip("\n"))
 
 
 @pytest.mark.slow
@@ -326,14 +333,7 @@ from tqc_jax.parallel import DataParallelTrainer
 from tqc_jax.programs import select_seed
 
 assert jax.device_count() == 2, jax.devices()
-SMALL = TQCConfig(n_quantiles=5, n_critics=2, drop_per_critic=1, actor_hidden=(16,), critic_hidden=(16,))
-
-def goal_cfg(**loop):
-    base = dict(num_envs=4, total_steps=300, learning_starts=40, batch_size=32, grad_updates_per_step=2,
-                steps_per_chunk=25, eval_every=0, num_eval_envs=4, seed=0)
-    base.update(loop)
-    return TrainConfig(env="point_goal", agent=SMALL, buffer=BufferConfig(capacity=800),
-                       normalizer=NormalizerConfig(enabled=True), loop=LoopConfig(**base))
+@GOAL_CFG@
 
 # 3 episodes (one round, device 1's last row masked) and 6 (two rounds) on 2 rows per device, one seed and
 # 2 seeds x devices: each run's metrics are those of the separate rollout (`Loop.evaluate`) of its agent with
@@ -370,6 +370,7 @@ assert toy_envs.TRACES["step"] - mid["step"] == 1 and toy_envs.TRACES["reset"] -
 
 print("OK")
 """
+EVAL_SCRIPT = EVAL_SCRIPT.replace("@GOAL_CFG@\n", GOAL_CFG_SRC.lstrip("\n"))
 
 
 @pytest.mark.slow
