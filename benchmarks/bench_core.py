@@ -24,7 +24,7 @@ import envs
 from tqc_jax.config import BufferConfig, LoopConfig, TQCConfig, TrainConfig
 from tqc_jax.agents.common import Batch
 from tqc_jax.agents.tqc import TQC
-from tqc_jax.programs import Trainer
+from tqc_jax.training.programs import Trainer
 
 
 def bench_updates(obs_size: int, act_size: int, batch: int, g: int, repeats: int) -> dict:

@@ -4,7 +4,7 @@
     python benchmarks/bench_update.py --env FetchPush --batches 256 1024 --repeats 3                  # CPU
     python benchmarks/bench_update.py --env FetchPush ... -- --agent.n-quantiles 50   # train.py flags after --
 
-The agent is the preset's (`tqc_jax/presets.py`; for FetchPush: 2 critics x 25 atoms, d = 2, 512x512x512
+The agent is the preset's (`tqc_jax/config/presets.py`; for FetchPush: 2 critics x 25 atoms, d = 2, 512x512x512
 actor and critics, the env's observation and action sizes), `agent.update_many` of `--updates` G updates
 per jitted call (one `lax.scan`, state donated) on synthetic batches. Variants:
 
@@ -34,7 +34,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from tqc_jax.loop import Loop, make_agent
+from tqc_jax.training.loop import Loop, make_agent
 from tqc_jax.agents.common import Batch
 
 VARIANTS = {  # name: (agent config changes, matmul precision or None)

@@ -17,7 +17,7 @@ Per env, each algorithm (`--algos`, default brax_sac sac tqc) trains for `--budg
 Brax SAC is `brax.training.agents.sac.train.train` (brax 0.14.2) with `num_evals` set so that it evaluates
 every `--eval-every` env steps, stopped by its progress callback once the budget is spent; its critics are
 Brax's default (2 x scalar Q), as are its policy head and its handling of time limits (it drops truncated
-transitions from the critic loss; ours bootstrap through them). Ours run through `tqc_jax.runs.train_spec`
+transitions from the critic loss; ours bootstrap through them). Ours run through `tqc_jax.run.training_run.train_spec`
 (SAC: `--algo sac`; TQC: the env's preset atoms, N_c x N and d). Brax's prefill uses its initial policy,
 ours uniform random actions. Current JAX has no `jax.device_put_replicated` (Brax's train uses it): this
 script always installs `device_put_replicated` below (stacked copies, `jax.device_put` onto the devices)
@@ -113,7 +113,7 @@ def run_brax_sac(env_name: str, args) -> dict:
 
 def our_config(env_name: str, algo: str, args, action_size: int):
     from tqc_jax.config import BufferConfig, agent_config_for
-    from tqc_jax.presets import preset
+    from tqc_jax.config.presets import preset
 
     cfg = preset(env_name)
     hidden = tuple(args.hidden)
@@ -133,8 +133,8 @@ def our_config(env_name: str, algo: str, args, action_size: int):
 
 def run_ours(env_name: str, algo: str, args, action_size: int) -> dict:
     from tqc_jax.config import CheckpointConfig, LogConfig, to_dict
-    from tqc_jax.run_spec import RunSpec
-    from tqc_jax.runs import train_spec
+    from tqc_jax.run.spec import RunSpec
+    from tqc_jax.run.training_run import train_spec
 
     t0 = time.time()
     cfg = our_config(env_name, algo, args, action_size)

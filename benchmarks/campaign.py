@@ -31,7 +31,7 @@ checkpoint, configs and metrics) and says whether the call's working tree with .
 64 MiB that a call may send.
 
 `curves NAME=METRICS.jsonl ... --docs DIR` does the figures and the table for runs of which only the metrics files
-were kept: per file the run's own two-panel curve (``tqc_jax.logger.plot_curve``, as ``curve.png`` of a run dir)
+were kept: per file the run's own two-panel curve (``tqc_jax.run.logger.plot_curve``, as ``curve.png`` of a run dir)
 as ``DIR/NAME.png``, every run in ``curves.png`` (the figure of `collect`, against the run's wall-clock
 ``wall_time``: from the run's start, compilation included), and ``curves.md``/``curves.json``.
 
@@ -148,7 +148,7 @@ def command(task: Task, run_dir: Path, max_minutes: float, seed: int, resume: bo
 def check_tasks(tasks: List[Task], names: List[str], runs: Path, seed: int) -> None:
     """Each task's command line as `scripts/train.py` would parse it (env name, flags, values; no training),
     so that a bad task is named before any is started or any file written."""
-    from tqc_jax.cli import parse_train_args
+    from tqc_jax.cli.main import parse_train_args
     from tqc_platform.errors import InputError
 
     for task, name in zip(tasks, names):
@@ -509,7 +509,7 @@ def plot(results: List[dict], path: Path, time_key: str = "since_launch",
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    from tqc_jax.logger import save_png_atomic
+    from tqc_jax.run.logger import save_png_atomic
 
     fig = Figure(figsize=(13, 4.5), dpi=100)
     FigureCanvasAgg(fig)
@@ -756,7 +756,7 @@ def curves_markdown(results: List[dict]) -> str:
 
 def curves(args) -> int:
     """Figures and a table from metrics.jsonl files alone (runs whose directories were not kept)."""
-    from tqc_jax.logger import plot_curve
+    from tqc_jax.run.logger import plot_curve
 
     items = [read_curve_spec(spec) for spec in args.metrics]  # every file checked before anything is written
     if not items:

@@ -15,8 +15,8 @@ import envs  # noqa: F401  - sets the CPU XLA flag where safe, before jax starts
 import jax
 try:
     from tqc_platform import package_versions
-except ImportError:  # an older checkout measured with --code DIR (program_size.py): it kept them in tqc_jax.policy
-    from tqc_jax.policy import package_versions
+except ImportError:  # an older checkout measured with --code DIR (program_size.py): it kept them in tqc_jax.run.policy
+    from tqc_jax.run.policy import package_versions
 
 
 def device_name() -> str:
@@ -100,7 +100,7 @@ def train_config(env: str, train_args: list[str] = (), fixed: tuple[str, ...] = 
     the process with a one-line error (exit status 2)."""
     import sys
 
-    from tqc_jax.cli import CLIError, parse_train_args
+    from tqc_jax.cli.main import CLIError, parse_train_args
     from tqc_jax.config import ConfigError
 
     def fail(msg: str):

@@ -22,7 +22,7 @@ n=$#
 for spec in "$@"; do
   IFS=: read -r task steps <<< "$spec"
   steps=${steps:-5000000}
-  d=$(python3 -c "from tqc_jax.presets import preset; print(preset('$task').agent.drop_per_critic)")
+  d=$(python3 -c "from tqc_jax.config.presets import preset; print(preset('$task').agent.drop_per_critic)")
   left=$(python3 -c "print(max(0.5, ($MINUTES * 60 - ($(date +%s) - $T0)) / 60 / $n))")
   n=$((n - 1))
   echo "=== $task: $steps env steps per seed, 5 seeds, d in {$d, 0} and SAC, up to $left min"

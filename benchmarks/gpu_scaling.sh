@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # One device call on a machine of N GPUs (kind nvidia-h100-x2 / -x4 / -x8): data-parallel scaling of --devices N
-# (tqc_jax/parallel.py) on Brax MJX ant, docs/BENCHMARKS.md "Several GPUs". Two runs of MIN minutes each (default
+# (tqc_jax/training/parallel.py) on Brax MJX ant, docs/BENCHMARKS.md "Several GPUs". Two runs of MIN minutes each (default
 # 3.5, compilation included): weak scaling (4096 envs and batch 4096 per GPU) and strong scaling (8192 envs,
 # batch 8192 in all), no evaluation; then env steps per second over each whole run. Run N=1 on a one-GPU machine
 # for the baseline. Run from the repo root with .whl carried. Usage: bash benchmarks/gpu_scaling.sh N

@@ -6,7 +6,7 @@
     python benchmarks/profile_loop.py --env FetchPush --trace /tmp/trace       # also a jax.profiler trace
     python benchmarks/profile_loop.py --env ENV ... -- --agent.compute-dtype bfloat16   # any train.py flag after --
 
-The config is the env's preset (`tqc_jax/presets.py`, exactly what `scripts/train.py --env ENV` trains;
+The config is the env's preset (`tqc_jax/config/presets.py`, exactly what `scripts/train.py --env ENV` trains;
 train.py flags after ``--`` change it), with `--num-envs`, `--batch-size`, `--updates` (G, updates per vector
 step), `--steps` (K, vector steps per chunk), `--eval-envs` and `--capacity` overriding it, and
 learning_starts = 0 so that every iteration updates. Parts, each its own jitted program over the state of
@@ -47,10 +47,10 @@ import common  # sets up XLA flags before jax
 import jax
 import jax.numpy as jnp
 
-from tqc_jax import buffer as rb
-from tqc_jax.driver import ChunkReport
-from tqc_jax.obs import flat_obs
-from tqc_jax.programs import Trainer, flags
+from tqc_jax.data import buffer as rb
+from tqc_jax.training.driver import ChunkReport
+from tqc_jax.core.obs import flat_obs
+from tqc_jax.training.programs import Trainer, flags
 
 IN_CHUNK = ("env", "insert", "sampling", "updates")
 
@@ -211,7 +211,7 @@ def profile(args) -> dict:
         return None
 
     parts["host"] = dict(median_ms(host, args.repeats), calls_per_chunk=1, compile_s=None)
-    from tqc_jax.logger import RunLogger
+    from tqc_jax.run.logger import RunLogger
 
     with tempfile.TemporaryDirectory() as tmp:
         logger = RunLogger(Path(tmp), {"profile": True}, tensorboard=True)

@@ -75,8 +75,8 @@ def child_main(args) -> None:
         print(TAG + kind + " " + json.dumps(payload), flush=True)
 
     import tqc_jax
-    from tqc_jax import buffer as rb
-    from tqc_jax.programs import Trainer
+    from tqc_jax.data import buffer as rb
+    from tqc_jax.training.programs import Trainer
 
     cfg = common.train_config(args.env, args.train_args)
     code = str(Path(tqc_jax.__file__).resolve().parents[1])
@@ -89,7 +89,7 @@ def child_main(args) -> None:
     carry = jax.eval_shape(loop.init, key)
     one_program = hasattr(trainer, "chunk_program")
     if one_program:
-        from tqc_jax.programs import flags
+        from tqc_jax.training.programs import flags
 
         bools = [jax.ShapeDtypeStruct(f.shape, f.dtype) for f in flags(True, False)]
         programs = {"init": (jax.jit(loop.init), (key,)), "chunk": (trainer.chunk_program, (carry, *bools, key))}
@@ -325,7 +325,7 @@ def main(argv: Optional[List[str]] = None):
     codes = [ROOT if c in (None, ".") else Path(c).resolve() for c in (args.code or ["."])]
     for c in codes:
         if not (c / "tqc_jax" / "programs.py").is_file():
-            p.error(f"--code {c}: not a tqc-jax checkout with tqc_jax/programs.py")
+            p.error(f"--code {c}: not a tqc-jax checkout with tqc_jax/training/programs.py")
     child_argv = ["--env", args.env] + [f"--{k.replace('_', '-')}={getattr(args, k)}" for k in (
         "run_envs", "run_steps", "run_batch", "run_capacity", "repeats")]
     child_argv += [f for f, on in (("--no-compile", args.no_compile), ("--no-run", args.no_run)) if on]

@@ -6,8 +6,8 @@
     python benchmarks/sweep_presets.py --compile-only --envs FetchPush --points 2048x4096x8   # fill the XLA cache
     python benchmarks/sweep_presets.py --envs ENV ... -- --agent.compute-dtype bfloat16   # train.py flags after --
 
-Every point ``NxBxG`` is the env's preset (`tqc_jax/presets.py`, train.py flags after ``--`` applied) with
-num_envs N, batch B and G updates per vector step, run through `tqc_jax.runs.train_spec` for
+Every point ``NxBxG`` is the env's preset (`tqc_jax/config/presets.py`, train.py flags after ``--`` applied) with
+num_envs N, batch B and G updates per vector step, run through `tqc_jax.run.training_run.train_spec` for
 `--minutes-per-point` (or until the main metric reaches the highest of `--thresholds`), evaluating every
 `--eval-every` env steps. The update-to-data ratio is UTD = B * G / N: how often each collected transition
 is sampled, on average (the preset, 2048x4096x8, has 16). Recorded per point: env steps/s over the chunks
@@ -63,7 +63,7 @@ def point_config(env: str, point, args, train_args):
 
 
 def compile_point(cfg) -> dict:
-    from tqc_jax.programs import Trainer
+    from tqc_jax.training.programs import Trainer
 
     trainer = Trainer(cfg)
     trainer.check_fits()
@@ -72,10 +72,10 @@ def compile_point(cfg) -> dict:
 
 def run_point(cfg, args) -> dict:
     from tqc_jax.config import CheckpointConfig, LogConfig
-    from tqc_jax.loop import main_metric
-    from tqc_jax.build import build_program
-    from tqc_jax.run_spec import RunSpec
-    from tqc_jax.runs import train_spec
+    from tqc_jax.training.loop import main_metric
+    from tqc_jax.run.build import build_program
+    from tqc_jax.run.spec import RunSpec
+    from tqc_jax.run.training_run import train_spec
 
     t0 = time.time()
     top = max(args.thresholds)

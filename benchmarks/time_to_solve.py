@@ -5,7 +5,7 @@
     python benchmarks/time_to_solve.py --env FetchPush ... -- --agent.compute-dtype bfloat16   # train.py flags after --
 
 This checkout (default): the env's preset (train.py flags after ``--`` change it) runs through
-`tqc_jax.runs.train_spec` like `scripts/train.py` does (its default logging; no progress bar; final checkpoint
+`tqc_jax.run.training_run.train_spec` like `scripts/train.py` does (its default logging; no progress bar; final checkpoint
 without the replay buffer), with a hook that stops the run at the first evaluation whose main metric (eval
 success for goal envs, else eval return) is >= `--threshold`, or at `--max-minutes`. Seconds count from this
 process's start (interpreter start-up, imports, env build and compilation included); compilation is also
@@ -76,9 +76,9 @@ def curve_point(seconds: float, step: int, value: float) -> dict:
 def run_here(args, train_args: List[str]) -> dict:
     """This checkout, in this process: train_spec with a stopping hook."""
     from tqc_jax.config import CheckpointConfig, LogConfig
-    from tqc_jax.loop import main_metric
-    from tqc_jax.run_spec import RunSpec
-    from tqc_jax.runs import train_spec
+    from tqc_jax.training.loop import main_metric
+    from tqc_jax.run.spec import RunSpec
+    from tqc_jax.run.training_run import train_spec
 
     cfg = common.train_config(args.env, train_args)
     left_min = args.max_minutes - (time.time() - T_START) / 60
@@ -105,7 +105,7 @@ def run_here(args, train_args: List[str]) -> dict:
     run_dir = Path(args.run_dir) if args.run_dir else Path(tempfile.mkdtemp(prefix="tts-")) / "run"
     spec = RunSpec(cfg, run_dir=run_dir, max_minutes=left_min, checkpoint=CheckpointConfig(save_buffer=False),
                    log=LogConfig(progress_bar=False))
-    from tqc_jax.build import build_program
+    from tqc_jax.run.build import build_program
 
     program = build_program(spec)
     metric_box["key"] = main_metric(program.loop.goal_env)

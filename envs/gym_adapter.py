@@ -1,4 +1,4 @@
-"""Describes an ordinary Gymnasium env to the trainer, for the host-env path (`tqc_jax.host_loop`).
+"""Describes an ordinary Gymnasium env to the trainer, for the host-env path (`tqc_jax.training.host_loop`).
 
 The simulator runs on the host (any Gymnasium env, e.g. gymnasium-robotics `FetchReach-v4` or
 `HalfCheetah-v5`); `GymSpec` only carries what the device side needs: the observation layout (for the
@@ -66,7 +66,7 @@ class GymSpec(GoalEnv):
         return make_state(None, jnp.zeros(self._obs_shapes, jnp.float32))
 
     def step(self, state, action):
-        raise NotImplementedError("GymSpec describes a host env; it is stepped by tqc_jax.host_loop, not on the device")
+        raise NotImplementedError("GymSpec describes a host env; it is stepped by tqc_jax.training.host_loop, not on the device")
 
     def compute_reward(self, achieved_goal, desired_goal):
         return self._compute_reward(achieved_goal, desired_goal)

@@ -3,7 +3,7 @@
 
 import sys
 
-from tqc_jax.cli import evaluate_main
+from tqc_jax.cli.main import evaluate_main
 
 if __name__ == "__main__":
     sys.exit(evaluate_main())

@@ -60,7 +60,7 @@ def fmt(s) -> str:
 
 def main(argv=None) -> int:
     args = tyro.cli(RiskArgs, args=sys.argv[1:] if argv is None else argv)
-    from tqc_jax.cli import train_main
+    from tqc_jax.cli.main import train_main
     from tqc_jax.experiments import risk
 
     cells, panels, timing = {}, {}, {}

@@ -3,7 +3,7 @@
 
 import sys
 
-from tqc_jax.cli import train_main
+from tqc_jax.cli.main import train_main
 
 if __name__ == "__main__":
     sys.exit(train_main())

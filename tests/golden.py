@@ -65,10 +65,10 @@ def _leaves(tree) -> dict:
 def run_mode(mode: str, algo: str):
     """(histories, final agent state) of one run."""
     try:
-        from tqc_jax.programs import SeedTrainer, Trainer
+        from tqc_jax.training.programs import SeedTrainer, Trainer
     except ImportError:  # the layout before the one-loop restructure
         from tqc_jax.seeds import SeedTrainer
-        from tqc_jax.train import Trainer
+        from tqc_jax.training.make_train import Trainer
 
     cfgs = configs()
     if mode == "single":
@@ -78,12 +78,12 @@ def run_mode(mode: str, algo: str):
         carry, hists = SeedTrainer(Trainer(cfgs[f"toy_{algo}"]), 3).train()
         return hists, carry.agent
     if mode == "devices":
-        from tqc_jax.parallel import DataParallelTrainer
+        from tqc_jax.training.parallel import DataParallelTrainer
 
         carry, hist = DataParallelTrainer(cfgs[f"toy_{algo}"], devices=2).train()
         return [hist], carry.agent
     if mode == "host":
-        from tqc_jax.host_loop import HostTrainer
+        from tqc_jax.training.host_loop import HostTrainer
 
         ht = HostTrainer(cfgs[f"host_{algo}"], "FetchReach-v4")
         try:

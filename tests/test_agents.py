@@ -21,11 +21,11 @@ from flax import struct
 
 from tqc_jax.agents import Agent, registry
 from tqc_jax.agents.common import ActorCritic, Batch, mean_over_devices, optimiser_step, scalar_q
-from tqc_jax.checkpoint import Checkpointer, CheckpointError
-from tqc_jax.cli import train_main, train_args_type
+from tqc_jax.run.checkpoint import Checkpointer, CheckpointError
+from tqc_jax.cli.main import train_main, train_args_type
 from tqc_jax.config import (AgentCommon, ConfigError, DDPGConfig, SACConfig, TD3Config, TQCConfig, TrainConfig,
                             agent_config_for, from_dict)
-from tqc_jax.normalizer import RunningNorm
+from tqc_jax.core.normalizer import RunningNorm
 
 FIXTURES = Path(__file__).parent / "fixtures" / "ckpt_v1"
 
@@ -182,7 +182,7 @@ def test_registry_and_config_import_without_jax():
 def test_checkpoints_of_the_code_before_agents_restore_and_resume(algo, tmp_path):
     """tests/fixtures/ckpt_v1/<algo> was written by commit 7236418 (state classes in tqc_jax.tqc / baselines,
     format 1 with the tree structure as a string)."""
-    from tqc_jax.programs import Trainer
+    from tqc_jax.training.programs import Trainer
 
     run = tmp_path / algo
     shutil.copytree(FIXTURES / algo, run)

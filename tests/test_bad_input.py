@@ -12,8 +12,8 @@ from pathlib import Path
 
 import pytest
 
-from tqc_jax.cli import EXIT_BAD_INPUT, evaluate_main, parse_train_args, spec_from_args, train_main
-from tqc_jax.cliutil import tyro_message
+from tqc_jax.cli.main import EXIT_BAD_INPUT, evaluate_main, parse_train_args, spec_from_args, train_main
+from tqc_jax.cli.common import tyro_message
 from tqc_platform.errors import InputError, InputValueError
 
 HERE = Path(__file__).resolve().parent
@@ -46,7 +46,7 @@ def one_line(capsys) -> str:
 def stopped_run(tmp_path_factory):
     """A tiny run of 400 planned env steps without periodic evaluations, stopped by a hook after its second chunk
     (env step 200): its final evaluation is the one a stop (SIGINT, --max-minutes) adds."""
-    from tqc_jax.runs import train_spec
+    from tqc_jax.run.training_run import train_spec
 
     d = tmp_path_factory.mktemp("runs") / "stopped"
     args = parse_train_args(TINY + ["--total-steps", "400", "--loop.eval-every", "0", "--run-dir", str(d)])
@@ -64,7 +64,7 @@ def copy_of(run: Path, tmp_path: Path) -> Path:
 
 # ------------------------------------------------------------------------------------------- logger
 def test_amend_joins_the_last_row_and_discards_nothing(tmp_path):
-    from tqc_jax.logger import RunLogger
+    from tqc_jax.run.logger import RunLogger
 
     log = RunLogger(tmp_path, {"env": "x"}, tensorboard=False)
     log.log(10, {"loss": 1.0})
@@ -155,7 +155,7 @@ def test_truncated_checkpoint_is_one_line_without_event_loop_tracebacks(stopped_
         with open(f, "r+b") as fh:
             fh.truncate(f.stat().st_size // 2)
     before = snapshot(d)
-    code = (f"import sys; sys.path.insert(0, {str(HERE)!r}); import conftest; from tqc_jax.cli import train_main; "
+    code = (f"import sys; sys.path.insert(0, {str(HERE)!r}); import conftest; from tqc_jax.cli.main import train_main; "
             "sys.exit(train_main(sys.argv[1:]))")
     proc = subprocess.run([sys.executable, "-c", code, "--resume", str(d), "--total-steps", "300", "--log.no-progress-bar"],
                           capture_output=True, text=True, timeout=300)
@@ -169,7 +169,7 @@ def test_truncated_checkpoint_is_one_line_without_event_loop_tracebacks(stopped_
 
 def test_an_internal_value_error_keeps_its_traceback(monkeypatch, tmp_path):
     # A shape check inside the jitted loop (here: the buffer's insert) is a bug, not bad input: not exit 2.
-    from tqc_jax import buffer
+    from tqc_jax.data import buffer
 
     def broken_add(*args, **kwargs):
         raise ValueError("buffer.add: got a leaf of shape (3,), the buffer stores (2,)")
@@ -181,13 +181,13 @@ def test_an_internal_value_error_keeps_its_traceback(monkeypatch, tmp_path):
 
 def test_input_errors_are_one_class():
     from envs.playground import PlaygroundNotInstalledError
-    from tqc_jax.buffer import BufferTooLargeError
-    from tqc_jax.checkpoint import CheckpointError
-    from tqc_jax.cli import CLIError
+    from tqc_jax.data.buffer import BufferTooLargeError
+    from tqc_jax.run.checkpoint import CheckpointError
+    from tqc_jax.cli.main import CLIError
     from tqc_jax.config import ConfigError
-    from tqc_jax.evaluate_cli import EvalError
-    from tqc_jax.logger import LoggerError
-    from tqc_jax.run_spec import RunError
+    from tqc_jax.cli.evaluate import EvalError
+    from tqc_jax.run.logger import LoggerError
+    from tqc_jax.run.spec import RunError
 
     for cls in (CLIError, ConfigError, RunError, CheckpointError, LoggerError, EvalError, BufferTooLargeError,
                 PlaygroundNotInstalledError):

@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 
 import toy_envs
-from tqc_jax import losses
+from tqc_jax.core import losses
 from tqc_jax.agents.common import Batch
 from tqc_jax.agents.sac import SAC
 from tqc_jax.agents.td3 import DDPG, TD3
 from tqc_jax.config import DDPGConfig, LoopConfig, SACConfig, TD3Config, TQCConfig, TrainConfig, agent_config_for
-from tqc_jax.programs import Trainer
+from tqc_jax.training.programs import Trainer
 
 
 def test_min_q_target_by_hand():

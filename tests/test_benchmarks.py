@@ -128,7 +128,7 @@ def test_time_to_solve_here_and_other_checkout(tmp_path):
     (old / "scripts" / "train.py").write_text(
         f"import sys\nsys.path[:0] = [{str(ROOT)!r}, {str(ROOT / 'tests')!r}]\n"
         "from envs.registry import register\nregister('toy_point_goal', 'toy_envs', 'PointGoalEnv')\n"
-        "from tqc_jax.cli import train_main\nsys.exit(train_main())\n")
+        "from tqc_jax.cli.main import train_main\nsys.exit(train_main())\n")
     (old / "REVISION").write_text("fake0001\n")
     run("time_to_solve.py", "--env", "toy_point_goal", "--threshold", 0.0, "--max-minutes", 9, "--code", old,
         "--run-dir", tmp_path / "old", "--out", out, *train)

@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from tqc_jax import buffer as rb
+from tqc_jax.data import buffer as rb
 
 ROWS, ENVS = 4, 3
 

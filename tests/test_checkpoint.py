@@ -17,11 +17,11 @@ import numpy as np
 import pytest
 
 import toy_envs
-from tqc_jax.checkpoint import Checkpointer, CheckpointError
+from tqc_jax.run.checkpoint import Checkpointer, CheckpointError
 from tqc_jax.config import LoopConfig, NormalizerConfig, TQCConfig, TrainConfig, from_dict, to_dict
 from tqc_jax.agents.tqc import TQC
-from tqc_jax.loop import TrainCarry
-from tqc_jax.programs import Trainer
+from tqc_jax.training.loop import TrainCarry
+from tqc_jax.training.programs import Trainer
 
 AGENT = TQCConfig(n_quantiles=5, n_critics=2, drop_per_critic=1, actor_hidden=(16, 16), critic_hidden=(16, 16))
 CHUNK = 25 * 4  # env steps per chunk
@@ -261,8 +261,8 @@ def test_damaged_checkpoint_raises_checkpoint_error(run_a, tmp_path, how):
 KILL_SCRIPT = textwrap.dedent("""
     import sys
     import jax, numpy as np
-    from tqc_jax.checkpoint import Checkpointer
-    from tqc_jax.loop import TrainCarry
+    from tqc_jax.run.checkpoint import Checkpointer
+    from tqc_jax.training.loop import TrainCarry
 
     def carry(k, n):
         return TrainCarry(agent={"w": np.full((4, 4), k, np.float32)}, env={"t": np.arange(3) + k},

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tqc_jax.cli import EXIT_BAD_INPUT, train_main
+from tqc_jax.cli.main import EXIT_BAD_INPUT, train_main
 
 TINY = [
     "--env", "toy_point_goal",
@@ -75,10 +75,10 @@ def test_kill_and_resume(tmp_path):
     # SIGKILL lands wherever the run is 0.3 s after its second checkpoint (a chunk, a checkpoint write, a log
     # line): the outcome must not depend on where, so the resume target is counted from the newest finished
     # checkpoint found after the kill, not from a step the run was expected to have reached by then.
-    from tqc_jax.checkpoint import Checkpointer
+    from tqc_jax.run.checkpoint import Checkpointer
 
     d = tmp_path / "killed"
-    code = ("import sys; sys.path.insert(0, %r); import conftest; from tqc_jax.cli import train_main; "
+    code = ("import sys; sys.path.insert(0, %r); import conftest; from tqc_jax.cli.main import train_main; "
             "sys.exit(train_main(sys.argv[1:]))") % str(Path(__file__).parent)
     cmd = [sys.executable, "-c", code] + TINY + ["--total-steps", "10000000", "--run-dir", str(d), "--checkpoint.every", "100"]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -198,7 +198,7 @@ def test_exported_policy_loads_without_jax(finished_run):
 
 def test_ctrl_c_stops_after_the_chunk_and_saves(tmp_path):
     d = tmp_path / "int"
-    code = ("import sys; sys.path.insert(0, %r); import conftest; from tqc_jax.cli import train_main; "
+    code = ("import sys; sys.path.insert(0, %r); import conftest; from tqc_jax.cli.main import train_main; "
             "sys.exit(train_main(sys.argv[1:]))") % str(Path(__file__).parent)
     cmd = [sys.executable, "-c", code] + TINY + ["--total-steps", "10000000", "--run-dir", str(d)]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
@@ -222,8 +222,8 @@ def test_ctrl_c_stops_after_the_chunk_and_saves(tmp_path):
 def test_non_finite_loss_stops_training_and_keeps_the_last_good_checkpoint(tmp_path, capsys):
     # toy_nan's reward is NaN at step 4 of every episode: the first update (after learning_starts = 200 env
     # steps, i.e. in the second chunk) makes the critic loss NaN. The checkpoint of the first chunk survives.
-    from tqc_jax.checkpoint import Checkpointer
-    from tqc_jax.cli import EXIT_NON_FINITE
+    from tqc_jax.run.checkpoint import Checkpointer
+    from tqc_jax.cli.main import EXIT_NON_FINITE
 
     d = tmp_path / "nan"
     rc = train_main(["--env", "toy_nan", "--agent.actor-hidden", "16", "--agent.critic-hidden", "16",

@@ -1,4 +1,4 @@
-"""`scripts/evaluate.py --run RUN_DIR --plot-distribution OUT.png` (tqc_jax/distribution.py) on tiny runs."""
+"""`scripts/evaluate.py --run RUN_DIR --plot-distribution OUT.png` (tqc_jax/analysis/return_distribution.py) on tiny runs."""
 
 import json
 import shutil
@@ -6,7 +6,7 @@ import shutil
 import numpy as np
 import pytest
 
-from tqc_jax.cli import EXIT_BAD_INPUT, evaluate_main, train_main
+from tqc_jax.cli.main import EXIT_BAD_INPUT, evaluate_main, train_main
 
 # toy_counting: reward 1 every step, never terminates, a 5-step time limit. So every Monte-Carlo return from
 # the start state is exactly 1 + g + g^2 + g^3 + g^4 whatever the policy does (g = gamma = 0.99: 4.9010).
@@ -112,8 +112,8 @@ def test_mc_returns_redraw_every_env_key_wherever_it_lives():
 
     import toy_envs
     from tqc_jax.config import LoopConfig, TQCConfig, TrainConfig
-    from tqc_jax.distribution import env_key_paths, mc_returns, redraw_env_keys
-    from tqc_jax.programs import Trainer
+    from tqc_jax.analysis.return_distribution import env_key_paths, mc_returns, redraw_env_keys
+    from tqc_jax.training.programs import Trainer
 
     cfg = TrainConfig(env="noisy_reward", agent=TQCConfig(n_quantiles=3, n_critics=2, drop_per_critic=1,
                                                           actor_hidden=(8,), critic_hidden=(8,)),

@@ -6,8 +6,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from tqc_jax import buffer as rb
-from tqc_jax import her
+from tqc_jax.data import buffer as rb
+from tqc_jax.data import her
 from tqc_jax.config import HerConfig
 
 
@@ -161,7 +161,7 @@ def test_relabeled_terminations_use_compute_terminated():
 def test_the_loop_samples_finished_episodes_only_when_asked(monkeypatch):
     import envs
     from tqc_jax.config import BufferConfig, LoopConfig, TQCConfig, TrainConfig
-    from tqc_jax.loop import Loop
+    from tqc_jax.training.loop import Loop
 
     calls = []
     real = rb.sample_finished_indices

@@ -9,7 +9,7 @@ from tqc_jax.config import BufferConfig, HerConfig, LoopConfig, NormalizerConfig
 
 @pytest.fixture(scope="module")
 def reach_run():
-    from tqc_jax.host_loop import HostTrainer
+    from tqc_jax.training.host_loop import HostTrainer
 
     cfg = TrainConfig(
         env="FetchReach-v4",
@@ -57,7 +57,7 @@ def test_host_buffer_keeps_true_final_obs_and_time_limit_flags(reach_run):
 
 
 def test_unknown_gym_id_is_a_clear_error():
-    from tqc_jax.host_loop import HostTrainer
+    from tqc_jax.training.host_loop import HostTrainer
 
     with pytest.raises(ValueError, match="unknown Gymnasium env id 'FetchReech-v4'"):
         HostTrainer(TrainConfig(env="x"), "FetchReech-v4")
@@ -69,10 +69,10 @@ def test_resume_ends_the_open_episodes_and_does_not_replay_them(tmp_path):
     episode), and the new ones must not replay the run's opening episodes."""
     import jax.numpy as jnp
 
-    from tqc_jax import buffer as rb
-    from tqc_jax import her
-    from tqc_jax.checkpoint import Checkpointer
-    from tqc_jax.host_loop import HostTrainer, train_seed
+    from tqc_jax.data import buffer as rb
+    from tqc_jax.data import her
+    from tqc_jax.run.checkpoint import Checkpointer
+    from tqc_jax.training.host_loop import HostTrainer, train_seed
 
     cfg = TrainConfig(
         env="FetchReach-v4",

@@ -9,8 +9,8 @@ import dataclasses
 
 import pytest
 
-from tqc_jax.presets import preset
-from tqc_jax.programs import Trainer
+from tqc_jax.config.presets import preset
+from tqc_jax.training.programs import Trainer
 
 
 @pytest.mark.slow

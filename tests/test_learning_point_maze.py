@@ -8,7 +8,7 @@ HER future k=4). Measured on the 2-core CPU with other jobs running: success 0.9
 import pytest
 
 from tqc_jax.config import BufferConfig, HerConfig, LoopConfig, NormalizerConfig, TQCConfig, TrainConfig
-from tqc_jax.programs import Trainer
+from tqc_jax.training.programs import Trainer
 
 CPU_CFG = TrainConfig(
     env="PointMaze_UMaze",

@@ -10,7 +10,7 @@ import types
 import numpy as np
 import pytest
 
-from tqc_jax.logger import LoggerError, RunLogger, curve_metric
+from tqc_jax.run.logger import LoggerError, RunLogger, curve_metric
 
 CONFIG = {"env": "point_goal", "loop": {"num_envs": 4}}
 

@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from tqc_jax import losses
+from tqc_jax.core import losses
 
 
 def test_quantile_midpoints():

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 import tqc_jax
-from tqc_jax import driver
+from tqc_jax.training import driver
 from tqc_jax.config import BufferConfig, HerConfig, LoopConfig, NormalizerConfig, SACConfig, TQCConfig, TrainConfig
-from tqc_jax.programs import Trainer
-from tqc_jax.train import eval_key, eval_schedule
+from tqc_jax.training.programs import Trainer
+from tqc_jax.training.make_train import eval_key, eval_schedule
 
 SEED = 3
 TIMING = ("wall_time", "sps")

@@ -23,10 +23,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tqc_jax.checkpoint import checksum_ok, list_steps
+from tqc_jax.run.checkpoint import checksum_ok, list_steps
 from tqc_jax.config import BufferConfig, LoopConfig, NormalizerConfig, TD3Config, TQCConfig, TrainConfig
-from tqc_jax.loop import Loop
-from tqc_jax.parallel import allreduce_volume
+from tqc_jax.training.loop import Loop
+from tqc_jax.training.parallel import allreduce_volume
 
 TESTS = Path(__file__).resolve().parent
 ROOT = TESTS.parent
@@ -228,8 +228,8 @@ BLOCK_AFTER_CHECKPOINT = r'''
 import sys
 import time
 
-from tqc_jax import checkpoint
-from tqc_jax.cli import train_main
+from tqc_jax.run import checkpoint
+from tqc_jax.cli.main import train_main
 
 save = checkpoint.Checkpointer.save
 
@@ -288,8 +288,8 @@ import os
 import signal
 import sys
 
-from tqc_jax import checkpoint
-from tqc_jax.cli import train_main
+from tqc_jax.run import checkpoint
+from tqc_jax.cli.main import train_main
 
 save = checkpoint.Checkpointer.save
 me = sys.argv[sys.argv.index("--process-id") + 1]

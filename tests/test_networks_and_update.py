@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from tqc_jax import networks
+from tqc_jax.core import networks
 from tqc_jax.config import ConfigError, TQCConfig
 from tqc_jax.agents.common import Batch
 from tqc_jax.agents.tqc import TQC

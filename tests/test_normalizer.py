@@ -1,7 +1,7 @@
 import jax.numpy as jnp
 import numpy as np
 
-from tqc_jax.normalizer import RunningNorm
+from tqc_jax.core.normalizer import RunningNorm
 
 
 def test_running_stats_match_numpy_over_uneven_batches():

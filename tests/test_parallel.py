@@ -1,4 +1,4 @@
-"""Data-parallel training (tqc_jax/parallel.py).
+"""Data-parallel training (tqc_jax/training/parallel.py).
 
 The pytest process has one CPU device; the multi-device checks run in subprocesses started with
 XLA_FLAGS=... --xla_force_host_platform_device_count=2 (the flag must be set before JAX starts), with the
@@ -19,10 +19,10 @@ import pytest
 
 import toy_envs
 from tqc_platform import configure_cpu_xla_flags
-from tqc_jax.cli import EXIT_BAD_INPUT, maybe_initialize_distributed, parse_train_args, train_main
+from tqc_jax.cli.main import EXIT_BAD_INPUT, maybe_initialize_distributed, parse_train_args, train_main
 from tqc_jax.config import BufferConfig, LoopConfig, NormalizerConfig, TQCConfig, TrainConfig
-from tqc_jax.parallel import DataParallelTrainer, check_divisible, parse_devices, resolve_devices
-from tqc_jax.programs import Trainer, seed_list
+from tqc_jax.training.parallel import DataParallelTrainer, check_divisible, parse_devices, resolve_devices
+from tqc_jax.training.programs import Trainer, seed_list
 from tqc_platform.errors import InputValueError
 
 TESTS = Path(__file__).parent
@@ -109,7 +109,7 @@ def test_distributed_flags_call_jax_distributed_initialize(monkeypatch, capsys, 
     calls = []
     monkeypatch.setattr(jax.distributed, "initialize", lambda **kw: calls.append(kw))
     assert maybe_initialize_distributed(["--env", "x"]) is False and calls == []
-    # all from the cluster env; JAX's own time-out a minute after the watchdog's (tqc_jax.distributed.initialize)
+    # all from the cluster env; JAX's own time-out a minute after the watchdog's (tqc_jax.training.processes.initialize)
     assert maybe_initialize_distributed(["--distributed"]) is True and calls == [{"initialization_timeout": 360}]
     assert maybe_initialize_distributed(["--distributed", "--coordinator-address", "10.0.0.1:1234",
                                          "--num-processes", "2", "--process-id", "1", "--distributed-timeout", "5"])
@@ -160,15 +160,15 @@ import conftest  # noqa: F401 - registers the toy envs
 import jax, jax.numpy as jnp, numpy as np
 from jax.sharding import PartitionSpec as P
 import toy_envs
-from tqc_jax import buffer as rb
+from tqc_jax.data import buffer as rb
 from tqc_jax.agents.td3 import DDPG
 from tqc_jax.config import (BufferConfig, DDPGConfig, LoopConfig, NormalizerConfig, TQCConfig, TrainConfig,
                             agent_config_for)
-from tqc_jax.normalizer import RunningNorm
-from tqc_jax.obs import flat_obs
-from tqc_jax.parallel import AXIS, DataParallelTrainer, shard_map
+from tqc_jax.core.normalizer import RunningNorm
+from tqc_jax.core.obs import flat_obs
+from tqc_jax.training.parallel import AXIS, DataParallelTrainer, shard_map
 from tqc_jax.agents.common import Batch
-from tqc_jax.programs import Trainer
+from tqc_jax.training.programs import Trainer
 
 assert jax.device_count() == 2, jax.devices()
 devs = jax.devices()
@@ -290,7 +290,7 @@ import conftest  # noqa: F401 - registers the toy envs
 import jax, jax.numpy as jnp, numpy as np
 import toy_envs
 from tqc_jax.config import LoopConfig, TQCConfig, TrainConfig
-from tqc_jax.parallel import DataParallelTrainer
+from tqc_jax.training.parallel import DataParallelTrainer
 
 assert jax.device_count() == 2, jax.devices()
 devs = jax.devices()
@@ -328,9 +328,9 @@ import conftest  # noqa: F401 - registers the toy envs
 import jax
 import toy_envs
 from tqc_jax.config import BufferConfig, LoopConfig, NormalizerConfig, TQCConfig, TrainConfig
-from tqc_jax.loop import eval_key
-from tqc_jax.parallel import DataParallelTrainer
-from tqc_jax.programs import select_seed
+from tqc_jax.training.loop import eval_key
+from tqc_jax.training.parallel import DataParallelTrainer
+from tqc_jax.training.programs import select_seed
 
 assert jax.device_count() == 2, jax.devices()
 @GOAL_CFG@
@@ -387,8 +387,8 @@ from pathlib import Path
 import conftest  # noqa: F401
 import jax
 import numpy as np
-from tqc_jax.checkpoint import Checkpointer
-from tqc_jax.cli import EXIT_BAD_INPUT, train_main
+from tqc_jax.run.checkpoint import Checkpointer
+from tqc_jax.cli.main import EXIT_BAD_INPUT, train_main
 
 assert jax.device_count() == 2
 tmp = Path(sys.argv[1])

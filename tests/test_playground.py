@@ -15,7 +15,7 @@ import pytest
 
 import envs
 from envs import playground
-from tqc_jax.cli import EXIT_BAD_INPUT, train_main
+from tqc_jax.cli.main import EXIT_BAD_INPUT, train_main
 
 SKIP_REASON = 'MuJoCo Playground is not installed (pip install -e ".[playground]")'
 
@@ -207,14 +207,14 @@ def test_action_repeat_sums_rewards_and_stops_at_termination(suite):
 
 
 def test_presets_resolve_on_the_cli(suite):
-    from tqc_jax.cli import parse_train_args
-    from tqc_jax.presets import PRESETS
+    from tqc_jax.cli.main import parse_train_args
+    from tqc_jax.config.presets import PRESETS
 
     names = [n for n in PRESETS if n.startswith("playground:")]
     assert {"playground:CheetahRun", "playground:WalkerWalk", "playground:HopperHop", "playground:HumanoidRun"} <= set(names)
     assert set(names) <= set(envs.list_envs())
     cfg = parse_train_args(["--env", "playground:CheetahRun", "--algo", "sac"]).config
-    # Playground's Brax SAC setting for CheetahRun (tqc_jax/presets.py), carried over to the SAC baseline.
+    # Playground's Brax SAC setting for CheetahRun (tqc_jax/config/presets.py), carried over to the SAC baseline.
     assert (cfg.algo, cfg.loop.num_envs, cfg.loop.batch_size, cfg.loop.grad_updates_per_step) == ("sac", 128, 512, 8)
     assert (cfg.loop.total_steps, cfg.agent.critic_lr, cfg.agent.critic_layer_norm) == (10_000_000, 1e-3, True)
 

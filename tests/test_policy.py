@@ -16,9 +16,9 @@ import toy_envs
 import tqc_jax
 from tqc_jax import export_policy, load_policy
 from tqc_jax.config import LoopConfig, NormalizerConfig, TQCConfig, TrainConfig
-from tqc_jax.obs import flat_obs
-from tqc_jax.policy import PolicyError, _activation, check_spaces, rescale_action, run_episode
-from tqc_jax.loop import Loop
+from tqc_jax.core.obs import flat_obs
+from tqc_jax.run.policy import PolicyError, _activation, check_spaces, rescale_action, run_episode
+from tqc_jax.training.loop import Loop
 
 AGENT = TQCConfig(n_quantiles=5, n_critics=2, drop_per_critic=0, actor_hidden=(32, 16), critic_hidden=(8,))
 
@@ -39,7 +39,7 @@ def make(env, activation="relu", normalizer=True):
 
 
 def _norm(loop):
-    from tqc_jax.normalizer import RunningNorm
+    from tqc_jax.core.normalizer import RunningNorm
 
     n = loop.cfg.normalizer
     return RunningNorm.create(loop.obs_size, n.clip, n.eps, n.enabled)
@@ -95,15 +95,15 @@ def test_every_activation_matches(tmp_path, activation):
     obs = random_obs(loop, 50)
     np.testing.assert_allclose(policy(obs), agent_action(loop, state, obs), atol=1e-5, rtol=0)
     x = np.linspace(-30, 30, 2001, dtype=np.float32)
-    from tqc_jax.networks import activation as jax_activation
+    from tqc_jax.core.networks import activation as jax_activation
 
     np.testing.assert_allclose(_activation(activation, x), np.asarray(jax_activation(activation)(x)), atol=2e-6, rtol=1e-5)
 
 
 def test_activation_names_are_one_list():
-    from tqc_jax.config import ACTIVATIONS
-    from tqc_jax.networks import activation as jax_activation
-    from tqc_jax.policy import NUMPY_ACTIVATIONS
+    from tqc_jax.core.options import ACTIVATIONS
+    from tqc_jax.core.networks import activation as jax_activation
+    from tqc_jax.run.policy import NUMPY_ACTIVATIONS
 
     assert tuple(NUMPY_ACTIVATIONS) == ACTIVATIONS
     assert all(callable(jax_activation(name)) for name in ACTIVATIONS)
@@ -168,7 +168,7 @@ import sys, importlib.util, json
 import numpy as np
 for name in ("jax", "jaxlib", "flax", "optax", "orbax", "tqc_jax", "envs"):
     sys.modules[name] = None  # any import of them raises ImportError
-spec = importlib.util.spec_from_file_location("standalone_policy", {str(Path(tqc_jax.__file__).parent / "policy.py")!r})
+spec = importlib.util.spec_from_file_location("standalone_policy", {str(Path(tqc_jax.__file__).parent / "run" / "policy.py")!r})
 mod = importlib.util.module_from_spec(spec)
 spec.loader.exec_module(mod)
 policy = mod.load_policy({str(path)!r})
@@ -289,7 +289,7 @@ def test_rescale_action():
 
 
 def test_gymnasium_wrapper_runs_the_policy(exported):
-    from tqc_jax.policy import PolicyActionWrapper
+    from tqc_jax.run.policy import PolicyActionWrapper
 
     policy = load_policy(exported["flat"][2])
     env = FlatGymEnv()

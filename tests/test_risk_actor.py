@@ -9,10 +9,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from tqc_jax import losses
-from tqc_jax.cli import EXIT_BAD_INPUT, train_main
+from tqc_jax.core import losses
+from tqc_jax.cli.main import EXIT_BAD_INPUT, train_main
 from tqc_jax.config import BufferConfig, ConfigError, LoopConfig, NormalizerConfig, TQCConfig, TrainConfig
-from tqc_jax.programs import Trainer
+from tqc_jax.training.programs import Trainer
 
 AGENT = TQCConfig(n_quantiles=5, n_critics=2, drop_per_critic=1, actor_hidden=(16,), critic_hidden=(16,))
 LOOP = LoopConfig(num_envs=4, total_steps=300, learning_starts=40, batch_size=32, grad_updates_per_step=2,
@@ -125,7 +125,7 @@ def test_risk_alpha_trains_single(mean_run):
 
 
 def test_risk_alpha_trains_seeds(mean_run):
-    from tqc_jax.programs import SeedTrainer, select_seed
+    from tqc_jax.training.programs import SeedTrainer, select_seed
 
     st = SeedTrainer(Trainer(cfg(0.25)), 2)
     carry, histories = st.train()
@@ -137,7 +137,7 @@ def test_risk_alpha_trains_seeds(mean_run):
 
 
 def test_risk_alpha_trains_data_parallel_one_device(mean_run):
-    from tqc_jax.parallel import DataParallelTrainer
+    from tqc_jax.training.parallel import DataParallelTrainer
 
     dp = DataParallelTrainer(cfg(0.25), devices=jax.devices()[:1])
     carry, metrics = run_chunks(dp)
@@ -152,7 +152,7 @@ def test_risk_alpha_trains_data_parallel_one_device(mean_run):
 def test_risk_alpha_trains_host_env():
     gym = pytest.importorskip("gymnasium")
     del gym
-    from tqc_jax.host_loop import HostTrainer
+    from tqc_jax.training.host_loop import HostTrainer
 
     c = cfg(0.25, env="Pendulum-v1", num_envs=2, total_steps=120, steps_per_chunk=60, learning_starts=40)
     c = c.replace(normalizer=NormalizerConfig(enabled=False))

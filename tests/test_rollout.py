@@ -7,7 +7,7 @@ import numpy as np
 import toy_envs
 from envs import TimeLimit
 from envs.core import Env, make_state
-from tqc_jax.evaluation import episode_sums, rollout, rollout_episodes
+from tqc_jax.training.evaluation import episode_sums, rollout, rollout_episodes
 
 
 class RampEnv(Env):

@@ -11,10 +11,10 @@ import pytest
 
 import toy_envs
 from envs import VectorEnv
-from tqc_jax.cli import EXIT_BAD_INPUT, train_main
+from tqc_jax.cli.main import EXIT_BAD_INPUT, train_main
 from tqc_jax.config import LoopConfig, TQCConfig, TrainConfig
-from tqc_jax.loop import eval_key
-from tqc_jax.programs import SEED_AXIS, SeedTrainer, Trainer, select_seed
+from tqc_jax.training.loop import eval_key
+from tqc_jax.training.programs import SEED_AXIS, SeedTrainer, Trainer, select_seed
 
 AGENT = TQCConfig(n_quantiles=5, n_critics=2, drop_per_critic=1, actor_hidden=(16, 16), critic_hidden=(16, 16))
 LOOP = LoopConfig(num_envs=4, total_steps=400, learning_starts=40, batch_size=32, grad_updates_per_step=2,

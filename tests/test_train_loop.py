@@ -8,8 +8,8 @@ import pytest
 
 import toy_envs
 from tqc_jax.config import BufferConfig, LoopConfig, NormalizerConfig, TQCConfig, TrainConfig
-from tqc_jax.loop import eval_key
-from tqc_jax.programs import Trainer
+from tqc_jax.training.loop import eval_key
+from tqc_jax.training.programs import Trainer
 
 EVAL_KEYS = ("eval_return", "eval_return_std", "eval_length", "eval_success")
 

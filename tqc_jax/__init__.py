@@ -1,7 +1,7 @@
 """tqc-jax: Truncated Quantile Critics + HER in JAX for massively parallel MJX environments.
 
-Read this first: `tqc_jax.make_train(cfg) -> train(key)` (module `tqc_jax.train`), the whole training run
-as one pure, jittable function of a `TrainConfig`, in one screen:
+Read this first: `tqc_jax.make_train(cfg) -> train(key)` (module `tqc_jax.training.make_train`), the whole
+training run as one pure, jittable function of a `TrainConfig`, in one screen:
 
     carry, history = jax.jit(tqc_jax.make_train(TrainConfig(env="inverted_pendulum")))(jax.random.PRNGKey(0))
 
@@ -23,10 +23,9 @@ from tqc_jax.config import (  # noqa: E402
     TQCConfig,
     TrainConfig,
 )
-from tqc_jax.policy import export_policy, load_policy  # noqa: E402
+from tqc_jax.run.policy import export_policy, load_policy  # noqa: E402
 
 __version__ = "0.1.0"
-_LAZY = {"make_train": "tqc_jax.train", "TQC": "tqc_jax.agents.tqc", "TQCState": "tqc_jax.agents.tqc", "Batch": "tqc_jax.agents.common"}
 __all__ = [
     "make_train",
     "TQC",
@@ -45,8 +44,17 @@ __all__ = [
 
 
 def __getattr__(name):
-    if name in _LAZY:
-        import importlib
+    """The JAX parts, imported on first use (so that `import tqc_jax` stays JAX-free)."""
+    if name == "make_train":
+        from tqc_jax.training.make_train import make_train
 
-        return getattr(importlib.import_module(_LAZY[name]), name)
+        return make_train
+    if name in ("TQC", "TQCState"):
+        from tqc_jax.agents import tqc
+
+        return getattr(tqc, name)
+    if name == "Batch":
+        from tqc_jax.agents.common import Batch
+
+        return Batch
     raise AttributeError(f"module 'tqc_jax' has no attribute {name!r}")

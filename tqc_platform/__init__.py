@@ -6,7 +6,7 @@
 * `enable_compile_cache`: JAX's persistent compilation cache in a directory, so a second run of the same
   program on the same machine loads its executables instead of compiling them;
 * `configure_cpu_collectives`: cross-process collectives for the CPU backend (gloo), which a multi-process
-  run on CPUs needs (`tqc_jax.distributed`; GPUs reduce through NCCL regardless);
+  run on CPUs needs (`tqc_jax.training.processes`; GPUs reduce through NCCL regardless);
 * `package_versions`: the installed versions of what a run depends on (written into checkpoints, exported
   policies, run summaries and benchmark results).
 

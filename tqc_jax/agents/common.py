@@ -10,7 +10,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from tqc_jax.networks import TanhGaussianActor, make_critic_ensemble
+from tqc_jax.core.networks import TanhGaussianActor, make_critic_ensemble
 
 
 class Batch(NamedTuple):

@@ -16,10 +16,10 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from tqc_jax import losses
+from tqc_jax.core import losses
 from tqc_jax.agents.common import ActorCritic, Batch, mean_over_devices, optimiser_step, own_copy
-from tqc_jax.networks import deterministic_action, sample_action
-from tqc_jax.normalizer import RunningNorm
+from tqc_jax.core.networks import deterministic_action, sample_action
+from tqc_jax.core.normalizer import RunningNorm
 
 
 class GaussianAgentState(struct.PyTreeNode):

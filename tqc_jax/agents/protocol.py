@@ -10,15 +10,15 @@ of a goal env, concatenated), A action size, G updates per call of `update_many`
 
 The state must have these fields (the loop and the export read them):
 
-* ``obs_norm``: the `tqc_jax.normalizer.RunningNorm` of the inputs; the loop replaces it
+* ``obs_norm``: the `tqc_jax.core.normalizer.RunningNorm` of the inputs; the loop replaces it
   (`state.replace(obs_norm=...)`) after every vector step, the agent normalises raw observations with it;
 * ``step``: () int32, the number of `update` calls so far;
-* ``actor_params``: the params of a `tqc_jax.networks.TanhGaussianActor` whose tanh(mean) is the
-  deterministic action, which `tqc_jax.policy.export_policy` writes out (an agent with another actor
+* ``actor_params``: the params of a `tqc_jax.core.networks.TanhGaussianActor` whose tanh(mean) is the
+  deterministic action, which `tqc_jax.run.policy.export_policy` writes out (an agent with another actor
   trains and evaluates, but cannot be exported: pass `--log.no-export-policy`).
 
 Everything else in the state is the agent's own; checkpoints store every array leaf by its path and
-check names, shapes, dtypes and the static fields (`tqc_jax.checkpoint`).
+check names, shapes, dtypes and the static fields (`tqc_jax.run.checkpoint`).
 """
 
 from __future__ import annotations
@@ -29,14 +29,14 @@ if TYPE_CHECKING:  # this module is read without JAX (the registry and config im
     import jax
 
     from tqc_jax.agents.common import Batch
-    from tqc_jax.normalizer import RunningNorm
+    from tqc_jax.core.normalizer import RunningNorm
 
 
 @runtime_checkable
 class Agent(Protocol):
     """The agent interface. Construct as ``Agent(cfg, obs_size, action_size, axis_name=None)``.
 
-    `axis_name` is the data-parallel mesh axis when the agent runs under `shard_map` (`tqc_jax.parallel`):
+    `axis_name` is the data-parallel mesh axis when the agent runs under `shard_map` (`tqc_jax.training.parallel`):
     `update` then averages its gradients and metrics over it (`tqc_jax.agents.common.mean_over_devices`),
     so every device keeps identical params. None on one device."""
 
@@ -71,5 +71,5 @@ class Agent(Protocol):
 
     def q_estimates(self, state: Any, obs: "jax.Array", action: "jax.Array") -> "Dict[str, jax.Array]":
         """The critics' Q(s, a) estimates for raw observations (B, D) and actions (B, A), each (B,), by
-        name (at least "mean"); `tqc_jax.experiments.overestimation` compares them with Monte-Carlo returns.
+        name (at least "mean"); `tqc_jax.analysis.overestimation` compares them with Monte-Carlo returns.
         Pure."""

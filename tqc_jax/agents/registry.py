@@ -1,7 +1,7 @@
 """The one table of algorithms: name -> (config class, agent class).
 
 Config validation (`tqc_jax.config.TrainConfig`, `config.from_dict`, `config.agent_config_for`), the
-CLI's `--algo` choices (`tqc_jax.cli`), the loop (`tqc_jax.loop.make_agent`), the experiment grid and the
+CLI's `--algo` choices (`tqc_jax.cli.main`), the loop (`tqc_jax.training.loop.make_agent`), the experiment grid and the
 checkpoints all read this table. Adding an algorithm is one module (a config dataclass deriving from
 `tqc_jax.config.AgentCommon` and an agent class with the `tqc_jax.agents.protocol.Agent` methods) and one
 line: an entry of `BUILTIN` below, or a call `register("name", MyConfig, MyAgent)` before the run is built

@@ -12,7 +12,7 @@ from typing import Dict
 import jax
 import jax.numpy as jnp
 
-from tqc_jax import losses
+from tqc_jax.core import losses
 from tqc_jax.agents.common import scalar_q
 from tqc_jax.agents.gaussian import GaussianAgent, GaussianAgentState
 

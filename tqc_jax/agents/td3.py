@@ -20,9 +20,9 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from tqc_jax import losses
+from tqc_jax.core import losses
 from tqc_jax.agents.common import ActorCritic, Batch, mean_over_devices, optimiser_step, own_copy, scalar_q
-from tqc_jax.normalizer import RunningNorm
+from tqc_jax.core.normalizer import RunningNorm
 
 
 class DeterministicState(struct.PyTreeNode):

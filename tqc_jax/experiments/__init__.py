@@ -1,10 +1,12 @@
-"""Experiments on top of the training runs (`tqc_jax.runs`) and its vmapped seeds (`tqc_jax.programs`):
+"""Experiments on top of the training runs (`tqc_jax.run.training_run`) and their vmapped seeds
+(`tqc_jax.training.programs`), the top floor:
 
-* `overestimation`: critic estimate Q(s, a) vs the discounted Monte-Carlo return on evaluation rollouts;
-* `table`: results JSON and markdown tables (the statistics over seeds are `tqc_jax.stats`);
-* figures: `tqc_jax.plots` (learning curves with mean +- std bands, bias vs env steps);
 * `grid`: cells (algorithms and TQC ablations) x K vmapped seeds, each an ordinary run directory, resumable;
-  `python -m tqc_jax.experiments.grid --help`;
+  `python -m tqc_jax.experiments.grid --help` (the critic-bias probe is `tqc_jax.analysis.overestimation`);
+* `table`: results JSON and markdown tables (the statistics over seeds are `tqc_jax.run.stats`, the figures
+  `tqc_jax.run.plots`);
 * `risk`: RiskyPointMaze evaluations (mean and CVaR of the return, gust rate, route) and the route figure, for
   `scripts/risk_experiment.py` (risk-aware actors, `--agent.risk-alpha`).
+
+May import: every package of `tqc_jax`.
 """

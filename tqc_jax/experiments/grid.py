@@ -1,4 +1,4 @@
-"""A grid of cells (algorithms x TQC ablations), each trained with K vmapped seeds (`tqc_jax.programs`).
+"""A grid of cells (algorithms x TQC ablations), each trained with K vmapped seeds (`tqc_jax.training.programs`).
 
     python -m tqc_jax.experiments.grid --env inverted_pendulum --algos tqc sac --drop-per-critic 0 2 5 \\
         --num-seeds 3 --out-dir runs/grid
@@ -6,7 +6,7 @@
 Every cell starts from the env's preset; a TQC cell changes N (n_quantiles), d (drop_per_critic) and N_c
 (n_critics); baselines take the preset's shared fields (`config.agent_config_for`). `--tqc-grid axes` (default)
 varies one factor at a time around the preset's values, `product` takes every combination. All cells are
-validated before anything runs. Each cell is an ordinary run directory (`tqc_jax.runs`) under
+validated before anything runs. Each cell is an ordinary run directory (`tqc_jax.run.training_run`) under
 OUT_DIR/cells/<label>/ (per-seed logs, exported policies, checkpoints); OUT_DIR gets results.json /
 results.md (rewritten after every cell), curves.png, bias.png and a log line per evaluation on stdout.
 A grid continues where it stopped: finished cells are kept (never re-run), a cell stopped by `--max-minutes`
@@ -113,7 +113,7 @@ def _tqc_label(a: TQCConfig) -> str:
 
 def base_config(grid: GridConfig, base: Optional[TrainConfig] = None) -> TrainConfig:
     """The preset of `grid.env` (or `base`) with the grid's loop overrides and base seed."""
-    from tqc_jax.presets import preset
+    from tqc_jax.config.presets import preset
 
     cfg = base if base is not None else preset(grid.env)
     changes = {k: v for k, v in (("total_steps", grid.total_steps), ("num_envs", grid.num_envs),
@@ -157,7 +157,7 @@ def cells(grid: GridConfig, base: Optional[TrainConfig] = None) -> List[Cell]:
 
 
 def cell_dir(grid: GridConfig, cell: Cell) -> Path:
-    """OUT_DIR/cells/<label as a file name>: the cell's run directory (`tqc_jax.runs`)."""
+    """OUT_DIR/cells/<label as a file name>: the cell's run directory (`tqc_jax.run.training_run`)."""
     slug = re.sub(r"[^A-Za-z0-9_.=-]+", "_", cell.label).strip("_")
     return Path(grid.out_dir) / "cells" / slug
 
@@ -168,8 +168,8 @@ PROBE = "probe_"  # prefix of the bias probe's statistics in the cells' metric l
 def cell_state(grid: GridConfig, cell: Cell) -> str:
     """'new' (no directory), 'done' (trained to the end: its summary says so), 'partial' (checkpointed, to be
     resumed) or 'broken' (neither: stopped before its first checkpoint)."""
-    from tqc_jax.loop import planned_env_steps
-    from tqc_jax.run_spec import finished_steps
+    from tqc_jax.training.loop import planned_env_steps
+    from tqc_jax.run.spec import finished_steps
 
     d = cell_dir(grid, cell)
     if not d.exists():
@@ -187,10 +187,10 @@ def run_cell(cell: Cell, grid: GridConfig, log=print, deadline: Optional[float] 
     """Trains (or resumes) one cell's K seeds in its run directory; returns its results entry, or None when the
     grid's time budget stopped it first (its checkpoint is kept; the next call resumes it). The budget is checked
     after every chunk: `clock() > deadline` stops the cell there."""
-    from tqc_jax.experiments.overestimation import BiasProbe
-    from tqc_jax.build import build_program
-    from tqc_jax.run_spec import RunSpec
-    from tqc_jax.runs import train_spec
+    from tqc_jax.analysis.overestimation import BiasProbe
+    from tqc_jax.run.build import build_program
+    from tqc_jax.run.spec import RunSpec
+    from tqc_jax.run.training_run import train_spec
 
     t0 = time.monotonic()
     state = cell_state(grid, cell)
@@ -208,7 +208,7 @@ def run_cell(cell: Cell, grid: GridConfig, log=print, deadline: Optional[float] 
     stopped = {"by_budget": False}
 
     def hook(carry, step, ms):
-        from tqc_jax.driver import has_eval
+        from tqc_jax.training.driver import has_eval
 
         if has_eval(ms[0]):
             line = f"[{cell.label}] step {step:,} {metric} " + " ".join(f"{m[metric]:.3g}" for m in ms)
@@ -235,7 +235,7 @@ def run_cell(cell: Cell, grid: GridConfig, log=print, deadline: Optional[float] 
 
 def cell_entry(cell: Cell, grid: GridConfig, histories, program, wall_time_s: float) -> Dict[str, Any]:
     """A cell's results entry from its per-seed histories (curves, finals, AUC, bias curves, wall-clock)."""
-    from tqc_jax import stats
+    from tqc_jax.run import stats
     from tqc_jax.experiments import table
 
     metric = program.loop.main_metric
@@ -323,7 +323,7 @@ def run_grid(grid: GridConfig, base: Optional[TrainConfig] = None, log=print,
 
 
 def write_outputs(results: Dict[str, Any], out_dir: Path) -> None:
-    from tqc_jax import plots
+    from tqc_jax.run import plots
     from tqc_jax.experiments import table
 
     table.write_results(results, out_dir)
@@ -374,8 +374,8 @@ def check_cells(grid: GridConfig, todo: List[Cell]) -> None:
 def main(argv: Optional[Sequence[str]] = None) -> int:
     """The grid's command line. Bad input (`tqc_platform.errors.InputError`) is one line and exit status 2, before
     anything is written; anything else keeps its traceback."""
-    from tqc_jax.cliutil import report_input_error, tyro_cli
-    from tqc_jax.run_spec import check_can_create
+    from tqc_jax.cli.common import report_input_error, tyro_cli
+    from tqc_jax.run.spec import check_can_create
     from tqc_platform.errors import InputError
 
     try:

@@ -16,9 +16,9 @@ import numpy as np
 
 import envs
 from envs.risky_maze import ENTRANCE_X, GOAL, GOAL_THRESHOLD, START, WINDY_X, WINDY_Y_MAX, route
-from tqc_jax import evaluation
-from tqc_jax.logger import save_png_atomic
-from tqc_jax.stats import mean_std
+from tqc_jax.training import evaluation
+from tqc_jax.run.logger import save_png_atomic
+from tqc_jax.run.stats import mean_std
 
 
 def empirical_cvar(x, alpha: float) -> float:
@@ -104,8 +104,8 @@ def evaluate_policy(policy_dir: Path, episodes: int = 1000, seed: int = 0, batch
     randomness: the start noise and the gusts).
 
     Returns the summary statistics and, under "xy", the trajectories of the first batch (for the figure)."""
-    from tqc_jax.evaluate_cli import jax_policy
-    from tqc_jax.policy import load_policy
+    from tqc_jax.cli.evaluate import jax_policy
+    from tqc_jax.run.policy import load_policy
 
     policy = load_policy(policy_dir)
     out = evaluate_act(jax_policy(policy), policy.config.get("env"), episodes, seed, batch, cvar_alpha)

@@ -9,7 +9,7 @@ from typing import Any, Dict, List, Mapping, Sequence
 
 import numpy as np
 
-from tqc_jax.stats import mean_std
+from tqc_jax.run.stats import mean_std
 
 
 def _fmt(ms: Mapping[str, Any], digits: int) -> str:
@@ -64,7 +64,7 @@ def bias_curves(bias_history: Sequence[Mapping[str, Any]]) -> Dict[str, Any]:
 
 def write_results(results: Mapping[str, Any], out_dir: Path) -> None:
     """results.json (everything) and results.md (the table) in `out_dir`."""
-    from tqc_jax.logger import atomic_write_text
+    from tqc_jax.run.logger import atomic_write_text
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)

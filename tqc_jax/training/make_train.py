@@ -21,7 +21,7 @@ driver logs (`Loop.summarize`'s training metrics, the evaluation metrics, `env_s
 leaves a metric out of a chunk's record, the history holds NaN: update metrics during warm-up, episode
 metrics of chunks where no episode ended, evaluation metrics of chunks not evaluated.
 
-Same config and key PRNGKey(seed): the same parameters and training metrics as `Trainer` (`tqc_jax.programs`)
+Same config and key PRNGKey(seed): the same parameters and training metrics as `Trainer` (`tqc_jax.training.programs`)
 with that seed, bit for bit (tests/test_make_train.py). Evaluations differ in their keys only: the host
 programs draw them from the integer seed (`loop.eval_key(seed, step)`), `train(key)` from its key
 (`eval_key(key, step)`), so that it is a function of its key alone. What `make_train` leaves to the programs, the driver and the run
@@ -40,8 +40,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from tqc_jax.config import TrainConfig
-from tqc_jax.driver import ChunkReport
-from tqc_jax.loop import EVAL_KEY_OFFSET, Loop, TrainCarry
+from tqc_jax.training.driver import ChunkReport
+from tqc_jax.training.loop import EVAL_KEY_OFFSET, Loop, TrainCarry
 
 
 def eval_key(key: jax.Array, step) -> jax.Array:

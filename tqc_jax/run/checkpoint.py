@@ -24,7 +24,7 @@ item is committed, so a process killed mid-write leaves the earlier checkpoints 
 (`jax.device_get`) and writes synchronously, so the carry may be donated to the next chunk as soon
 as `save` returns.
 
-Multi-process runs (`tqc_jax.distributed`; a carry whose arrays span other processes' devices): every
+Multi-process runs (`tqc_jax.training.processes`; a carry whose arrays span other processes' devices): every
 process calls `save` and `restore` with the same arguments. Orbax writes each array's shards from the
 process that holds them (a replicated array once) and process 0 writes the JSON items and renames the
 folder; the directory must be one that every process sees. No process reads another's shards: the manifest
@@ -56,7 +56,7 @@ from tqc_platform import package_versions
 from tqc_platform.errors import InputError
 
 if TYPE_CHECKING:  # importing the loop would pull in the env registry
-    from tqc_jax.loop import TrainCarry
+    from tqc_jax.training.loop import TrainCarry
 
 FORMAT_VERSION = 2
 READABLE_FORMATS = (1, 2)
@@ -540,7 +540,7 @@ def _global_checksums(arrays) -> List[Dict[str, Any]]:
     """Per leaf: {"crc32"} of a replicated (or process-local) array from this process's copy, or {"shards":
     [{"start", "shape", "crc32"}, ...]} of one sharded over processes, every shard's CRC computed by the
     process holding it and gathered from all (a collective: every process calls it with the same leaves)."""
-    from tqc_jax import distributed
+    from tqc_jax.training import processes as distributed
 
     out: List[Optional[Dict[str, Any]]] = []
     mine = []  # [leaf, start, shape, crc] of the shards this process holds (one replica each)

@@ -1,6 +1,6 @@
 """Pictures of the return distribution a TQC run learned (`scripts/evaluate.py --run RUN_DIR --plot-distribution OUT.png`).
 
-From the run's newest checkpoint (RUN_DIR/checkpoints, restored as `tqc_jax.cli` resumes: `Checkpointer.restore`
+From the run's newest checkpoint (RUN_DIR/checkpoints, restored as `tqc_jax.cli.main` resumes: `Checkpointer.restore`
 with the abstract carry of `jax.eval_shape(trainer.init)`):
 
 * **Along one evaluation episode** (deterministic policy, the run's eval env reset with `seed`): at a few steps
@@ -34,8 +34,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from tqc_jax.evaluation import rollout
-from tqc_jax.logger import save_png_atomic
+from tqc_jax.training.evaluation import rollout
+from tqc_jax.run.logger import save_png_atomic
 from tqc_platform.errors import InputValueError
 
 
@@ -47,7 +47,7 @@ class DistributionError(InputValueError):
 def load_run(run_dir) -> Tuple[Any, Any, Dict[str, Any]]:
     """(program, agent state, stored config.json) of a single-device TQC run's newest checkpoint (of a K-seed
     run: its first seed)."""
-    from tqc_jax.checkpoint import CheckpointError, Checkpointer
+    from tqc_jax.run.checkpoint import CheckpointError, Checkpointer
     from tqc_jax.config import ConfigError, from_dict
 
     run_dir = Path(run_dir)
@@ -69,7 +69,7 @@ def load_run(run_dir) -> Tuple[Any, Any, Dict[str, Any]]:
     if ckpt.latest_step() is None:
         raise DistributionError(f"--run {run_dir}: no checkpoint under {run_dir / 'checkpoints'}; the critics are "
                                 "only saved in checkpoints")
-    from tqc_jax.programs import SeedTrainer, Trainer
+    from tqc_jax.training.programs import SeedTrainer, Trainer
 
     k = int(stored.get("num_seeds", 1))
     trainer = Trainer(cfg) if k == 1 else SeedTrainer(cfg, k)  # a K-seed run's checkpoint holds every seed
@@ -91,7 +91,7 @@ def load_run(run_dir) -> Tuple[Any, Any, Dict[str, Any]]:
 def _episode(loop, agent_state, key):
     """One deterministic evaluation episode: per step the flat obs, the action, the atoms (C, N), the reward
     and whether the step belongs to the episode; plus the reset state."""
-    from tqc_jax.obs import flat_obs
+    from tqc_jax.core.obs import flat_obs
 
     env, tqc = loop.eval_env, loop.agent
     s0 = env.reset(key)
@@ -154,7 +154,7 @@ def redraw_env_keys(states, key: jax.Array, batch_dims: int = 1):
 def mc_returns(loop, agent_state, s0, a0, key, n: int):
     """`n` episodes from the env state s0 (un-batched): first action a0, then a ~ pi; every env key redrawn
     per episode (`redraw_env_keys`). Returns G, G_soft (per episode) and whether each ended by the time limit."""
-    from tqc_jax.obs import flat_obs
+    from tqc_jax.core.obs import flat_obs
 
     env, tqc = loop.eval_env, loop.agent
     gamma = float(tqc.cfg.gamma)

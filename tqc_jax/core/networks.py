@@ -19,7 +19,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from tqc_jax.config import ACTIVATIONS, COMPUTE_DTYPES
+from tqc_jax.core.options import ACTIVATIONS, COMPUTE_DTYPES
 
 _ACTIVATIONS: dict[str, Callable] = {"relu": nn.relu, "elu": nn.elu, "gelu": nn.gelu, "silu": nn.silu, "tanh": jnp.tanh}
 assert tuple(_ACTIVATIONS) == ACTIVATIONS, "networks and config must name the same activations"

@@ -7,7 +7,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from tqc_jax.logger import save_png_atomic
+from tqc_jax.run.logger import save_png_atomic
 
 
 def _figure(n_panels: int = 1):

@@ -2,10 +2,10 @@
 
 For users whose simulator is not MJX: the env steps on the host (`gymnasium.make_vec`, SAME_STEP
 auto-reset so the true final observation comes back in `info["final_obs"]`), and everything else is
-the loop's own pieces (`tqc_jax.loop.Loop`): the same jitted action sampling (`act`), replay buffer insert,
+the loop's own pieces (`tqc_jax.training.loop.Loop`): the same jitted action sampling (`act`), replay buffer insert,
 HER relabeling (with a pure JAX `compute_reward`) and G updates per vector step (`learn`). `HostTrainer` is
-a program (`tqc_jax.programs.Program`) whose `chunk` steps the host env `steps_per_chunk` times between
-those, so the host driver (`tqc_jax.driver.train_chunks`) and the training run (`tqc_jax.runs.TrainingRun`)
+a program (`tqc_jax.training.programs.Program`) whose `chunk` steps the host env `steps_per_chunk` times between
+those, so the host driver (`tqc_jax.training.driver.train_chunks`) and the training run (`tqc_jax.run.training_run.TrainingRun`)
 are the same as for MJX envs. One host round trip per vector step is unavoidable here; evaluation runs
 deterministic episodes on a separate host env (after the chunk's steps when the driver asks for it, or alone
 through `evaluate`).
@@ -17,7 +17,7 @@ restart; that entry keeps terminated = truncated = 0, so the critic still bootst
 envs with the seed `seed + num_envs * vec_step` (`train_seed`; a new run's is `seed`), so it does not replay
 the opening episodes. Everything else (agent, buffer, keys, step counters) continues exactly.
 
-    python scripts/train.py --host-env FetchReach-v4 --num-envs 4 ...   (see `tqc_jax.cli`)
+    python scripts/train.py --host-env FetchReach-v4 --num-envs 4 ...   (see `tqc_jax.cli.main`)
 """
 
 from __future__ import annotations
@@ -30,11 +30,11 @@ import numpy as np
 
 from envs.gym_adapter import GymSpec, known_goal_reward
 from envs.wrappers import Transition
-from tqc_jax import buffer as rb
+from tqc_jax.data import buffer as rb
 from tqc_jax.config import TrainConfig
-from tqc_jax.loop import EVAL_KEY_OFFSET, EVAL_RETURN, EVAL_SUCCESS, Loop, TrainCarry
-from tqc_jax.obs import flat_obs
-from tqc_jax.programs import Program
+from tqc_jax.training.loop import EVAL_KEY_OFFSET, EVAL_RETURN, EVAL_SUCCESS, Loop, TrainCarry
+from tqc_jax.core.obs import flat_obs
+from tqc_jax.training.programs import Program
 from tqc_platform.errors import InputValueError
 
 

@@ -3,7 +3,7 @@ checkpoint and log settings), `RunResult`, and the checks on a spec and its dire
 anything is built or written (`check_spec`, `check_run_dir`, `check_can_create`).
 
 Bad input raises `RunError` (a `tqc_platform.errors.InputError`: one line for the user, exit status 2).
-`tqc_jax.runs.train_spec` trains a spec; `tqc_jax.build` builds its program.
+`tqc_jax.run.training_run.train_spec` trains a spec; `tqc_jax.run.build` builds its program.
 """
 
 from __future__ import annotations
@@ -36,7 +36,7 @@ class RunSpec:
     num_seeds: int = 1
     devices: Union[int, str] = 1
     host_env: Optional[str] = None
-    """A Gymnasium env id stepped on the host (`tqc_jax.host_loop`) instead of the MJX env `cfg.env`."""
+    """A Gymnasium env id stepped on the host (`tqc_jax.training.host_loop`) instead of the MJX env `cfg.env`."""
     max_minutes: Optional[float] = None
     checkpoint: CheckpointConfig = field(default_factory=CheckpointConfig)
     log: LogConfig = field(default_factory=LogConfig)
@@ -139,7 +139,7 @@ def finished_steps(run_dir: Path) -> int:
 def check_resume_steps(run_dir: Path, total_env_steps: int, total_steps: int, num_seeds: int) -> None:
     """A resumed run must have env steps left to train (or, trained to the end, be missing its summary):
     `total_env_steps` is what the program trains (whole chunks), `total_steps` the --total-steps asked for."""
-    from tqc_jax.checkpoint import list_steps
+    from tqc_jax.run.checkpoint import list_steps
 
     steps = list_steps(run_dir / "checkpoints")
     if not steps:

@@ -1,7 +1,7 @@
 """The one host driver: chunks, the evaluation schedule, the non-finite guard, progress, hooks, stop.
 
-`train_chunks(program, carry)` works for every program (`tqc_jax.programs`: one run, seeds, devices; and the
-host-env path of `tqc_jax.host_loop`): it calls `program.chunk` until `total_env_steps`, asking each chunk
+`train_chunks(program, carry)` works for every program (`tqc_jax.training.programs`: one run, seeds, devices; and the
+host-env path of `tqc_jax.training.host_loop`): it calls `program.chunk` until `total_env_steps`, asking each chunk
 for the evaluation when one is due at the step the chunk ends at (the evaluation runs inside the chunk's
 program), turns each chunk's metrics into one dict of floats per run (`ChunkReport`), and after every chunk
 calls `progress_fn(step, dicts)` and `on_chunk(carry, step, dicts)`; `on_chunk` returning True stops the run.
@@ -13,7 +13,7 @@ import math
 import time
 from typing import Any, Callable, Dict, List, Optional
 
-from tqc_jax.loop import EVAL_RETURN, EVAL_SUCCESS
+from tqc_jax.training.loop import EVAL_RETURN, EVAL_SUCCESS
 
 # Loss and value metrics that must stay finite; a NaN/Inf in any of them stops training.
 GUARDED = ("critic_loss", "actor_loss", "alpha_loss", "alpha", "q_mean", "target_mean")

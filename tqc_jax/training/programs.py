@@ -1,10 +1,10 @@
-"""Ways to compile the loop (`tqc_jax.loop.Loop`): one run, K vmapped seeds, N data-parallel devices, or both.
+"""Ways to compile the loop (`tqc_jax.training.loop.Loop`): one run, K vmapped seeds, N data-parallel devices, or both.
 
 Every mode compiles ONE program (besides the small `init`), `chunk_program = jit(... loop.chunk ...)`: a
 training chunk with the evaluation inside it (the env's physics and reset traced and compiled once; see
 `Loop.chunk`), called with two flags (train, evaluate) that are never batched. Every program has the same
-host-facing interface, which the one host driver (`tqc_jax.driver.train_chunks`) and the training run
-(`tqc_jax.runs.TrainingRun`) use without knowing the mode:
+host-facing interface, which the one host driver (`tqc_jax.training.driver.train_chunks`) and the training run
+(`tqc_jax.run.training_run.TrainingRun`) use without knowing the mode:
 
 * `loop`: the run's static parts, read there (`program.loop.cfg`, `.agent`, `.env`, `.plan`,
   `.total_env_steps`, ...);
@@ -32,7 +32,7 @@ Modes:
   tolerance over a short run, and in distribution over a long one. Seed i of base seed s uses exactly the
   keys of a single run with seed s + i.
 * `DataParallelTrainer`: `jit(shard_map(loop.chunk))` on a 1-D mesh over N devices (the loop built with
-  `axis_name`, see `tqc_jax.parallel` for the layout); with `num_seeds=K` it also vmaps K seeds inside each
+  `axis_name`, see `tqc_jax.training.parallel` for the layout); with `num_seeds=K` it also vmaps K seeds inside each
   device (seeds x devices): each device steps its share of every seed's envs.
 """
 
@@ -48,9 +48,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from tqc_jax import buffer as rb
+from tqc_jax.data import buffer as rb
 from tqc_jax.config import TrainConfig
-from tqc_jax.loop import TrainCarry, Loop, eval_key
+from tqc_jax.training.loop import TrainCarry, Loop, eval_key
 from tqc_platform.errors import InputValueError
 
 
@@ -180,9 +180,9 @@ class Program:
 
     # --- the driver with per-run callbacks (one run's dict, not a list of one), for scripts and tests
     def train(self, carry: Optional[TrainCarry] = None, progress_fn=None, on_chunk=None):
-        """Runs to `total_steps` with `tqc_jax.driver.train_chunks`. Returns (carry, history) for one run, (carry,
+        """Runs to `total_steps` with `tqc_jax.training.driver.train_chunks`. Returns (carry, history) for one run, (carry,
         histories) for K seeds; the callbacks get the chunk's dict (one run) or its K dicts (seeds)."""
-        from tqc_jax.driver import train_chunks
+        from tqc_jax.training.driver import train_chunks
 
         single = not self.batched
         prog = (lambda step, ms: progress_fn(step, ms[0] if single else ms)) if progress_fn else None

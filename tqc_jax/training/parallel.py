@@ -1,7 +1,7 @@
 """Data-parallel training over several devices (one host, or several through `jax.distributed`).
 
-`DataParallelTrainer` is the compile mode (`tqc_jax.programs.Program`) that runs the loop's chunk
-(`tqc_jax.loop.Loop.chunk`, built for one device's share of the run with `axis_name="data"`) under
+`DataParallelTrainer` is the compile mode (`tqc_jax.training.programs.Program`) that runs the loop's chunk
+(`tqc_jax.training.loop.Loop.chunk`, built for one device's share of the run with `axis_name="data"`) under
 `shard_map` on a 1-D mesh (axis "data") over the chosen devices:
 
 * **sharded along the env axis**: the vector env state (leading axis `num_envs`) and the replay buffer
@@ -30,7 +30,7 @@ shards) and are restored sharded (`restore_template`); the per-device keys have 
 run resumes only on as many devices as it was trained on.
 
 Metrics: update metrics are averaged over devices; episode metrics are gathered over all envs before the
-chunk summary (inside `Loop.chunk`), so the host driver (`tqc_jax.driver`) is the same as for one device.
+chunk summary (inside `Loop.chunk`), so the host driver (`tqc_jax.training.driver`) is the same as for one device.
 Evaluation (inside the chunk's program) runs the replicated agent on every device's env rows: episode e
 of an evaluation is global row e mod num_envs of round e // num_envs, on the device that owns that row,
 with the same key as on one device; the episodes' statistics are gathered before they are reduced.
@@ -39,12 +39,12 @@ Seeds x devices: with `num_seeds=K` every leaf of the carry but `vec_step` gets 
 sharded) and each device runs `vmap` of its local chunk over the K seeds; seed i uses the keys of the
 single-seed data-parallel run with seed base + i.
 
-Multi-process (multi-host): after `jax.distributed.initialize` (`tqc_jax.distributed.initialize`, the CLI's
+Multi-process (multi-host): after `jax.distributed.initialize` (`tqc_jax.training.processes.initialize`, the CLI's
 `--distributed`) `jax.devices()` lists every process's devices and the same program runs on the global mesh,
 every process running it and holding its own devices' shards: its envs and buffer slice, and a copy of the
 replicated agent. Host reads of replicated values (metrics, the step counter, the agent to export) use this
 process's copy; only checkpoints touch the sharded env and buffer state (each process writes and checks its
-own shards: `tqc_jax.checkpoint`). The env is built with this process's devices first
+own shards: `tqc_jax.run.checkpoint`). The env is built with this process's devices first
 (`distributed.local_devices_first`: MJX puts a model on `jax.devices()[0]`, another process's device), and
 `device()` is this process's first device of the mesh. The numbers are those of one process with as many
 devices (same mesh, same programs); tested bit for bit with two CPU processes against one process with two
@@ -68,11 +68,11 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
 from envs import VecState
-from tqc_jax import buffer as rb
-from tqc_jax import distributed
+from tqc_jax.data import buffer as rb
+from tqc_jax.training import processes as distributed
 from tqc_jax.config import TrainConfig
-from tqc_jax.loop import Loop, TrainCarry
-from tqc_jax.programs import SEED_AXIS, Program, seed_axes, seed_list
+from tqc_jax.training.loop import Loop, TrainCarry
+from tqc_jax.training.programs import SEED_AXIS, Program, seed_axes, seed_list
 from tqc_platform.errors import InputValueError
 
 AXIS = "data"

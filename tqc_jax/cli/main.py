@@ -1,10 +1,10 @@
 """Command-line entry points: `tqc-train` / `scripts/train.py` and `tqc-evaluate` / `scripts/evaluate.py`.
 
-`--env NAME` picks the env's preset (tqc_jax/presets.py); every field can be overridden
+`--env NAME` picks the env's preset (tqc_jax/config/presets.py); every field can be overridden
 (`--agent.n-quantiles 50`, `--loop.batch-size 4096`, ...). Bad input ends with one line on stderr and
 a non-zero exit status, and nothing already written is overwritten: every `InputError` (the project's
 bad-input errors, `tqc_platform.errors`) is printed as one line with exit status 2, a NaN/Inf loss exits with 3,
-and anything else is a bug that keeps its traceback (`tqc_jax.cliutil`, which every entry point shares).
+and anything else is a bug that keeps its traceback (`tqc_jax.cli.common`, which every entry point shares).
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ from tqc_jax.config import (
     agent_config_for,
     algo_config_class,
 )
-from tqc_jax.cliutil import EXIT_BAD_INPUT, EXIT_NON_FINITE, CLIError, report_input_error, tyro_cli  # noqa: F401 (the exit statuses are part of this module's interface)
+from tqc_jax.cli.common import EXIT_BAD_INPUT, EXIT_NON_FINITE, CLIError, report_input_error, tyro_cli  # noqa: F401 (the exit statuses are part of this module's interface)
 from tqc_platform.errors import InputError
 
 
@@ -68,11 +68,11 @@ class TrainArgs(Generic[A]):
     """Time limit override; None uses the env's own."""
     num_seeds: int = 1
     """Train this many seeds (--seed, --seed + 1, ...) at once, vmapped in one jitted program
-    (tqc_jax/programs.py); RUN_DIR then holds seed_<s>/ per seed plus metrics.csv (with a seed column),
+    (tqc_jax/training/programs.py); RUN_DIR then holds seed_<s>/ per seed plus metrics.csv (with a seed column),
     curves.png and summary.json over seeds, and checkpoints/ holds every seed's state. Not with --host-env.
     A resumed run keeps the number of seeds it was started with."""
     devices: str = "1"
-    """Data-parallel training over N devices (the first N of jax.devices()) or 'all' (tqc_jax/parallel.py):
+    """Data-parallel training over N devices (the first N of jax.devices()) or 'all' (tqc_jax/training/parallel.py):
     envs and replay buffer sharded along the env axis, params replicated, gradients averaged. 1 is the
     single-device path. --loop.num-envs and --loop.batch-size must be multiples of N. A run resumes on as
     many devices as it was trained on. With --num-seeds K each device runs its share of every seed's envs
@@ -178,7 +178,7 @@ def _int_option(flag: str, value) -> Optional[int]:
 def maybe_initialize_distributed(argv: Sequence[str]) -> bool:
     """`--distributed`: `jax.distributed.initialize` with the --coordinator-address / --num-processes /
     --process-id given (the rest from the cluster env), waiting at most --distributed-timeout seconds for the
-    other processes, before anything else uses JAX (`tqc_jax.distributed.initialize`). Returns whether it ran."""
+    other processes, before anything else uses JAX (`tqc_jax.training.processes.initialize`). Returns whether it ran."""
     peek = _peek(argv)
     given = [f for f, v in (("--coordinator-address", peek.coordinator_address), ("--num-processes", peek.num_processes),
                             ("--process-id", peek.process_id), ("--distributed-timeout", peek.distributed_timeout))
@@ -187,7 +187,7 @@ def maybe_initialize_distributed(argv: Sequence[str]) -> bool:
         if given:
             raise CLIError(f"{given[0]} needs --distributed")
         return False
-    from tqc_jax import distributed
+    from tqc_jax.training import processes as distributed
 
     num_processes = _int_option("--num-processes", peek.num_processes)
     process_id = _int_option("--process-id", peek.process_id)
@@ -199,7 +199,7 @@ def maybe_initialize_distributed(argv: Sequence[str]) -> bool:
 
 def resolve_num_devices(devices: str) -> int:
     """--devices N|all as a number of devices (checked against those visible)."""
-    from tqc_jax.parallel import parse_devices, resolve_devices
+    from tqc_jax.training.parallel import parse_devices, resolve_devices
 
     try:
         if parse_devices(devices) == 1:
@@ -223,7 +223,7 @@ def _stored_config(run_dir: Path):
 
 
 def parse_train_args(argv: Sequence[str]) -> TrainArgs:
-    from tqc_jax import presets
+    from tqc_jax.config import presets
 
     peek = _peek(argv)
     if peek.resume:
@@ -281,7 +281,7 @@ def setup_compile_cache(value: str) -> Optional[str]:
         path = enable_compile_cache(path)
     except ValueError as e:
         raise CLIError(str(e)) from None
-    from tqc_jax import distributed
+    from tqc_jax.training import processes as distributed
 
     if distributed.is_primary():  # in a multi-process run only process 0 prints
         print(f"compilation cache: {path}", flush=True)
@@ -289,8 +289,8 @@ def setup_compile_cache(value: str) -> Optional[str]:
 
 
 def spec_from_args(args: TrainArgs, argv: Sequence[str] = ()) -> "RunSpec":
-    """The `tqc_jax.run_spec.RunSpec` of parsed arguments (`argv`: the raw ones, to see which flags were given)."""
-    from tqc_jax.run_spec import RunSpec
+    """The `tqc_jax.run.spec.RunSpec` of parsed arguments (`argv`: the raw ones, to see which flags were given)."""
+    from tqc_jax.run.spec import RunSpec
 
     cfg = args.config
     resume = args.resume is not None
@@ -304,21 +304,21 @@ def spec_from_args(args: TrainArgs, argv: Sequence[str] = ()) -> "RunSpec":
 
 
 def train_from_args(args: TrainArgs, argv: Sequence[str] = ()) -> dict:
-    """Trains parsed `TrainArgs` (`tqc_jax.runs.train_spec`); returns the summary. Raises CLIError & co. for bad input."""
-    from tqc_jax.runs import train_spec
+    """Trains parsed `TrainArgs` (`tqc_jax.run.training_run.train_spec`); returns the summary. Raises CLIError & co. for bad input."""
+    from tqc_jax.run.training_run import train_spec
 
     return train_spec(spec_from_args(args, argv)).summary
 
 
 def train_main(argv: Optional[Sequence[str]] = None) -> int:
-    from tqc_jax.driver import NonFiniteError
+    from tqc_jax.training.driver import NonFiniteError
 
     argv = sys.argv[1:] if argv is None else list(argv)
     multi = False
     try:
         multi = maybe_initialize_distributed(argv)  # before anything else touches a JAX backend
         if multi:
-            from tqc_jax import distributed
+            from tqc_jax.training import processes as distributed
 
             # A command line one process cannot parse (a path only its host lacks, ...) stops every process.
             args = distributed.agree(lambda: parse_train_args(argv), "parsing its command line")
@@ -342,8 +342,8 @@ def leave_alone_if_others_go_on(e: BaseException, status: int) -> None:
     `jax.distributed`'s shutdown barrier (which would keep this process waiting for the others for up to
     `shutdown_timeout` while they wait for it in their next collective). With this process gone, the
     others' collectives fail or the coordinator reports the missing process within its heartbeat timeout
-    (100 s). An error every process raised (`tqc_jax.distributed.agree`) exits normally."""
-    from tqc_jax import distributed
+    (100 s). An error every process raised (`tqc_jax.training.processes.agree`) exits normally."""
+    from tqc_jax.training import processes as distributed
 
     if not distributed.raised_everywhere(e):
         sys.stdout.flush()
@@ -352,6 +352,6 @@ def leave_alone_if_others_go_on(e: BaseException, status: int) -> None:
 
 
 def evaluate_main(argv: Optional[Sequence[str]] = None) -> int:
-    from tqc_jax.evaluate_cli import main
+    from tqc_jax.cli.evaluate import main
 
     return main(sys.argv[1:] if argv is None else list(argv))

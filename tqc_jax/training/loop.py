@@ -10,16 +10,16 @@ call) and exposes pure, jittable functions of the carry:
   a single loop whose body runs the vectorised physics (`env.step`) and reset once each, on `num_envs`
   rows: the training iterations, then the evaluation episodes (see `chunk` for the phases);
 * `act` / `learn` / `summarize`: the pieces of a training iteration, also used by the host-env path
-  (`tqc_jax.host_loop`), which steps a Gymnasium env on the host between them;
-* `evaluate(agent_state, key)`: the same evaluation as a separate rollout (`tqc_jax.evaluation`), the
+  (`tqc_jax.training.host_loop`), which steps a Gymnasium env on the host between them;
+* `evaluate(agent_state, key)`: the same evaluation as a separate rollout (`tqc_jax.training.evaluation`), the
   reference the in-program evaluation is tested against.
 
 `axis_name` is the data-parallel mesh axis (None on one device): the agent averages its gradients over it,
 the normaliser merges its statistics over it, and `chunk` gathers the per-env episode outputs (and the
 evaluation episodes) over it before summarising. `seed_axis` names the vmap axis of vmapped seeds, over
 which the auto-reset's predicate is reduced (so its `lax.cond` stays a branch). How these functions are
-compiled (one run, vmapped seeds, sharded devices, both) is `tqc_jax.programs`; the host loop between
-chunks is `tqc_jax.driver`.
+compiled (one run, vmapped seeds, sharded devices, both) is `tqc_jax.training.programs`; the host loop between
+chunks is `tqc_jax.training.driver`.
 """
 
 from __future__ import annotations
@@ -34,14 +34,14 @@ from flax import struct
 
 import envs as envs_lib
 from envs import State, TimeLimit, VectorEnv, VecState
-from tqc_jax import buffer as rb
-from tqc_jax import her
+from tqc_jax.data import buffer as rb
+from tqc_jax.data import her
 from tqc_jax.agents import registry
 from tqc_jax.agents.common import Batch
 from tqc_jax.config import TrainConfig
-from tqc_jax.evaluation import rollout_episodes
-from tqc_jax.normalizer import RunningNorm
-from tqc_jax.obs import flat_obs, flat_size
+from tqc_jax.training.evaluation import rollout_episodes
+from tqc_jax.core.normalizer import RunningNorm
+from tqc_jax.core.obs import flat_obs, flat_size
 
 # The evaluation key of the run with integer seed s at env step t is fold_in(PRNGKey(s + EVAL_KEY_OFFSET), t)
 # (the host-env path seeds its Gymnasium eval envs with s + EVAL_KEY_OFFSET + t).

@@ -18,7 +18,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from tqc_jax import buffer as rb
+from tqc_jax.data import buffer as rb
 from tqc_jax.config import HerConfig
 
 

@@ -13,16 +13,9 @@ from dataclasses import dataclass, field
 from typing import Literal, Optional, Tuple
 
 from tqc_jax.agents import registry
+from tqc_jax.core.options import ACTIVATIONS, COMPUTE_DTYPES, TRUNCATIONS, Activation, ComputeDtype, Truncation
 from tqc_platform.errors import InputError
 
-ACTIVATIONS = ("relu", "elu", "gelu", "silu", "tanh")
-"""The activation names of every actor and critic (`tqc_jax.networks` and the NumPy policy loader
-`tqc_jax.policy` implement each of them)."""
-Activation = Literal["relu", "elu", "gelu", "silu", "tanh"]
-COMPUTE_DTYPES = ("float32", "bfloat16")
-ComputeDtype = Literal["float32", "bfloat16"]
-TRUNCATIONS = ("sort", "top_k")
-Truncation = Literal["sort", "top_k"]
 
 
 MAX_SEED = 2**32 - 1
@@ -333,7 +326,7 @@ class CheckpointConfig:
     """How many of the newest checkpoints to keep."""
     save_buffer: bool = True
     """Include the replay buffer, so that a resumed run continues exactly as an uninterrupted one (on the
-    host-env path, where the Gymnasium simulators are not saved, with new episodes: `tqc_jax.host_loop`)."""
+    host-env path, where the Gymnasium simulators are not saved, with new episodes: `tqc_jax.training.host_loop`)."""
 
     def __post_init__(self):
         _nonneg_int(self, "every")

@@ -62,7 +62,7 @@ class EvalArgs:
     plot_distribution: Optional[Path] = None
     """With --run (a TQC run with a checkpoint): draw the critics' return distribution as this PNG instead of
     evaluating (pooled atoms along one episode; at its start state, against --episodes Monte-Carlo returns),
-    its numbers as JSON next to it. See tqc_jax/distribution.py."""
+    its numbers as JSON next to it. See tqc_jax/analysis/return_distribution.py."""
 
 
 class EvalError(InputError):
@@ -70,7 +70,7 @@ class EvalError(InputError):
 
 
 def _resolve_policy(args: EvalArgs):
-    from tqc_jax.policy import load_policy
+    from tqc_jax.run.policy import load_policy
 
     if (args.policy is None) == (args.run is None):
         raise EvalError("give exactly one of --policy PATH or --run RUN_DIR")
@@ -86,7 +86,7 @@ def jax_policy(policy):
     """The exported actor as a jnp function of flat observations (same weights as the NumPy forward)."""
     import jax.numpy as jnp
 
-    from tqc_jax.networks import activation
+    from tqc_jax.core.networks import activation
 
     act = activation(policy.activation)
     weights = [(jnp.asarray(w), jnp.asarray(b)) for w, b in policy.layers]
@@ -107,7 +107,7 @@ def jax_policy(policy):
 
 def check_env_spaces(policy, env, env_name: str) -> None:
     """Raises `EvalError` unless `env`'s observations (the keys and sizes the policy reads) and action size are
-    the policy's: the MJX counterpart of `tqc_jax.policy.check_spaces`."""
+    the policy's: the MJX counterpart of `tqc_jax.run.policy.check_spaces`."""
     import jax
 
     obs = jax.eval_shape(env.reset, jax.random.PRNGKey(0)).obs
@@ -135,7 +135,7 @@ def evaluate_mjx(policy, env_name: str, episodes: int, seed: int, batch: int = 2
     import jax
 
     import envs
-    from tqc_jax.evaluation import rollout_episodes
+    from tqc_jax.training.evaluation import rollout_episodes
 
     env = envs.TimeLimit(envs.make(env_name))
     check_env_spaces(policy, env, env_name)
@@ -165,7 +165,7 @@ def _make_gym(env_name: str, render: bool, width: int = 480, height: int = 360):
 
 def evaluate_gym(policy, env_name: str, episodes: int, seed: int, video: Optional[Path], video_episodes: int,
                  width: int, height: int) -> dict:
-    from tqc_jax.policy import check_spaces, rescale_action
+    from tqc_jax.run.policy import check_spaces, rescale_action
 
     frames = []
     render_ok = video is not None
@@ -246,7 +246,7 @@ def write_video(frames, path: Path, fps: int = 25) -> Path:
 
 
 def _plot_distribution(args: EvalArgs) -> int:
-    from tqc_jax.distribution import plot_run_distribution, summary
+    from tqc_jax.analysis.return_distribution import plot_run_distribution, summary
 
     if args.run is None or args.policy is not None:
         raise EvalError("--plot-distribution needs --run RUN_DIR (the critics come from its checkpoint), not --policy")
@@ -259,7 +259,7 @@ def _plot_distribution(args: EvalArgs) -> int:
 
 def check_args(args: EvalArgs) -> None:
     """Everything about the arguments that can be checked before a policy is loaded or an env built."""
-    from tqc_jax.run_spec import check_can_create
+    from tqc_jax.run.spec import check_can_create
 
     for flag, value in (("--episodes", args.episodes), ("--batch", args.batch), ("--width", args.width),
                         ("--height", args.height)):
@@ -324,8 +324,8 @@ def evaluate(args: EvalArgs) -> int:
 
 
 def main(argv) -> int:
-    from tqc_jax.cliutil import report_input_error, tyro_cli
-    from tqc_jax.policy import PolicyError  # a ValueError only: policy.py imports nothing of this package
+    from tqc_jax.cli.common import report_input_error, tyro_cli
+    from tqc_jax.run.policy import PolicyError  # a ValueError only: policy.py imports nothing of this package
 
     try:
         return evaluate(tyro_cli(EvalArgs, argv, "tqc-evaluate"))

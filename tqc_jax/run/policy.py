@@ -81,7 +81,7 @@ def _obs_layout(obs_example) -> Dict[str, Any]:
 
 
 def export_policy(loop, agent_state, path, overwrite: bool = False) -> Path:
-    """Writes the deterministic policy of `agent_state` (an agent state of the `tqc_jax.loop.Loop` `loop`, e.g.
+    """Writes the deterministic policy of `agent_state` (an agent state of the `tqc_jax.training.loop.Loop` `loop`, e.g.
     `program.loop`) to the folder `path`.
 
     The folder is written beside `path` first and renamed into place, so a reader never sees half an
@@ -157,7 +157,7 @@ def _gelu(x: np.ndarray) -> np.ndarray:
     return 0.5 * x * (1.0 + np.tanh(c * (x + np.float32(0.044715) * x**3)))
 
 
-# The activations of `tqc_jax.networks` (every name of `tqc_jax.config.ACTIVATIONS`; a test checks that),
+# The activations of `tqc_jax.core.networks` (every name of `tqc_jax.config.ACTIVATIONS`; a test checks that),
 # in float32: gelu is flax's default tanh approximation, silu = x * sigmoid(x) written overflow-free.
 NUMPY_ACTIVATIONS = {
     "relu": lambda x: np.maximum(x, 0.0),

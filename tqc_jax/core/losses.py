@@ -8,7 +8,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from tqc_jax.config import TRUNCATIONS
+from tqc_jax.core.options import TRUNCATIONS
 
 
 def huber(delta: jax.Array, kappa: float = 1.0) -> jax.Array:

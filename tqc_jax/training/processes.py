@@ -2,7 +2,7 @@
 
 Every process runs the same command (`scripts/train.py ... --distributed`, docs/MULTIHOST.md).
 `jax.distributed.initialize` connects them through process 0's coordinator; `jax.devices()` then lists every
-process's devices, and a jitted program over a mesh of them (`tqc_jax.parallel.DataParallelTrainer`) runs on
+process's devices, and a jitted program over a mesh of them (`tqc_jax.training.parallel.DataParallelTrainer`) runs on
 all of them at once, each process feeding and reading its own devices. So every process must take the same
 decisions in the same order: the same program, the same chunks, the same evaluations and checkpoints.
 This module holds what makes that so:
@@ -23,7 +23,7 @@ This module holds what makes that so:
 With one process every function here is trivial (no collective, no patching), so the single-process paths
 are untouched. Host reads of replicated values (metrics, the step counter, the agent) need nothing: JAX
 reads a fully replicated array from this process's copy. Only sharded values (env states, replay buffer)
-cannot be read whole on one host; `tqc_jax.checkpoint` writes and verifies them shard by shard.
+cannot be read whole on one host; `tqc_jax.run.checkpoint` writes and verifies them shard by shard.
 """
 
 from __future__ import annotations

@@ -1,5 +1,5 @@
-"""The program of a `RunSpec`: which compile mode trains it (`tqc_jax.programs`: one run, vmapped seeds;
-`tqc_jax.parallel`: devices, seeds x devices; `tqc_jax.host_loop`: a Gymnasium env on the host), with the
+"""The program of a `RunSpec`: which compile mode trains it (`tqc_jax.training.programs`: one run, vmapped seeds;
+`tqc_jax.training.parallel`: devices, seeds x devices; `tqc_jax.training.host_loop`: a Gymnasium env on the host), with the
 checks that choose it (devices, divisibility, what the host-env path supports) and the HER note of an env
 without goals. Bad input raises `RunError`/`ConfigError` before anything compiles.
 """
@@ -9,15 +9,15 @@ from __future__ import annotations
 from typing import Optional
 
 from tqc_jax.config import ConfigError
-from tqc_jax.run_spec import RunError, RunSpec
+from tqc_jax.run.spec import RunError, RunSpec
 
 
 def build_program(spec: RunSpec):
-    """The program of `spec`: the host-env path, or one of the compile modes (`tqc_jax.programs`)."""
+    """The program of `spec`: the host-env path, or one of the compile modes (`tqc_jax.training.programs`)."""
     import jax
 
-    from tqc_jax.parallel import DataParallelTrainer, check_divisible, parse_devices, resolve_devices
-    from tqc_jax.programs import SeedTrainer, Trainer
+    from tqc_jax.training.parallel import DataParallelTrainer, check_divisible, parse_devices, resolve_devices
+    from tqc_jax.training.programs import SeedTrainer, Trainer
 
     cfg = spec.cfg
     try:
@@ -35,7 +35,7 @@ def build_program(spec: RunSpec):
         if n_devices > 1:
             raise RunError(f"--host-env is not supported with --devices {spec.devices} (multi-device runs step MJX "
                            "envs only); use --devices 1 for it")
-        from tqc_jax.host_loop import HostTrainer
+        from tqc_jax.training.host_loop import HostTrainer
 
         return HostTrainer(cfg, spec.host_env)
     if n == 1:

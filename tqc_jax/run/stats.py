@@ -1,6 +1,6 @@
 """Statistics over seeds: mean +- std, learning curves at shared steps, area under a curve, final values.
 
-Plain NumPy (no JAX), used by a run's summaries (`tqc_jax.outputs`), the experiment tables and the campaign tools.
+Plain NumPy (no JAX), used by a run's summaries (`tqc_jax.run.outputs`), the experiment tables and the campaign tools.
 """
 
 from __future__ import annotations

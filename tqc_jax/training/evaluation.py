@@ -1,7 +1,7 @@
 """Masked rollouts: `rollout` steps envs for a fixed number of steps inside one `lax.scan` and keeps, per env,
 whether its episode is still running; `rollout_episodes` is the deterministic evaluation built on it (one
 episode per env, all envs in parallel). The evaluation, the experiments (`tqc_jax.experiments.risk`,
-`tqc_jax.experiments.overestimation`) and the distribution pictures (`tqc_jax.distribution`) all use `rollout`,
+`tqc_jax.analysis.overestimation`) and the distribution pictures (`tqc_jax.analysis.return_distribution`) all use `rollout`,
 each with its own `act` and `record`."""
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ import jax
 import jax.numpy as jnp
 
 from envs import TimeLimit
-from tqc_jax.obs import flat_obs
+from tqc_jax.core.obs import flat_obs
 
 
 class Step(NamedTuple):

@@ -1,6 +1,6 @@
-"""The files of a run directory (see `tqc_jax.runs` for the layout): the loggers of each seed (config.json,
+"""The files of a run directory (see `tqc_jax.run.training_run` for the layout): the loggers of each seed (config.json,
 metrics, tb/; `NoLogger` for a process that writes nothing), each seed's summary, and the K-seed files at
-the top (metrics.csv with a seed column, curves.png, summary.json). The checkpoints are `tqc_jax.checkpoint`'s.
+the top (metrics.csv with a seed column, curves.png, summary.json). The checkpoints are `tqc_jax.run.checkpoint`'s.
 """
 
 from __future__ import annotations
@@ -11,8 +11,8 @@ from pathlib import Path
 from typing import Any, Dict, List, Optional, Sequence
 
 from tqc_jax.config import TrainConfig, to_dict
-from tqc_jax.run_spec import RunSpec
-from tqc_jax.stats import auc_summary, mean_std, seed_curves
+from tqc_jax.run.spec import RunSpec
+from tqc_jax.run.stats import auc_summary, mean_std, seed_curves
 from tqc_platform import package_versions
 
 
@@ -46,10 +46,10 @@ class NoLogger:
 
 def open_loggers(spec: RunSpec, program, run_dir: Path, versions: Dict[str, str], device: str,
                  resume_step: Optional[int], writes: bool = True) -> list:
-    """One logger per seed (`tqc_jax.logger.RunLogger`; K seeds also get the shared config.json at the top).
+    """One logger per seed (`tqc_jax.run.logger.RunLogger`; K seeds also get the shared config.json at the top).
     A resumed run keeps the config.json it stored and appends from `resume_step`. `writes=False`: loggers
     that write nothing (`NoLogger`)."""
-    from tqc_jax.logger import RunLogger, write_config
+    from tqc_jax.run.logger import RunLogger, write_config
 
     cfg = spec.cfg
     dirs = seed_dirs(run_dir, program.seeds)
@@ -88,8 +88,8 @@ def seed_summary(cfg: TrainConfig, program, i: int, history: List[Dict[str, floa
 def write_seed_summary(run_dir: Path, cfg: TrainConfig, program, histories, per_seed, finals, final_step: int,
                        wall_time: float) -> dict:
     """The K-seed files at the top of RUN_DIR: metrics.csv (seed column), curves.png, summary.json."""
-    from tqc_jax import plots
-    from tqc_jax.logger import RESERVED, atomic_write_text, columns, csv_text
+    from tqc_jax.run import plots
+    from tqc_jax.run.logger import RESERVED, atomic_write_text, columns, csv_text
 
     k = len(histories)
     rows = [dict(m, step=m["env_steps"]) for hist in histories for m in hist]

@@ -1,6 +1,6 @@
 """What a training run shows on the console: the lines it prints at its start (`start_lines`), the progress
 bar or one line per chunk (`Progress`), and the one-line summary of a chunk's metrics (`summary_line`).
-Nothing here writes files; in a multi-process run only process 0 shows anything (`tqc_jax.runs`).
+Nothing here writes files; in a multi-process run only process 0 shows anything (`tqc_jax.run.training_run`).
 """
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ import sys
 from typing import List, Optional
 
 from tqc_jax.config import to_dict
-from tqc_jax.run_spec import RunSpec
+from tqc_jax.run.spec import RunSpec
 
 
 def summary_line(m: dict) -> str:
@@ -28,7 +28,7 @@ def summary_line(m: dict) -> str:
 def start_lines(spec: RunSpec, program, device: str, process_count: int = 1, her_note: Optional[str] = None) -> List[str]:
     """The lines a run prints before it trains: what trains where, the devices' layout and what they all-reduce,
     the config as JSON, the HER note, the buffer plan and the chunk schedule."""
-    from tqc_jax.programs import describe_buffer
+    from tqc_jax.training.programs import describe_buffer
 
     cfg, k = spec.cfg, spec.num_seeds
     what = f", {k} seeds {program.seeds} vmapped" if k > 1 else ""

@@ -29,9 +29,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from tqc_jax.evaluation import rollout
-from tqc_jax.networks import sample_action
-from tqc_jax.obs import flat_obs
+from tqc_jax.training.evaluation import rollout
+from tqc_jax.core.networks import sample_action
+from tqc_jax.core.obs import flat_obs
 
 
 def mc_returns(rewards: np.ndarray, alive: np.ndarray, gamma: float) -> np.ndarray:
@@ -68,7 +68,7 @@ def valid_steps(alive: np.ndarray, terminated: np.ndarray, horizon: int) -> np.n
 
 
 def rollout_with_q(loop, agent_state, key: jax.Array, n: int) -> Dict[str, jax.Array]:
-    """n deterministic episodes of the loop's eval env (`tqc_jax.loop.Loop`), (T, n) arrays: reward, terminated,
+    """n deterministic episodes of the loop's eval env (`tqc_jax.training.loop.Loop`), (T, n) arrays: reward, terminated,
     alive (1 while the episode runs, at the step's start) and q_<name> for each of the agent's `q_estimates`.
     Jittable."""
     env = loop.eval_env
@@ -131,7 +131,7 @@ def bias_stats(rollout: Dict[str, np.ndarray], gamma: float, horizon: int) -> Di
 
 
 class BiasProbe:
-    """For a program (`tqc_jax.programs`: one run or K vmapped seeds): `probe(carry, step)` -> one
+    """For a program (`tqc_jax.training.programs`: one run or K vmapped seeds): `probe(carry, step)` -> one
     `bias_stats` dict per run (jitted rollouts, vmapped over the seeds)."""
 
     KEY_OFFSET = 7_000_001  # the probe's rollouts of seed s at step t use fold_in(PRNGKey(s + KEY_OFFSET), t)

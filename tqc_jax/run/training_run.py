@@ -1,9 +1,9 @@
 """One training run, start to end: `train_spec(RunSpec(...))` checks the spec, builds its program, restores
-or initialises, trains it with the host driver (`tqc_jax.driver`) and writes its run directory; the steps
-are `TrainingRun`'s. It is what `scripts/train.py` (`tqc_jax.cli`), `--num-seeds K` and the experiment grid
-(`tqc_jax.experiments.grid`) call. What it uses, one concern each: `tqc_jax.run_spec` (the spec and the
-checks of its directory), `tqc_jax.build` (its program), `tqc_jax.console` (what it prints),
-`tqc_jax.outputs` (the loggers and summaries), `tqc_jax.checkpoint`. RUN_DIR holds
+or initialises, trains it with the host driver (`tqc_jax.training.driver`) and writes its run directory; the steps
+are `TrainingRun`'s. It is what `scripts/train.py` (`tqc_jax.cli.main`), `--num-seeds K` and the experiment grid
+(`tqc_jax.experiments.grid`) call. What it uses, one concern each: `tqc_jax.run.spec` (the spec and the
+checks of its directory), `tqc_jax.run.build` (its program), `tqc_jax.run.console` (what it prints),
+`tqc_jax.run.outputs` (the loggers and summaries), `tqc_jax.run.checkpoint`. RUN_DIR holds
 
 * one run: ``config.json``, ``metrics.jsonl/.csv``, ``tb/``, ``checkpoints/``, and at the end ``curve.png``,
   ``summary.json`` and ``policy/`` (the exported actor);
@@ -17,9 +17,9 @@ logging sink that is not installed, a corrupt checkpoint, a resume on another de
 than the run has done) raises `RunError`/`ConfigError`/`CheckpointError`/`LoggerError` (all
 `tqc_platform.errors.InputError`) before anything is written; a NaN/Inf loss raises `NonFiniteError` after
 the last good checkpoint. Nothing already written is overwritten: a resumed run appends (see
-`tqc_jax.logger`), and the final evaluation of a stopped run joins the last chunk's row.
+`tqc_jax.run.logger`), and the final evaluation of a stopped run joins the last chunk's row.
 
-Multi-process runs (`--distributed`, `tqc_jax.distributed`): every process runs `train_spec` with the same
+Multi-process runs (`--distributed`, `tqc_jax.training.processes`): every process runs `train_spec` with the same
 spec (compared at the start: one line naming the first difference; a default run dir is process 0's) and
 takes every step together: the checks before anything is written (a failure on one process stops all),
 the restore, the chunks, the evaluations, the checkpoints (each process writes its shards) and the stop
@@ -38,13 +38,13 @@ import time
 from pathlib import Path
 from typing import Any, Callable, Dict, List, Optional, Sequence
 
-from tqc_jax.build import build_program, her_note
+from tqc_jax.run.build import build_program, her_note
 from tqc_jax.config import to_dict
-from tqc_jax.console import Progress, start_lines, summary_line
-from tqc_jax.outputs import describe_device, open_loggers, seed_dirs, seed_summary, write_seed_summary
-from tqc_jax.run_spec import (RunError, RunResult, RunSpec, check_resume_steps, check_spec, default_run_dir,
+from tqc_jax.run.console import Progress, start_lines, summary_line
+from tqc_jax.run.outputs import describe_device, open_loggers, seed_dirs, seed_summary, write_seed_summary
+from tqc_jax.run.spec import (RunError, RunResult, RunSpec, check_resume_steps, check_spec, default_run_dir,
                               spec_settings)
-from tqc_jax.stats import final_metrics, mean_std
+from tqc_jax.run.stats import final_metrics, mean_std
 from tqc_platform import package_versions
 
 ChunkHook = Callable[[Any, int, List[Dict[str, float]]], Any]
@@ -71,7 +71,7 @@ class TrainingRun:
     the summaries."""
 
     def __init__(self, spec: RunSpec, program=None, say: Optional[Callable[[str], None]] = None):
-        from tqc_jax import distributed
+        from tqc_jax.training import processes as distributed
 
         self.t_run, self.t_run_perf = time.monotonic(), time.perf_counter()  # the run's clock: compilation counts
         self.primary = distributed.is_primary()  # process 0 (or the only one): prints and writes the run's files
@@ -84,7 +84,7 @@ class TrainingRun:
 
     def check(self, spec: RunSpec, program) -> None:
         """Everything `__init__` checks before anything is written, and the program built."""
-        from tqc_jax.logger import check_logs, check_sinks
+        from tqc_jax.run.logger import check_logs, check_sinks
 
         self.spec, self.cfg, self.k = spec, spec.cfg, spec.num_seeds
         self.run_dir = check_spec(spec)
@@ -109,8 +109,8 @@ class TrainingRun:
     # ------------------------------------------------------------------------------------------- start
     def start(self):
         """The carry to train from (restored or new), compiled; the checkpointer and the logs opened."""
-        from tqc_jax import distributed
-        from tqc_jax.checkpoint import Checkpointer
+        from tqc_jax.training import processes as distributed
+        from tqc_jax.run.checkpoint import Checkpointer
 
         spec, program = self.spec, self.program
         for line in start_lines(spec, program, self.device, distributed.process_count(), self.her_note):
@@ -170,7 +170,7 @@ class TrainingRun:
         self.sigterm_received = True
 
     def train(self, carry, hooks: Sequence[ChunkHook] = ()):
-        from tqc_jax.driver import train_chunks
+        from tqc_jax.training.driver import train_chunks
 
         start = self.program.env_steps(carry)
         self.progress = Progress(self.program.loop.total_env_steps, start, self.spec.log.progress_bar,
@@ -219,7 +219,7 @@ class TrainingRun:
             self.say(f"stopping at env step {step:,}: --max-minutes {self.spec.max_minutes} reached")
         stop = stop or self.stop_requested or time_up
         if self.multi_process:  # clocks, signals and hooks may differ between processes: all stop, or none
-            from tqc_jax import distributed
+            from tqc_jax.training import processes as distributed
 
             here = stop
             if distributed.any_process(self.sigterm_received):  # a SIGTERM to any process: all stop here
@@ -233,7 +233,7 @@ class TrainingRun:
 
     # ------------------------------------------------------------------------------------------ finish
     def finish(self, carry) -> RunResult:
-        from tqc_jax.driver import has_eval
+        from tqc_jax.training.driver import has_eval
 
         program, histories = self.program, self.histories
         final_step = program.env_steps(carry)
@@ -269,7 +269,7 @@ class TrainingRun:
         summary = seed_summary(self.cfg, self.program, i, self.histories[i], final_step, final, self.device,
                                self.versions, self.reported.get("first_chunk_s"), logger.run_dir)
         if self.spec.log.export_policy:
-            from tqc_jax.policy import export_policy
+            from tqc_jax.run.policy import export_policy
 
             if self.primary:
                 export_policy(self.program.loop, self.program.agent_state(carry, i), logger.run_dir / "policy",
@@ -282,7 +282,7 @@ class TrainingRun:
 def shared_spec(spec: RunSpec) -> RunSpec:
     """`spec` once every process has the same (else `DistributedError` on all, naming the first difference),
     with a default run dir of process 0's choosing (its name holds a time stamp)."""
-    from tqc_jax import distributed
+    from tqc_jax.training import processes as distributed
 
     distributed.check_same(spec_settings(spec), "run settings")
     if spec.run_dir is None:

@@ -1,0 +1,12 @@
+"""One training run and its files, on the host:
+
+* `spec`: `RunSpec`, what one run is (config, seeds, devices, run directory) and its start checks;
+* `training_run`: `TrainingRun` / `train_spec`, a run start to end (check, build, restore, train, export);
+* `build`: which program of `tqc_jax.training` trains a spec;
+* `checkpoint`: checkpoints of the whole training state (orbax);
+* `logger`, `outputs`, `console`: metrics files and TensorBoard, the run directory's files, the console lines;
+* `policy`: exported policies (NumPy arrays, and a loader that needs only NumPy);
+* `stats`, `plots`: statistics over seeds and the figures.
+
+May import: `tqc_jax.training` and everything below it; never `tqc_jax.cli`, `tqc_jax.analysis` or the experiments.
+"""
