@@ -8,7 +8,7 @@ import pytest
 
 import toy_envs
 from tqc_jax.config import BufferConfig, LoopConfig, NormalizerConfig, TQCConfig, TrainConfig
-from tqc_jax.training.loop import eval_key
+from tqc_jax.training.loop import chunk_phase, eval_key
 from tqc_jax.training.programs import Trainer
 
 EVAL_KEYS = ("eval_return", "eval_return_std", "eval_length", "eval_success")
@@ -182,3 +182,31 @@ def test_history_and_eval(trained):
     assert last["eval_return"] == pytest.approx(5.0)  # 5 steps of reward 1 before the time limit
     assert last["train_return"] == pytest.approx(5.0)
     assert np.isfinite(last["critic_loss"])
+
+
+def test_chunk_phase_by_hand():
+    """The chunk's index arithmetic, worked out by hand for 3 training iterations and 2 evaluation rounds of 2
+    steps: 1 + 3 + 1 + 2 * 2 = 9 iterations. i = 0 resets the training rows, 1..3 train (output rows 0..2),
+    4 resets the rows for round 0, 5..8 are evaluation steps j = i - 5 = 0..3 (round j // 2, step j % 2);
+    step 1 of round 0 (i = 6) ends a round with a successor, so it resets the rows with round 1's keys. Outside
+    the evaluation steps rnd = t = 0, and the iterations that do not train write the spare row 3."""
+    names = ("first_reset", "training", "eval_reset", "evaluating", "rnd", "t", "round_ends", "reset_round",
+             "out_row")
+    want = {  # i: the fields in the order of `names`
+        0: (1, 0, 0, 0, 0, 0, 0, 1, 3),
+        1: (0, 1, 0, 0, 0, 0, 0, 1, 0),
+        2: (0, 1, 0, 0, 0, 0, 0, 1, 1),
+        3: (0, 1, 0, 0, 0, 0, 0, 1, 2),
+        4: (0, 0, 1, 0, 0, 0, 0, 0, 3),
+        5: (0, 0, 0, 1, 0, 0, 0, 1, 3),
+        6: (0, 0, 0, 1, 0, 1, 1, 1, 3),
+        7: (0, 0, 0, 1, 1, 0, 0, 1, 3),
+        8: (0, 0, 0, 1, 1, 1, 0, 1, 3),
+    }
+    phases = jax.jit(jax.vmap(lambda i: chunk_phase(i, 3, 2, 2)))(jnp.arange(9))
+    for i, row in want.items():
+        got = tuple(int(getattr(phases, n)[i]) for n in names)
+        assert got == row, (i, dict(zip(names, got)))
+    assert [bool(phases.on_training_rows[i]) for i in range(9)] == [True] * 4 + [False] * 5
+    assert Trainer(toy_cfg(steps_per_chunk=3, num_eval_envs=8), env=toy_envs.CountingEnv(episode_length=2)
+                   ).loop.chunk_iterations == 9  # 8 eval episodes on 4 rows: 2 rounds

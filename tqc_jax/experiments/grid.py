@@ -266,6 +266,30 @@ def cell_entry(cell: Cell, grid: GridConfig, histories, program, wall_time_s: fl
     return entry
 
 
+def previous_cells(results_path: Path) -> Dict[str, Any]:
+    """The cells an earlier call of `run_grid` wrote to `results_path`, by label (none without the file)."""
+    if not results_path.exists():
+        return {}
+    import json
+
+    return {c["label"]: c for c in json.loads(results_path.read_text()).get("cells", [])}
+
+
+def new_results(grid: GridConfig, base: Optional[TrainConfig], todo) -> Dict[str, Any]:
+    """The results of a grid before its first cell: its settings, base config, device, jax version and the
+    cells `todo` still to run."""
+    import jax
+
+    from tqc_jax.config import to_dict
+
+    return {
+        "env": todo[0].cfg.env, "num_seeds": grid.num_seeds, "grid": {k: (str(v) if isinstance(v, Path) else v)
+                                                                    for k, v in dataclasses.asdict(grid).items()},
+        "base_config": to_dict(base_config(grid, base)), "device": f"{jax.default_backend()} ({jax.devices()[0].device_kind})",
+        "jax": jax.__version__, "cells": [], "remaining": [c.label for c in todo],
+    }
+
+
 def run_grid(grid: GridConfig, base: Optional[TrainConfig] = None, log=print,
              clock: Callable[[], float] = time.monotonic) -> Dict[str, Any]:
     """Runs every cell in order (finished cells are kept, a checkpointed one resumes), rewriting OUT_DIR's
@@ -273,25 +297,12 @@ def run_grid(grid: GridConfig, base: Optional[TrainConfig] = None, log=print,
     budget ends is checkpointed and the grid stops; the next call continues it. `clock` (seconds) is what the
     budget is measured with: the budget starts at the first `clock()` and is checked before each cell and after
     each chunk (tests pass a clock they advance themselves)."""
-    import jax
-
-    from tqc_jax.config import to_dict
-
     todo = cells(grid, base)  # validates every cell first
     cfg0 = todo[0].cfg
     out = Path(grid.out_dir)
     results_path = out / "results.json"
-    previous = {}
-    if results_path.exists():
-        import json
-
-        previous = {c["label"]: c for c in json.loads(results_path.read_text()).get("cells", [])}
-    results: Dict[str, Any] = {
-        "env": cfg0.env, "num_seeds": grid.num_seeds, "grid": {k: (str(v) if isinstance(v, Path) else v)
-                                                             for k, v in dataclasses.asdict(grid).items()},
-        "base_config": to_dict(base_config(grid, base)), "device": f"{jax.default_backend()} ({jax.devices()[0].device_kind})",
-        "jax": jax.__version__, "cells": [], "remaining": [c.label for c in todo],
-    }
+    previous = previous_cells(results_path)
+    results = new_results(grid, base, todo)
     log(f"grid on {cfg0.env}: {len(todo)} cells x {grid.num_seeds} seeds: " + "; ".join(c.label for c in todo))
     t0 = time.monotonic()
     deadline = clock() + 60 * grid.max_minutes if grid.max_minutes is not None else None

@@ -25,7 +25,7 @@ chunks is `tqc_jax.training.driver`.
 from __future__ import annotations
 
 import math
-from typing import Dict, Optional, Sequence
+from typing import Dict, NamedTuple, Optional, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -94,6 +94,57 @@ class EvalCarry(struct.PyTreeNode):
     successes: jax.Array
 
 
+class ChunkPhase(NamedTuple):
+    """What iteration i of `Loop.chunk` does: see `chunk_phase`. Every field is a traced scalar."""
+
+    first_reset: jax.Array  # bool: the run's first reset of every training row (iteration 0)
+    training: jax.Array  # bool: a training iteration
+    eval_reset: jax.Array  # bool: the iteration that resets every row for evaluation round 0
+    evaluating: jax.Array  # bool: an evaluation step
+    rnd: jax.Array  # int: the evaluation step's round (0 outside the evaluation steps)
+    t: jax.Array  # int: the evaluation step's index within its round (0 outside them)
+    round_ends: jax.Array  # bool: the last step of a round with a successor, which resets the rows for it
+    reset_round: jax.Array  # int: whose round's keys an evaluation-row reset uses (the next round's; 0 first)
+    out_row: jax.Array  # int: the row of the chunk's per-step outputs this iteration writes (steps: the spare)
+
+    @property
+    def on_training_rows(self) -> jax.Array:
+        """The iteration steps the training rows (the first reset and the training iterations)."""
+        return self.first_reset | self.training
+
+
+def chunk_phase(i, steps: int, length: int, rounds: int) -> ChunkPhase:
+    """The phase of iteration i of a chunk of `steps` training iterations and `rounds` evaluation rounds of
+    `length` steps: the one place of the chunk's index arithmetic. The iterations, in order
+    (`Loop.chunk_iterations` = 1 + steps + 1 + rounds * length in all):
+
+    * 0, `first_reset`: at vec_step 0 (a new run), resets every training row from the carry's placeholder
+      states (`Loop.unreset_env`) with the keys `vec_env.reset` would use (the loop starts at 1 otherwise);
+    * 1 .. steps, `training`: stochastic actions (uniform during warm-up), physics, auto-reset of the
+      finished envs, buffer insert, updates; iteration i writes output row i - 1;
+    * steps + 1, `eval_reset`: resets every row for evaluation round 0;
+    * steps + 2 + j, `evaluating`, evaluation step j = rnd * length + t: step t of round rnd on all rows (of
+      every shard); the last step of a round with a successor (`round_ends`) resets the rows for round
+      rnd + 1: `num_eval_envs` episodes with the keys `split(eval_key, num_eval_envs)` (as
+      `evaluation.rollout_episodes`), the rows past the last episode left out. Never written to the buffer.
+
+    The reset iterations discard their physics step. Iterations that do not train write the spare output
+    row `steps`. Works on Python ints and on traced ones alike."""
+    j = jnp.maximum(i - steps - 2, 0)  # the evaluation step (0 before the evaluation steps)
+    rnd, t = j // length, j % length
+    eval_reset = i == steps + 1
+    training = (i >= 1) & (i <= steps)
+    return ChunkPhase(first_reset=i == 0, training=training, eval_reset=eval_reset, evaluating=i >= steps + 2,
+                      rnd=rnd, t=t, round_ends=(t == length - 1) & (rnd + 1 < rounds),
+                      reset_round=jnp.where(eval_reset, 0, jnp.minimum(rnd + 1, rounds - 1)),
+                      out_row=jnp.where(training, i - 1, steps))
+
+
+def pick(p, a, b):
+    """`a` where the traced bool `p` holds, else `b`, leaf by leaf (a `jnp.where` select, never a branch)."""
+    return jax.tree_util.tree_map(lambda x, y: jnp.where(p, x, y), a, b)
+
+
 def masked_mean(x, mask):
     n = jnp.sum(mask)
     return jnp.where(n > 0, jnp.sum(x * mask) / jnp.maximum(n, 1), jnp.nan)
@@ -146,7 +197,7 @@ class Loop:
         # of episode_length steps, after one iteration that resets the rows for the first round.
         self.eval_rounds = math.ceil(loop.num_eval_envs / loop.num_envs)
         self.eval_steps = 1 + self.eval_rounds * self.episode_length
-        self.chunk_iterations = 1 + loop.steps_per_chunk + self.eval_steps  # see `chunk`
+        self.chunk_iterations = 1 + loop.steps_per_chunk + self.eval_steps  # see `chunk_phase`
 
     @property
     def main_metric(self) -> str:
@@ -269,17 +320,11 @@ class Loop:
 
         One loop whose body runs the vectorised physics (`env.step`) and then at most one vectorised reset,
         both on `num_envs` rows, so the program holds one copy of each (and the rest of the run none: `init`
-        leaves the envs to the first chunk). Its iterations, in order (`chunk_iterations` in all):
-
-        * 0: at vec_step 0 (a new run), resets every training row from `carry.env` (`unreset_env`) with the
-          keys `vec_env.reset` would use; skipped otherwise;
-        * 1 .. steps_per_chunk, training: stochastic actions (uniform during warm-up), physics, auto-reset of
-          the finished envs, buffer insert, updates;
-        * the evaluation: one iteration that resets every row for round 0, then `eval_rounds` rounds of
-          `episode_length` deterministic steps on all rows (of every shard), the last step of each round
-          resetting them for the next: `num_eval_envs` episodes with the keys `split(eval_key,
-          num_eval_envs)` (as `evaluation.rollout_episodes`), the rows past the last episode left out. Never
-          written to the buffer. The reset-only iterations discard their physics step.
+        leaves the envs to the first chunk). Every iteration is the same four moves: choose the rows and their
+        actions (`iteration_rows`), step the physics, the one reset (`reset_rows`), then the training and the
+        evaluation bookkeeping (`training_iteration`, `evaluation_iteration`), each masked to its phase. Which
+        phase iteration i is in (the run's first reset, training, an evaluation round's reset, an evaluation
+        step) is `chunk_phase`, the only index arithmetic; its docstring lists the iterations.
 
         `do_train` and `do_eval` (bool scalars, never batched: vmap them with in_axes=None, replicate them
         under shard_map) choose which phases run: the loop's bounds, so a phase that does not run costs
@@ -292,57 +337,79 @@ class Loop:
         Returns the carry, the training summary of the training iterations (`summarize`) and the evaluation
         metrics (`eval_metrics`); each is meaningless where its phase did not run."""
         steps, length, rounds = self.cfg.loop.steps_per_chunk, self.episode_length, self.eval_rounds
-        vec = self.vec_env
         round_keys = self.eval_round_keys(eval_key)
         reduce_axes: Sequence[str] = () if seed_axis is None else (seed_axis,)
-        all_rows = jnp.ones((self.num_envs,), bool)
-        pick = lambda p, a, b: jax.tree_util.tree_map(lambda x, y: jnp.where(p, x, y), a, b)  # noqa: E731
 
         def body(i, c):
             tc, ec, outs = c
-            in_training = i <= steps  # iteration 0 (the first reset) and the training iterations
-            start = i == 0
-            training = in_training & ~start
-            j = i - steps - 2  # the evaluation step; -1: the iteration that resets the rows for round 0
-            eval_start = j == -1
-            rnd, t = jnp.maximum(j, 0) // length, jnp.maximum(j, 0) % length
+            ph = chunk_phase(i, steps, length, rounds)
             key, k_act, k_learn = jax.random.split(tc.key, 3)
-            env_key, train_keys = vec.reset_keys(tc.env.key)
-
-            state = pick(in_training, tc.env.env, ec.state)
-            obs = flat_obs(state.obs)
-            action = jax.lax.cond(in_training, lambda: self.act(tc, obs, k_act),
-                                  lambda: self.agent.act(tc.agent, obs, deterministic=True))
-            nxt = jax.vmap(vec.env.step)(state, action)  # the physics, once in the program
-            done = vec.done(nxt)
-            # the one reset: the finished training envs, or every row (a new run, or an evaluation round)
-            reset_only = start | eval_start  # these discard their physics step (from the states they replace)
-            next_round = jnp.where(eval_start, 0, jnp.minimum(rnd + 1, rounds - 1))
-            pred = jnp.where(in_training, start | vec.any_done(done, reduce_axes),
-                             eval_start | ((t == length - 1) & (rnd + 1 < rounds)))
-            after = vec.reset_where(pred, jnp.where(reset_only, all_rows, done),
-                                    jnp.where(in_training, train_keys, round_keys[next_round]), nxt)
-
-            tc2, out = self.learn(tc, vec.transition(state, action, nxt), k_learn, active=training)
-            tc2 = tc2.replace(env=pick(in_training, VecState(env=after, key=env_key), tc.env),
-                              key=jnp.where(training, key, tc.key))
-            ec2 = pick(in_training | eval_start, ec, self.eval_record(ec, nxt, t, rnd))
-            ec2 = ec2.replace(state=pick(in_training, ec.state, after))
-            outs = jax.tree_util.tree_map(  # iteration i's outputs at row i - 1; the others' at the spare row
-                lambda o, x: jax.lax.dynamic_update_index_in_dim(o, x, jnp.where(training, i - 1, steps), 0),
-                outs, out)
-            return tc2, ec2, outs
+            env_key, train_keys = self.vec_env.reset_keys(tc.env.key)
+            state, action = self.iteration_rows(ph, tc, ec, k_act)
+            nxt = jax.vmap(self.vec_env.env.step)(state, action)  # the physics, once in the program
+            after = self.reset_rows(ph, nxt, train_keys, round_keys, reduce_axes)
+            tc2, out = self.training_iteration(ph, tc, state, action, nxt, after, (key, env_key, k_learn))
+            outs = jax.tree_util.tree_map(lambda o, x: jax.lax.dynamic_update_index_in_dim(o, x, ph.out_row, 0),
+                                          outs, out)
+            return tc2, self.evaluation_iteration(ph, ec, nxt, after), outs
 
         outs = jax.tree_util.tree_map(lambda z: jnp.zeros((steps + 1,) + z.shape, z.dtype), self.idle_outputs())
         first = jnp.where(do_train, jnp.where(carry.vec_step == 0, 0, 1), steps + 1)
         last = jnp.where(do_eval, self.chunk_iterations, steps + 1)
         carry, ec, out = jax.lax.fori_loop(first, last, body, (carry, self.init_eval(carry.env.env), outs))
         out = jax.tree_util.tree_map(lambda x: x[:steps], out)  # the training iterations' outputs
-        if self.axis_name is not None:  # (steps, this shard's envs) -> (steps, all envs), in global env order
-            out = dict(out)
-            for k in ENV_OUTPUTS:
-                out[k] = jax.lax.all_gather(out[k], self.axis_name, axis=1, tiled=True)
-        return carry, self.summarize(out), self.eval_metrics(ec)
+        return carry, self.summarize(self.gather_env_outputs(out)), self.eval_metrics(ec)
+
+    def iteration_rows(self, ph: ChunkPhase, tc: TrainCarry, ec: EvalCarry, k_act: jax.Array):
+        """The states an iteration steps and their actions: the training rows with `act` (stochastic; uniform
+        during warm-up), or the evaluation rows with the deterministic policy. At the reset iterations these
+        are the placeholders (or the last round's ends) whose step `reset_rows` then discards."""
+        state = pick(ph.on_training_rows, tc.env.env, ec.state)
+        obs = flat_obs(state.obs)
+        action = jax.lax.cond(ph.on_training_rows, lambda: self.act(tc, obs, k_act),
+                              lambda: self.agent.act(tc.agent, obs, deterministic=True))
+        return state, action
+
+    def reset_rows(self, ph: ChunkPhase, nxt: State, train_keys, round_keys, reduce_axes: Sequence[str]) -> State:
+        """The iteration's one vectorised reset of the stepped rows `nxt`: on the training rows, the finished
+        envs with the vector env's keys (every row at the run's first reset, whose step is discarded); on the
+        evaluation rows, every row with round `ph.reset_round`'s keys at the iteration that starts round 0 and
+        at the last step of a round with a successor. Skipped (a real branch) where nothing is reset."""
+        vec = self.vec_env
+        done = vec.done(nxt)
+        pred = jnp.where(ph.on_training_rows, ph.first_reset | vec.any_done(done, reduce_axes),
+                         ph.eval_reset | ph.round_ends)
+        rows = jnp.where(ph.first_reset | ph.eval_reset, jnp.ones((self.num_envs,), bool), done)
+        keys = jnp.where(ph.on_training_rows, train_keys, round_keys[ph.reset_round])
+        return vec.reset_where(pred, rows, keys, nxt)
+
+    def training_iteration(self, ph: ChunkPhase, tc: TrainCarry, state: State, action, nxt: State, after: State,
+                           keys) -> tuple[TrainCarry, dict]:
+        """A training iteration (`ph.training`): the transitions from `state` to `nxt` learned from (`learn`),
+        the envs moved on to `after` (reset where finished), the loop key advanced. The run's first reset
+        (`ph.first_reset`) only moves the envs to `after`; the evaluation iterations change nothing. `keys`:
+        the iteration's (next loop key, next vector-env key, learning key)."""
+        key, env_key, k_learn = keys
+        tc2, out = self.learn(tc, self.vec_env.transition(state, action, nxt), k_learn, active=ph.training)
+        return tc2.replace(env=pick(ph.on_training_rows, VecState(env=after, key=env_key), tc.env),
+                           key=jnp.where(ph.training, key, tc.key)), out
+
+    def evaluation_iteration(self, ph: ChunkPhase, ec: EvalCarry, nxt: State, after: State) -> EvalCarry:
+        """An evaluation step (`ph.evaluating`): step `ph.t` of round `ph.rnd` recorded (`eval_record`); the
+        evaluation rows move on to `after` (reset for the next round after a round's last step) there and at
+        the round-0 reset (`ph.eval_reset`). The training iterations change nothing."""
+        ec2 = pick(ph.evaluating, self.eval_record(ec, nxt, ph.t, ph.rnd), ec)
+        return ec2.replace(state=pick(ph.on_training_rows, ec.state, after))
+
+    def gather_env_outputs(self, out: dict) -> dict:
+        """The training iterations' per-env outputs (steps, this shard's envs) gathered over the data-parallel
+        axis to (steps, all envs), in global env order; as they are on one device."""
+        if self.axis_name is None:
+            return out
+        out = dict(out)
+        for k in ENV_OUTPUTS:
+            out[k] = jax.lax.all_gather(out[k], self.axis_name, axis=1, tiled=True)
+        return out
 
     def idle_outputs(self) -> dict:
         """Zeros shaped like `learn`'s per-step outputs (of one iteration)."""
