@@ -13,8 +13,8 @@ learning_starts = 0 so that every iteration updates. Parts, each its own jitted 
 a real run (after `--fill` chunks filled the buffer), timed over what one chunk does:
 
 * ``env``: `vec_env.step` x K (uniform random actions: the policy's forward pass is not in it);
-* ``insert``: `rb.add` x K of one vector step's transitions (buffer donated, in place);
-* ``sampling``: `loop.sample_batches` x K (G x B transitions per call, HER relabeling for goal envs);
+* ``insert``: `loop.replay.add` x K of one vector step's transitions (buffer donated, in place);
+* ``sampling``: `loop.replay.sample` x K (G x B transitions per call, HER relabeling for goal envs);
 * ``updates``: `agent.update_many` x K on pre-sampled batches (G updates each);
 * ``chunk``: the whole chunk (`Trainer.chunk_program` without its evaluation: the above plus acting, the
   normaliser, the scan and its idle evaluation iterations);
@@ -104,11 +104,11 @@ def programs(loop, carry):
         return jax.lax.scan(body, env_state, jax.random.split(key, k))[0]
 
     def insert_k(buf, record, done):
-        return jax.lax.fori_loop(0, k, lambda i, b: rb.add(b, record, done), buf)
+        return jax.lax.fori_loop(0, k, lambda i, b: loop.replay.add(b, record, done), buf)
 
     def sample_k(buf, key):  # every output is consumed, so none of the sampling is optimised away
         def body(acc, kk):
-            batches = loop.sample_batches(buf, kk, g)
+            batches = loop.replay.sample(buf, kk, g)
             return acc + sum(jnp.sum(x.astype(jnp.float32)) for x in jax.tree_util.tree_leaves(batches)), None
 
         return jax.lax.scan(body, jnp.zeros(()), jax.random.split(key, k))[0]
@@ -121,7 +121,7 @@ def programs(loop, carry):
 
     tr = jax.eval_shape(loop.vec_env.step, carry.env, jnp.zeros((loop.num_envs, loop.action_size)))[1]
     record = {f: getattr(tr, f) for f in rb.FIELDS}
-    batches = jax.eval_shape(lambda b, kk: loop.sample_batches(b, kk, g), carry.buffer, key)
+    batches = jax.eval_shape(lambda b, kk: loop.replay.sample(b, kk, g), carry.buffer, key)
     return {  # name: (fn, example args, donated args)
         "chunk": (loop.chunk, (carry, *flags(True, False), key), (0,)),
         "env": (env_k, (carry.env, key), (0,)),
@@ -185,7 +185,7 @@ def profile(args) -> dict:
     _, tr = jax.jit(loop.vec_env.step)(copy_tree(carry.env), jnp.zeros((loop.num_envs, loop.action_size)))
     timed("insert", copy_tree(carry.buffer), ({f: getattr(tr, f) for f in rb.FIELDS}, tr.done), k)
     timed("sampling", carry.buffer, (key,), k)
-    batches = jax.jit(loop.sample_batches, static_argnums=2)(carry.buffer, key, g)
+    batches = jax.jit(loop.replay.sample, static_argnums=2)(carry.buffer, key, g)
     timed("updates", copy_tree(carry.agent), (batches, key), k)
     eval_key = jax.random.PRNGKey(7)
     per_chunk = min(1.0, loop.env_steps_per_chunk / lc.eval_every) if lc.eval_every else 0.0  # at most one per chunk

@@ -113,14 +113,14 @@ def child_main(args) -> None:
     obs = jax.ShapeDtypeStruct((n, loop.obs_size), jnp.float32)
     action = jax.ShapeDtypeStruct((n, loop.action_size), jnp.float32)
     tr = jax.eval_shape(loop.vec_env.step, carry.env, action)[1]
-    batches = jax.eval_shape(lambda b, k: loop.sample_batches(b, k, g), carry.buffer, key)
+    batches = jax.eval_shape(lambda b, k: loop.replay.sample(b, k, g), carry.buffer, key)
     parts = {
         "env step (vectorised)": (lambda s, a: jax.vmap(loop.vec_env.env.step)(s, a), (carry.env.env, action)),
         "env reset (vectorised)": (lambda k: jax.vmap(loop.vec_env.env.reset)(jax.random.split(k, n)), (key,)),
         "policy (stochastic)": (lambda a, o, k: loop.agent.act(a, o, k), (carry.agent, obs, key)),
         "policy (deterministic)": (lambda a, o: loop.agent.act(a, o, deterministic=True), (carry.agent, obs)),
-        "buffer insert": (lambda b, t: rb.add(b, {f: getattr(t, f) for f in rb.FIELDS}, t.done), (carry.buffer, tr)),
-        f"sampling ({g} batches)": (lambda b, k: loop.sample_batches(b, k, g), (carry.buffer, key)),
+        "buffer insert": (lambda b, t: loop.replay.add(b, {f: getattr(t, f) for f in rb.FIELDS}, t.done), (carry.buffer, tr)),
+        f"sampling ({g} batches)": (lambda b, k: loop.replay.sample(b, k, g), (carry.buffer, key)),
         f"updates ({g})": (lambda a, b, k: loop.agent.update_many(a, b, k), (carry.agent, batches, key)),
     }
     out["parts"] = {}

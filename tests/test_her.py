@@ -172,7 +172,7 @@ def test_the_loop_samples_finished_episodes_only_when_asked(monkeypatch):
                           buffer=BufferConfig(capacity=400), loop=LoopConfig(num_envs=4, batch_size=8))
         loop = Loop(cfg, env=envs.make("toy_point_goal"))
         carry = loop.init(jax.random.PRNGKey(0))
-        jax.eval_shape(lambda b, k: loop.sample_batches(b, k, 2), carry.buffer, jax.random.PRNGKey(1))
+        jax.eval_shape(lambda b, k: loop.replay.sample(b, k, 2), carry.buffer, jax.random.PRNGKey(1))
         assert len(calls) == want, episodes
     with pytest.raises(Exception, match="HerConfig.episodes must be all or finished; got 'open'"):
         HerConfig(episodes="open")

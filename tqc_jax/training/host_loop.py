@@ -12,7 +12,7 @@ through `evaluate`).
 
 Resume: the Gymnasium simulators' state is not part of the carry, so a resumed run cannot continue the
 episodes that were running when it stopped. Its first chunk ends each env's open episode in the restored
-buffer at its last stored entry (`buffer.end_open_episodes`, so HER never draws a goal from across the
+buffer at its last stored entry (the replay bundle's `end_episodes`, so HER never draws a goal from across the
 restart; that entry keeps terminated = truncated = 0, so the critic still bootstraps from it), and resets the
 envs with the seed `seed + num_envs * vec_step` (`train_seed`; a new run's is `seed`), so it does not replay
 the opening episodes. Everything else (agent, buffer, keys, step counters) continues exactly.
@@ -30,7 +30,6 @@ import numpy as np
 
 from envs.gym_adapter import GymSpec, known_goal_reward
 from envs.wrappers import Transition
-from tqc_jax.data import buffer as rb
 from tqc_jax.config import TrainConfig
 from tqc_jax.training.loop import EVAL_KEY_OFFSET, EVAL_RETURN, EVAL_SUCCESS, Loop, TrainCarry
 from tqc_jax.core.obs import flat_obs
@@ -107,7 +106,7 @@ class HostTrainer(Program):
     def init(self, seed: Optional[int] = None) -> TrainCarry:
         key = jax.random.PRNGKey(self.seeds[0] if seed is None else seed)
         key, k_agent, _ = self.loop.split_init_key(key)
-        return TrainCarry(agent=self.loop.init_agent(k_agent), env=None, buffer=jax.jit(self.loop.init_buffer)(),
+        return TrainCarry(agent=self.loop.init_agent(k_agent), env=None, buffer=jax.jit(self.loop.replay.init)(),
                           key=key, vec_step=jnp.zeros((), jnp.int32))
 
     def evaluate(self, carry: TrainCarry, step: int):
@@ -154,7 +153,7 @@ class HostTrainer(Program):
         n = loop.num_envs
         if self._obs is None:  # the first chunk of this process: a new run, or a resumed one
             if int(carry.vec_step) > 0:
-                carry = carry.replace(buffer=jax.jit(rb.end_open_episodes)(carry.buffer))
+                carry = carry.replace(buffer=jax.jit(self.loop.replay.end_episodes)(carry.buffer))
             obs, _ = self.vec.reset(seed=train_seed(loop.seed, n, int(carry.vec_step)))
             self._obs = _f32(obs)
             self._ep_ret, self._ep_len = np.zeros(n, np.float32), np.zeros(n, np.float32)

@@ -1,8 +1,8 @@
 """The training loop, once: a step factory whose pure functions every compile mode and the host driver use.
 
 `Loop(cfg, env, agent)` holds the static parts of one training run (the env, the vector env of this
-device's share of the envs, the eval env, the agent, the replay buffer plan, the batch size per sampling
-call) and exposes pure, jittable functions of the carry:
+device's share of the envs, the eval env, the agent, the replay buffer as one bundle of pure functions
+(`replay`, `tqc_jax.data.replay`: init / add / sample), the batch size per sampling call) and exposes pure, jittable functions of the carry:
 
 * `init(key) -> TrainCarry`: agent, vector env (reset by the first chunk), empty replay buffer, loop key, step
   counter;
@@ -35,9 +35,8 @@ from flax import struct
 import envs as envs_lib
 from envs import State, TimeLimit, VectorEnv, VecState
 from tqc_jax.data import buffer as rb
-from tqc_jax.data import her
+from tqc_jax.data.replay import ReplayBuffer, make_replay, uses_her
 from tqc_jax.agents import registry
-from tqc_jax.agents.common import Batch
 from tqc_jax.config import TrainConfig
 from tqc_jax.training.evaluation import rollout_episodes
 from tqc_jax.core.normalizer import RunningNorm
@@ -177,7 +176,7 @@ class Loop:
         self.episode_length = self.eval_env.episode_length
         self.action_size = int(self.env.action_size)
         self.goal_env = bool(self.env.is_goal_env)
-        self.use_her = self.goal_env and cfg.her.strategy != "none" and cfg.her.n_sampled_goal > 0
+        self.use_her = uses_her(cfg, self.env)
         self.state_example = jax.eval_shape(self.eval_env.reset, jax.random.PRNGKey(0))  # one env's State
         self.obs_example = self.state_example.obs
         self.obs_size = flat_size(self.obs_example)
@@ -187,8 +186,11 @@ class Loop:
             self.agent = agent_factory(cfg.agent, self.obs_size, self.action_size, axis_name=axis_name)
         # The whole run's buffer (all envs), and this shard's slice of it (the same rows over its envs).
         self.global_plan = rb.plan(cfg.buffer.capacity, loop.num_envs, self.obs_example, self.action_size)
-        self.plan = (self.global_plan if self.num_shards == 1 else
-                     rb.plan(self.global_plan.rows * self.num_envs, self.num_envs, self.obs_example, self.action_size))
+        plan = (self.global_plan if self.num_shards == 1 else
+                rb.plan(self.global_plan.rows * self.num_envs, self.num_envs, self.obs_example, self.action_size))
+        # The replay buffer, as one bundle of pure functions (`tqc_jax.data.replay`): this shard's slice.
+        self.replay: ReplayBuffer = make_replay(cfg, self.env, plan, self.obs_example, self.action_size,
+                                                self.batch_size)
         self.learning_starts_vec = math.ceil(loop.learning_starts / loop.num_envs)
         self.env_steps_per_chunk = loop.steps_per_chunk * loop.num_envs
         self.total_env_steps = planned_env_steps(cfg, whole_chunks)
@@ -198,6 +200,11 @@ class Loop:
         self.eval_rounds = math.ceil(loop.num_eval_envs / loop.num_envs)
         self.eval_steps = 1 + self.eval_rounds * self.episode_length
         self.chunk_iterations = 1 + loop.steps_per_chunk + self.eval_steps  # see `chunk_phase`
+
+    @property
+    def plan(self) -> rb.BufferPlan:
+        """This shard's buffer plan (`replay.plan`; `global_plan`: the whole run's)."""
+        return self.replay.plan
 
     @property
     def main_metric(self) -> str:
@@ -211,9 +218,6 @@ class Loop:
     def init_agent(self, key: jax.Array):
         return self.agent.init(key, self.init_norm())
 
-    def init_buffer(self) -> rb.BufferState:
-        return rb.init(self.plan, self.obs_example, self.action_size)
-
     def split_init_key(self, key: jax.Array):
         """(loop key, agent key, env key) of a run's init key: the one split every mode uses."""
         return jax.random.split(key, 3)
@@ -224,7 +228,7 @@ class Loop:
         Its env states are placeholders until the first chunk resets them, as `vec_env.reset(k_env)` would
         (`unreset_env`): the env's reset is compiled once, in the chunk's program, not here too."""
         key, k_agent, k_env = self.split_init_key(key)
-        return TrainCarry(agent=self.init_agent(k_agent), env=self.unreset_env(k_env), buffer=self.init_buffer(),
+        return TrainCarry(agent=self.init_agent(k_agent), env=self.unreset_env(k_env), buffer=self.replay.init(),
                           key=key, vec_step=jnp.zeros((), jnp.int32))
 
     def unreset_env(self, key: jax.Array) -> VecState:
@@ -232,34 +236,6 @@ class Loop:
         takes. A chunk starting at vec_step 0 resets every row from it first (`chunk`)."""
         states = jax.tree_util.tree_map(lambda s: jnp.zeros((self.num_envs,) + s.shape, s.dtype), self.state_example)
         return VecState(env=states, key=key)
-
-    # ------------------------------------------------------------------------------- sampling
-    def sample_batches(self, buffer: rb.BufferState, key: jax.Array, n_batches: int):
-        """n_batches x batch_size transitions, HER-relabeled for goal envs, as flat network inputs."""
-        b = self.batch_size
-        k_idx, k_her = jax.random.split(key)
-        if self.use_her and self.cfg.her.episodes == "finished":
-            t, e = rb.sample_finished_indices(buffer, k_idx, n_batches * b)
-        else:
-            t, e = rb.sample_indices(buffer, k_idx, n_batches * b)
-        data = rb.gather(buffer, t, e)
-        if self.use_her:
-            # Relabel per batch so every batch holds the exact k/(k+1) fraction.
-            t2, e2 = t.reshape(n_batches, b), e.reshape(n_batches, b)
-            data2 = jax.tree_util.tree_map(lambda x: x.reshape((n_batches, b) + x.shape[1:]), data)
-            keys = jax.random.split(k_her, n_batches)
-            data2 = jax.vmap(lambda d, tt, ee, k: her.relabel(buffer, d, tt, ee, k, self.cfg.her, self.env)[0])(
-                data2, t2, e2, keys
-            )
-            data = jax.tree_util.tree_map(lambda x: x.reshape((n_batches * b,) + x.shape[2:]), data2)
-        batch = Batch(
-            obs=flat_obs(data["obs"]),
-            action=data["action"],
-            reward=data["reward"],
-            terminated=data["terminated"],
-            next_obs=flat_obs(data["next_obs"]),
-        )
-        return jax.tree_util.tree_map(lambda x: x.reshape((n_batches, b) + x.shape[1:]), batch)
 
     # ---------------------------------------------------------------------------------- chunk
     def act(self, carry: TrainCarry, obs, key: jax.Array) -> jax.Array:
@@ -283,16 +259,17 @@ class Loop:
         record = {"obs": tr.obs, "action": tr.action, "reward": tr.reward, "terminated": tr.terminated,
                   "truncated": tr.truncated, "next_obs": tr.next_obs}
         if active is None:
-            buffer = rb.add(carry.buffer, record, tr.done)
+            buffer = self.replay.add(carry.buffer, record, tr.done)
         else:  # a branch that writes the buffer in place, or passes it through
-            buffer = jax.lax.cond(active, lambda b: rb.add(b, record, tr.done), lambda b: b, carry.buffer)
+            buffer = jax.lax.cond(active, lambda b: self.replay.add(b, record, tr.done), lambda b: b,
+                                  carry.buffer)
         norm = carry.agent.obs_norm.update(flat_obs(tr.obs), self.axis_name)
         if active is not None:
             norm = jax.tree_util.tree_map(lambda new, old: jnp.where(active, new, old), norm, carry.agent.obs_norm)
         agent = carry.agent.replace(obs_norm=norm)
 
         def do_update(a):
-            batches = self.sample_batches(buffer, k_sample, loop.grad_updates_per_step)
+            batches = self.replay.sample(buffer, k_sample, loop.grad_updates_per_step)
             return self.agent.update_many(a, batches, k_update)
 
         def skip(a):

@@ -68,7 +68,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
 from envs import VecState
-from tqc_jax.data import buffer as rb
+from tqc_jax.data.replay import ReplayBuffer
 from tqc_jax.training import processes as distributed
 from tqc_jax.config import TrainConfig
 from tqc_jax.training.loop import Loop, TrainCarry
@@ -137,8 +137,7 @@ def carry_specs(batched: bool = False) -> TrainCarry:
     (unsharded) seed axis on every leaf but `vec_step`."""
     s = (None,) if batched else ()
     env_axis0, env_axis1, rep = P(*s, AXIS), P(*s, None, AXIS), P()
-    buffer = rb.BufferState(data=env_axis1, episode_id=env_axis1, episode_start=env_axis1, episode_end=env_axis1,
-                            current_episode=env_axis0, current_start=env_axis0, insert_count=rep)
+    buffer = ReplayBuffer.specs(per_entry=env_axis1, per_env=env_axis0, whole=rep)
     return TrainCarry(agent=rep, env=VecState(env=env_axis0, key=env_axis0), buffer=buffer, key=env_axis0,
                       vec_step=rep)
 
@@ -207,7 +206,7 @@ class DataParallelTrainer(Program):
 
     # ------------------------------------------------------------------------------------ init
     def _local_init(self, env_key):
-        return self.loop.unreset_env(env_key), self.loop.init_buffer()  # the envs: reset by the first chunk
+        return self.loop.unreset_env(env_key), self.loop.replay.init()  # the envs: reset by the first chunk
 
     def _init_one(self, key: jax.Array) -> TrainCarry:
         """The carry of the run started from `key`: the same keys as `Loop.init`; the agent replicated, env

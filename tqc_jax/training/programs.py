@@ -151,7 +151,7 @@ class Program:
 
     def buffer_plan(self) -> rb.BufferPlan:
         """What one device holds: its buffer slice of every run."""
-        p, k = self.loop.plan, self.num_runs
+        p, k = self.loop.replay.plan, self.num_runs
         return rb.BufferPlan(rows=p.rows * k, num_envs=p.num_envs, bytes_per_transition=p.bytes_per_transition,
                              total_bytes=p.total_bytes * k)
 
@@ -227,9 +227,9 @@ def describe_buffer(program: Program) -> str:
     loop, k = program.loop, program.num_runs
     p = loop.global_plan
     line = p.describe() + (f" per seed, x{k} seeds" if k > 1 else "")
-    largest, where = rb.largest_capacity(loop.plan, loop.cfg.buffer.max_memory_fraction, program.device())
+    largest, where = rb.largest_capacity(loop.replay.plan, loop.cfg.buffer.max_memory_fraction, program.device())
     if largest is not None:
-        per_device_envs = loop.plan.num_envs
+        per_device_envs = loop.replay.plan.num_envs
         fits = largest // k * (p.num_envs // per_device_envs)
         line += (f" (planned before allocation; limit {loop.cfg.buffer.max_memory_fraction:.0%} of free memory; "
                  f"the largest that fits: {fits:,} transitions{' per seed' if k > 1 else ''} ({where}))")
