@@ -1,4 +1,5 @@
-"""`tqc_jax.make_train`: one jitted function, the same run as `Trainer` (params, training metrics), seeds differ."""
+"""`tqc_jax.make_train`: one jitted function, the same run as `Trainer` and the CLI (params, training metrics,
+evaluations), seeds differ; the one `eval_key`."""
 
 import math
 
@@ -11,7 +12,8 @@ import tqc_jax
 from tqc_jax.training import driver
 from tqc_jax.config import BufferConfig, HerConfig, LoopConfig, NormalizerConfig, SACConfig, TQCConfig, TrainConfig
 from tqc_jax.training.programs import Trainer
-from tqc_jax.training.make_train import eval_key, eval_schedule
+from tqc_jax.training.loop import EVAL_KEY_OFFSET, eval_key
+from tqc_jax.training.make_train import eval_schedule
 
 SEED = 3
 TIMING = ("wall_time", "sps")
@@ -52,9 +54,9 @@ def test_make_train_is_the_trainer_run(algo):
     assert list(eval_schedule(trainer.loop)) == [False, True, False, True]
     evaluated = [driver.has_eval(m) for m in ref_hist]
     assert evaluated == [False, True, False, True]
-    for i, m in enumerate(ref_hist):
+    for i, m in enumerate(ref_hist):  # every metric, the evaluations' included, bit for bit
         for k, v in m.items():
-            if k in TIMING or k.startswith("eval_"):
+            if k in TIMING:
                 continue
             assert float(hist[k][i]) == v, (k, i)
         # what the driver leaves out of a chunk's record is NaN in the history, and nothing else is
@@ -65,7 +67,7 @@ def test_make_train_is_the_trainer_run(algo):
     assert "critic_loss" not in ref_hist[0] and math.isnan(hist["critic_loss"][0])  # warm-up: no updates
     assert "critic_loss" in ref_hist[1]
 
-    # the evaluations are the loop's, with the keys of train(key): the same episodes as `Loop.evaluate`
+    # the evaluations are the loop's, with the keys eval_key(key, step): the same episodes as `Loop.evaluate`
     ev = jax.jit(trainer.loop.evaluate)(ref_carry.agent, eval_key(jax.random.PRNGKey(SEED), 400))
     for k, v in jax.device_get(ev).items():
         assert hist[k][3] == v, k
@@ -76,6 +78,49 @@ def test_make_train_is_the_trainer_run(algo):
     other, other_hist = train(jax.random.PRNGKey(SEED + 1))
     assert any(not np.array_equal(x, y) for x, y in zip(leaves(other.agent), leaves(carry.agent)))
     assert not np.array_equal(np.asarray(other_hist["train_reward"]), np.asarray(hist["train_reward"]))
+
+
+@pytest.mark.parametrize("seed", [0, 3, 2**31 - 1, 2**32 - EVAL_KEY_OFFSET - 1, 2**32 - EVAL_KEY_OFFSET, 2**32 - 1])
+def test_one_eval_key_for_seeds_and_keys(seed):
+    """`eval_key(PRNGKey(s), t)` is the key the programs have always used for seed s, fold_in(PRNGKey(s +
+    EVAL_KEY_OFFSET), t), also where s + EVAL_KEY_OFFSET passes 2**32 (jax keeps the seed's low 32 bits: the
+    base key's last word wraps the same way); jitted, with a traced step, and for a typed key too."""
+    want = jax.random.fold_in(jax.random.PRNGKey(seed + EVAL_KEY_OFFSET), 1200)
+    key = jax.random.PRNGKey(seed)
+    np.testing.assert_array_equal(eval_key(key, 1200), want)
+    np.testing.assert_array_equal(jax.jit(eval_key)(key, jnp.int32(1200)), want)
+    typed = eval_key(jax.random.key(seed), 1200)
+    assert jnp.issubdtype(typed.dtype, jax.dtypes.prng_key)
+    np.testing.assert_array_equal(jax.random.key_data(typed), want)
+    assert not np.array_equal(eval_key(key, 1201), want) and not np.array_equal(eval_key(want, 1200), want)
+
+
+@pytest.mark.slow
+def test_make_train_evaluates_as_the_cli(tmp_path):
+    """`scripts/train.py --seed 3` (through `train_main`, its run directory's metrics.jsonl) and
+    `make_train(cfg)(PRNGKey(3))` on the config the run wrote: the same evaluations, bit for bit."""
+    import json
+
+    from tqc_jax.cli.main import train_main
+    from tqc_jax.config import from_dict
+
+    args = ["--env", "toy_point_goal", "--agent.n-quantiles", "5", "--agent.n-critics", "2",
+            "--agent.drop-per-critic", "1", "--agent.actor-hidden", "16", "--agent.critic-hidden", "16",
+            "--buffer.capacity", "800", "--loop.num-envs", "4", "--loop.batch-size", "32",
+            "--loop.grad-updates-per-step", "2", "--loop.steps-per-chunk", "25", "--loop.learning-starts", "120",
+            "--loop.eval-every", "200", "--loop.num-eval-envs", "4", "--total-steps", "400", "--seed", str(SEED),
+            "--log.no-progress-bar", "--run-dir", str(tmp_path / "run")]
+    assert train_main(args) == 0
+    cfg = from_dict(json.loads((tmp_path / "run" / "config.json").read_text())["train"])
+    assert cfg.loop.seed == SEED
+    rows = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    _, hist = jax.jit(tqc_jax.make_train(cfg))(jax.random.PRNGKey(SEED))
+    hist = jax.device_get(hist)
+    evaluated = [(i, r) for i, r in enumerate(rows) if "eval_return" in r]
+    assert [r["step"] for _, r in evaluated] == [200, 400]
+    for i, r in evaluated:
+        for k in ("eval_return", "eval_return_std", "eval_length", "eval_success"):
+            assert float(hist[k][i]) == r[k], (k, r["step"])
 
 
 @pytest.mark.slow

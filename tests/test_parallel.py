@@ -349,7 +349,8 @@ for n_eval, k in ((3, 1), (6, 1), (6, 2)):
 
     def hook(c, step, ms):
         for i, s in enumerate(et.seeds):
-            want[step, s] = {kk: float(v) for kk, v in reference(agent_of(c.agent, i), eval_key(s, step)).items()}
+            got = reference(agent_of(c.agent, i), eval_key(jax.random.PRNGKey(s), step))
+            want[step, s] = {kk: float(v) for kk, v in got.items()}
 
     ec, eh = et.train(on_chunk=hook)
     hists = eh if k > 1 else [eh]
@@ -360,7 +361,8 @@ for n_eval, k in ((3, 1), (6, 1), (6, 2)):
             assert {kk: h[kk] for kk in want[h["env_steps"], s]} == want[h["env_steps"], s], (n_eval, k, s, h)
     ec, evs = et.evaluate(ec, 4321)
     for i, (s, ev) in enumerate(zip(et.seeds, evs)):
-        assert ev == {kk: float(v) for kk, v in reference(agent_of(ec.agent, i), eval_key(s, 4321)).items()}
+        got = reference(agent_of(ec.agent, i), eval_key(jax.random.PRNGKey(s), 4321))
+        assert ev == {kk: float(v) for kk, v in got.items()}
 # the data-parallel program traces the env's step once (see tests/test_train_loop.py)
 ct = DataParallelTrainer(goal_cfg(), env=toy_envs.CountingEnv())
 cc = ct.init()

@@ -84,7 +84,7 @@ def test_seed_i_matches_the_single_seed_run(seed_run):
 def test_each_seeds_evaluation_is_its_separate_rollout():
     """K = 2 seeds, 6 evaluation episodes on 4 rows (two rounds, the second half masked), success ending
     episodes early: every seed's in-program evaluation gives the metrics of `rollout_episodes` for its agent
-    and its key eval_key(seed, step). The vmapped program traces the env's step once (`CountingEnv`'s
+    and its key eval_key(PRNGKey(seed), step). The vmapped program traces the env's step once (`CountingEnv`'s
     counter: see tests/test_train_loop.py)."""
     env = toy_envs.PointGoalEnv(episode_length=9, terminate_on_success=True)
     cfg = CFG.replace(loop=LoopConfig(num_envs=4, total_steps=300, learning_starts=40, batch_size=32,
@@ -96,7 +96,8 @@ def test_each_seeds_evaluation_is_its_separate_rollout():
 
     def hook(carry, step, ms):
         for i, s in enumerate(st.seeds):
-            want[step, s] = {k: float(v) for k, v in reference(select_seed(carry.agent, i), eval_key(s, step)).items()}
+            want[step, s] = {k: float(v) for k, v in reference(select_seed(carry.agent, i),
+                                                              eval_key(jax.random.PRNGKey(s), step)).items()}
 
     carry, histories = st.train(on_chunk=hook)
     lengths = []
@@ -109,7 +110,8 @@ def test_each_seeds_evaluation_is_its_separate_rollout():
     assert min(lengths) < 9, "episodes ended early: their later steps were masked out"
     carry, evs = st.evaluate(carry, 555)
     for i, (s, ev) in enumerate(zip(st.seeds, evs)):
-        assert ev == {k: float(v) for k, v in reference(select_seed(carry.agent, i), eval_key(s, 555)).items()}
+        want_ev = reference(select_seed(carry.agent, i), eval_key(jax.random.PRNGKey(s), 555))
+        assert ev == {k: float(v) for k, v in want_ev.items()}
 
     counting = SeedTrainer(Trainer(cfg.replace(env="counting"), env=toy_envs.CountingEnv()), 2)
     carry = counting.init()

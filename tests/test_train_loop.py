@@ -84,7 +84,7 @@ def goal_cfg(**loop) -> TrainConfig:
 @pytest.mark.parametrize("num_eval_envs", [3, 10])
 def test_in_program_evaluation_is_the_separate_rollout(num_eval_envs):
     """The evaluation inside the chunk's program gives the metrics of `rollout_episodes` (`Loop.evaluate`)
-    for the agent the chunk leaves and the key `eval_key(seed, step)`: 3 episodes on 4 rows (one round, a
+    for the agent the chunk leaves and the key `eval_key(PRNGKey(seed), step)`: 3 episodes on 4 rows (one round, a
     row masked out) and 10 (three rounds, the last one half masked). Episodes end at different steps
     (success terminates them), so the masking after an episode's end is exercised too."""
     trainer = Trainer(goal_cfg(num_eval_envs=num_eval_envs), env=toy_envs.PointGoalEnv(episode_length=9,
@@ -94,7 +94,7 @@ def test_in_program_evaluation_is_the_separate_rollout(num_eval_envs):
     want = {}
 
     def hook(carry, step, m):  # the carry is still valid here: the next chunk has not taken it yet
-        want[step] = {k: float(v) for k, v in reference(carry.agent, eval_key(2, step)).items()}
+        want[step] = {k: float(v) for k, v in reference(carry.agent, eval_key(jax.random.PRNGKey(2), step)).items()}
 
     carry, history = trainer.train(on_chunk=hook)
     evaluated = [h for h in history if "eval_return" in h]
@@ -104,7 +104,7 @@ def test_in_program_evaluation_is_the_separate_rollout(num_eval_envs):
     # evaluation alone (training switched off): the same numbers, the carry given back unchanged
     before = jax.device_get(carry)
     carry, [ev] = trainer.evaluate(carry, 777)
-    assert ev == {k: float(v) for k, v in reference(carry.agent, eval_key(2, 777)).items()}
+    assert ev == {k: float(v) for k, v in reference(carry.agent, eval_key(jax.random.PRNGKey(2), 777)).items()}
     for a, b in zip(jax.tree_util.tree_leaves(before), jax.tree_util.tree_leaves(carry)):
         np.testing.assert_array_equal(a, np.asarray(b))
     assert min(h["eval_length"] for h in evaluated) < 9, "episodes ended early: their later steps were masked out"

@@ -2,13 +2,14 @@
 
 `Loop(cfg, env, agent)` holds the static parts of one training run (the env, the vector env of this
 device's share of the envs, the eval env, the agent, the replay buffer as one bundle of pure functions
-(`replay`, `tqc_jax.data.replay`: init / add / sample), the batch size per sampling call) and exposes pure, jittable functions of the carry:
+(`replay`, `tqc_jax.data.replay`: init / add / sample), the batch size per sampling call) and exposes pure,
+jittable functions of the carry:
 
 * `init(key) -> TrainCarry`: agent, vector env (reset by the first chunk), empty replay buffer, loop key, step
   counter;
 * `chunk(carry, do_train, do_eval, eval_key) -> (carry, metrics, eval metrics)`: the one program to compile,
   a single loop whose body runs the vectorised physics (`env.step`) and reset once each, on `num_envs`
-  rows: the training iterations, then the evaluation episodes (see `chunk` for the phases);
+  rows: the training iterations, then the evaluation episodes (see `chunk_phase` for the phases);
 * `act` / `learn` / `summarize`: the pieces of a training iteration, also used by the host-env path
   (`tqc_jax.training.host_loop`), which steps a Gymnasium env on the host between them;
 * `evaluate(agent_state, key)`: the same evaluation as a separate rollout (`tqc_jax.training.evaluation`), the
@@ -43,7 +44,7 @@ from tqc_jax.core.normalizer import RunningNorm
 from tqc_jax.core.obs import flat_obs, flat_size
 
 # The evaluation key of the run with integer seed s at env step t is fold_in(PRNGKey(s + EVAL_KEY_OFFSET), t)
-# (the host-env path seeds its Gymnasium eval envs with s + EVAL_KEY_OFFSET + t).
+# (`eval_key`; the host-env path seeds its Gymnasium eval envs with s + EVAL_KEY_OFFSET + t).
 EVAL_KEY_OFFSET = 1_000_003
 # Metric names the host side relies on.
 EVAL_RETURN = "eval_return"
@@ -67,8 +68,21 @@ def main_metric(goal_env: bool) -> str:
     return EVAL_SUCCESS if goal_env else EVAL_RETURN
 
 
-def eval_key(seed: int, step: int) -> jax.Array:
-    return jax.random.fold_in(jax.random.PRNGKey(seed + EVAL_KEY_OFFSET), step)
+def eval_key(key: jax.Array, step) -> jax.Array:
+    """The evaluation key at env step `step` of the run started from `key` (its init key), for every program
+    and for `make_train`'s `train(key)` alike (jittable; `step` may be traced).
+
+    It is `fold_in(base, step)`, the base being `key` with EVAL_KEY_OFFSET added to its last 32-bit word (mod
+    2**32). A threefry key PRNGKey(s) holds [0, s mod 2**32] and jax keeps the low 32 bits of a seed, so for
+    key = PRNGKey(s) the base is PRNGKey(s + EVAL_KEY_OFFSET): the run with integer seed s evaluates with
+    `fold_in(PRNGKey(s + EVAL_KEY_OFFSET), step)` (tested for seeds across the 2**32 wrap). A typed key
+    (`jax.random.key`) is offset in its key data and comes back typed."""
+    typed = jnp.issubdtype(key.dtype, jax.dtypes.prng_key)
+    data = jax.random.key_data(key) if typed else key
+    base = data.at[..., -1].add(jnp.asarray(EVAL_KEY_OFFSET, data.dtype))  # uint32: wraps mod 2**32
+    if typed:
+        base = jax.random.wrap_key_data(base, impl=jax.random.key_impl(key))
+    return jax.random.fold_in(base, step)
 
 
 class TrainCarry(struct.PyTreeNode):

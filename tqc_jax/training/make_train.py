@@ -21,10 +21,10 @@ driver logs (`Loop.summarize`'s training metrics, the evaluation metrics, `env_s
 leaves a metric out of a chunk's record, the history holds NaN: update metrics during warm-up, episode
 metrics of chunks where no episode ended, evaluation metrics of chunks not evaluated.
 
-Same config and key PRNGKey(seed): the same parameters and training metrics as `Trainer` (`tqc_jax.training.programs`)
-with that seed, bit for bit (tests/test_make_train.py). Evaluations differ in their keys only: the host
-programs draw them from the integer seed (`loop.eval_key(seed, step)`), `train(key)` from its key
-(`eval_key(key, step)`), so that it is a function of its key alone. What `make_train` leaves to the programs, the driver and the run
+Same config and key PRNGKey(seed): the same parameters, training metrics and evaluations as `Trainer`
+(`tqc_jax.training.programs`) and `scripts/train.py --seed seed`, bit for bit (tests/test_make_train.py): every
+evaluation key is `loop.eval_key(key, step)`, a function of the run's key alone (for PRNGKey(seed) the key
+the programs use). What `make_train` leaves to the programs, the driver and the run
 directory (`scripts/train.py`): checkpoints and resume, progress, the non-finite guard, wall-clock metrics,
 vmapped seeds and devices. (`jax.vmap(train)` over keys works too; there the loop's `lax.cond`s on the step
 counter (warm-up) and on finished episodes (auto-reset) become selects that compute both branches, which
@@ -41,13 +41,7 @@ import numpy as np
 
 from tqc_jax.config import TrainConfig
 from tqc_jax.training.driver import ChunkReport
-from tqc_jax.training.loop import EVAL_KEY_OFFSET, Loop, TrainCarry
-
-
-def eval_key(key: jax.Array, step) -> jax.Array:
-    """The evaluation key of `train(key)` after env step `step`."""
-    return jax.random.fold_in(jax.random.fold_in(key, EVAL_KEY_OFFSET), step)
-
+from tqc_jax.training.loop import Loop, TrainCarry, eval_key
 
 def eval_schedule(loop: Loop) -> np.ndarray:
     """(num_chunks,) bool: the chunks after which the host driver evaluates (`driver.ChunkReport.eval_due`)."""
@@ -75,4 +69,4 @@ def make_train(cfg: TrainConfig, env=None, agent_factory=None):
     return train
 
 
-__all__ = ["make_train", "eval_key", "eval_schedule"]
+__all__ = ["make_train", "eval_schedule"]

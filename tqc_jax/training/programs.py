@@ -106,7 +106,8 @@ class Program:
         return jnp.stack(keys) if self.batched else keys[0]
 
     def eval_keys(self, step: int) -> jax.Array:
-        keys = [eval_key(s, step) for s in self.seeds]
+        """Every run's evaluation key at `step`: `eval_key(PRNGKey(seed), step)` (stacked when batched)."""
+        keys = [eval_key(jax.random.PRNGKey(s), step) for s in self.seeds]
         return jnp.stack(keys) if self.batched else keys[0]
 
     def env_steps(self, carry: TrainCarry) -> int:
