@@ -129,6 +129,26 @@ def test_critic_target_by_hand():
     np.testing.assert_allclose(y, [[1.81, 2.71], [2.0, 2.0]], rtol=1e-6)
 
 
+def test_critic_target_with_a_discount_per_sample_by_hand():
+    # n-step returns: each row bootstraps with its own gamma**k instead of one gamma, alpha log pi' = 0.1
+    # row 0, discount 0.5 (k = 1 at gamma 0.5): 1 + 0.5 * ((1, 2) - 0.1) = (1.45, 1.95)
+    # row 1, discount 0.125 (k = 3): 2 + 0.125 * ((3, 4) - 0.1) = (2.3625, 2.4875)
+    # row 2, terminated: the reward (3, 3), whatever its discount
+    y = losses.critic_target(
+        reward=jnp.array([1.0, 2.0, 3.0]),
+        terminated=jnp.array([0.0, 0.0, 1.0]),
+        kept_atoms=jnp.array([[1.0, 2.0], [3.0, 4.0], [5.0, 6.0]]),
+        next_log_prob=jnp.array([0.5, 0.5, 0.5]),
+        alpha=jnp.asarray(0.2),
+        gamma=jnp.array([0.5, 0.125, 0.25]),
+    )
+    np.testing.assert_allclose(y, [[1.45, 1.95], [2.3625, 2.4875], [3.0, 3.0]], rtol=1e-6)
+    # the baselines' clipped double-Q target: min over critics (3, 2) -> 1 + 0.5 * 3 = 2.5, 2 + 0.25 * 2 = 2.5
+    y = losses.min_q_target(jnp.array([1.0, 2.0]), jnp.array([0.0, 0.0]), jnp.array([[3.0, 5.0], [4.0, 2.0]]),
+                            None, 0.0, jnp.array([0.5, 0.25]))
+    np.testing.assert_allclose(y, [2.5, 2.5], rtol=1e-6)
+
+
 def test_actor_loss_by_hand():
     # alpha 0.5, log pi = (-1, 1); one critic with atoms (1, 3) and (2, 4) -> Q = (2, 3)
     # loss = mean(0.5 * -1 - 2, 0.5 * 1 - 3) = mean(-2.5, -2.5) = -2.5

@@ -174,6 +174,25 @@ def test_loop_bootstraps_through_truncation_not_termination(trained):
     assert 3.6 < q["termination"][0] < 4.6 and 0.7 < q["termination"][1] < 1.3, q
 
 
+@pytest.mark.slow
+def test_nstep_returns_bootstrap_through_truncation_not_termination():
+    """The same two MDPs as `trained`, learned from 3-step returns (`--buffer.n-step 3`): the same values, so the
+    window stops at the episode's end, bootstraps with gamma**k from the true final observation after a time
+    limit and not at all after a termination."""
+    q = {}
+    for kind, env in (("truncation", toy_envs.CountingEnv(episode_length=5, horizon=1e9)),
+                      ("termination", toy_envs.CountingEnv(episode_length=1000, terminate_at=5))):
+        cfg = toy_cfg()
+        trainer = Trainer(cfg.replace(buffer=BufferConfig(capacity=cfg.buffer.capacity, n_step=3)), env=env)
+        assert trainer.loop.replay.sample.__qualname__.startswith("make_nstep_buffer")
+        carry, _ = trainer.train()
+        obs = jnp.array([[0.0, 0.0], [0.8 if kind == "termination" else 0.0, 0.0]])
+        atoms = trainer.loop.agent.critic_atoms(carry.agent, obs, jnp.zeros((2, 1)))
+        q[kind] = np.asarray(atoms.mean(axis=(0, 2)))
+    assert 8.5 < q["truncation"][0] < 11.5 and 8.5 < q["truncation"][1] < 11.5, q
+    assert 3.6 < q["termination"][0] < 4.6 and 0.7 < q["termination"][1] < 1.3, q
+
+
 def test_history_and_eval(trained):
     trainer, carry, history = trained["truncation"]
     assert len(history) == trainer.loop.num_chunks == 6

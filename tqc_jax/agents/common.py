@@ -4,7 +4,7 @@ optimiser step, the scalar-critic read-out, and `ActorCritic`, the static parts 
 
 from __future__ import annotations
 
-from typing import Dict, NamedTuple, Tuple
+from typing import Dict, NamedTuple, Optional, Tuple
 
 import jax
 import jax.numpy as jnp
@@ -14,13 +14,23 @@ from tqc_jax.core.networks import TanhGaussianActor, make_critic_ensemble
 
 
 class Batch(NamedTuple):
-    """Flat network inputs. obs/next_obs (B, D), action (B, A), reward/terminated (B,)."""
+    """Flat network inputs. obs/next_obs (B, D), action (B, A), reward/terminated (B,).
+
+    `discount`: None (one-step transitions: the critic target bootstraps with the agent's gamma), or (B,) the
+    factor of each sample's bootstrapped value, gamma**k for an n-step return of k steps (`bootstrap_discount`;
+    a replay buffer with `buffer.n_step` > 1 sets it)."""
 
     obs: jax.Array
     action: jax.Array
     reward: jax.Array
     terminated: jax.Array
     next_obs: jax.Array
+    discount: Optional[jax.Array] = None
+
+
+def bootstrap_discount(batch: Batch, gamma):
+    """The factor of the bootstrapped value in a critic target: `gamma`, or the batch's per-sample discount."""
+    return gamma if batch.discount is None else batch.discount
 
 
 def mean_over_devices(tree, axis_name: str | None):

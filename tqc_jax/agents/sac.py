@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 
 from tqc_jax.core import losses
-from tqc_jax.agents.common import scalar_q
+from tqc_jax.agents.common import bootstrap_discount, scalar_q
 from tqc_jax.agents.gaussian import GaussianAgent, GaussianAgentState
 
 
@@ -41,7 +41,8 @@ class SAC(GaussianAgent):
 
     def critic_target(self, state, batch, next_obs, next_action, next_log_prob, alpha):
         next_q = self.q_values(state.target_critic_params, next_obs, next_action)
-        return losses.min_q_target(batch.reward, batch.terminated, next_q, next_log_prob, alpha, self.cfg.gamma)
+        return losses.min_q_target(batch.reward, batch.terminated, next_q, next_log_prob, alpha,
+                                   bootstrap_discount(batch, self.cfg.gamma))
 
     def critic_loss(self, critic_params, obs, action, target):
         q = self.q_values(critic_params, obs, action)

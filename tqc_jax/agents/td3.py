@@ -21,7 +21,8 @@ import optax
 from flax import struct
 
 from tqc_jax.core import losses
-from tqc_jax.agents.common import ActorCritic, Batch, mean_over_devices, optimiser_step, own_copy, scalar_q
+from tqc_jax.agents.common import (ActorCritic, Batch, bootstrap_discount, mean_over_devices, optimiser_step, own_copy,
+                                   scalar_q)
 from tqc_jax.core.normalizer import RunningNorm
 
 
@@ -96,7 +97,8 @@ class TD3(ActorCritic):
         if sigma > 0:
             next_a = losses.smoothed_target_action(next_a, sigma * jax.random.normal(key, next_a.shape), clip)
         next_q = self.q_values(state.target_critic_params, next_obs, next_a)
-        target = losses.min_q_target(batch.reward, batch.terminated, next_q, None, 0.0, cfg.gamma)
+        target = losses.min_q_target(batch.reward, batch.terminated, next_q, None, 0.0,
+                                     bootstrap_discount(batch, cfg.gamma))
 
         def critic_loss_fn(p):
             q = self.q_values(p, obs, batch.action)

@@ -14,6 +14,7 @@ import jax
 import jax.numpy as jnp
 
 from tqc_jax.core import losses
+from tqc_jax.agents.common import bootstrap_discount
 from tqc_jax.agents.gaussian import GaussianAgent, GaussianAgentState
 
 
@@ -43,7 +44,8 @@ class TQC(GaussianAgent):
         cfg = self.cfg
         next_atoms = self.critic.apply(state.target_critic_params, next_obs, next_action)  # (C, B, N)
         kept = losses.truncated_target_atoms(jnp.swapaxes(next_atoms, 0, 1), cfg.drop_per_critic, cfg.truncation)
-        return losses.critic_target(batch.reward, batch.terminated, kept, next_log_prob, alpha, cfg.gamma)
+        return losses.critic_target(batch.reward, batch.terminated, kept, next_log_prob, alpha,
+                                    bootstrap_discount(batch, cfg.gamma))
 
     def critic_loss(self, critic_params, obs, action, target):
         pred = jnp.swapaxes(self.critic.apply(critic_params, obs, action), 0, 1)  # (B, C, N)

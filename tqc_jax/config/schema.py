@@ -245,9 +245,13 @@ class BufferConfig:
     """Transitions kept, over all envs (rounded down to a multiple of num_envs)."""
     max_memory_fraction: float = 0.5
     """Refuse to allocate a buffer larger than this fraction of the device memory that is free."""
+    n_step: int = 1
+    """n-step returns: a sampled transition's critic target sums the rewards of up to n steps of its episode
+    (stopping at the episode's end or the newest stored step; HER's recomputed for a relabelled goal) and
+    bootstraps with gamma**k, k the steps taken (no bootstrap after a termination). 1: one-step targets."""
 
     def __post_init__(self):
-        _positive_int(self, "capacity")
+        _positive_int(self, "capacity", "n_step")
         _in_range(self, "max_memory_fraction", 0.0, 1.0, lo_open=True)
 
 

@@ -66,14 +66,15 @@ def critic_target(
     kept_atoms: jax.Array,
     next_log_prob: jax.Array,
     alpha: jax.Array,
-    gamma: float,
+    gamma,
 ) -> jax.Array:
     """y = r + gamma * (1 - terminated) * (z - alpha * log pi(a'|s')) for every kept atom z: (B, M).
 
-    Truncation (a time limit) is *not* an argument: the target bootstraps through it."""
+    `gamma`: a float, or (B,) one discount per sample (gamma**k of an n-step return). Truncation (a time
+    limit) is *not* an argument: the target bootstraps through it."""
     not_done = 1.0 - terminated
     return jax.lax.stop_gradient(
-        reward[:, None] + gamma * not_done[:, None] * (kept_atoms - alpha * next_log_prob[:, None])
+        reward[:, None] + (gamma * not_done)[:, None] * (kept_atoms - alpha * next_log_prob[:, None])
     )
 
 
@@ -134,9 +135,10 @@ def min_q_target(
     next_q: jax.Array,
     next_log_prob: jax.Array | None,
     alpha: jax.Array | float,
-    gamma: float,
+    gamma,
 ) -> jax.Array:
     """Clipped double-Q target y = r + gamma (1 - terminated) (min_i Q_i(s', a') - alpha log pi(a'|s')): (B,).
+    `gamma`: a float, or (B,) one discount per sample (gamma**k of an n-step return).
 
     SAC passes the sampled a' and its log-density; TD3 passes the smoothed target action and
     `next_log_prob=None`; DDPG passes its single critic (C = 1, the min is the identity)."""

@@ -42,21 +42,30 @@ def goal_steps(state: rb.BufferState, t: jax.Array, e: jax.Array, key: jax.Array
     return jnp.minimum(lo + jnp.floor(u * span).astype(jnp.int32), end)
 
 
-def relabel(state: rb.BufferState, data: dict, t: jax.Array, e: jax.Array, key: jax.Array, cfg: HerConfig, env):
-    """Returns `data` (as from `buffer.gather`) with the first k/(k+1) of entries given hindsight goals.
-
-    Also returns the boolean mask of relabeled entries."""
+def hindsight_goals(state: rb.BufferState, data: dict, t: jax.Array, e: jax.Array, key: jax.Array, cfg: HerConfig):
+    """(goal, mask) for a batch of entries sampled at steps t of envs e (`data` as from `buffer.gather`): the
+    first k/(k+1) of them (`mask`) get a hindsight goal (`goal_steps`), the others keep their own desired goal.
+    None for the goal when nothing is relabelled (k = 0)."""
     n = t.shape[0]
     m = n_relabeled(n, cfg)
     mask = jnp.arange(n) < m
     if m == 0:
-        return data, mask
+        return None, mask
     tg = goal_steps(state, t, e, key, cfg.strategy)
     new_goal = state.data["next_obs"]["achieved_goal"][tg % state.rows, e]
+    return jnp.where(mask[:, None], new_goal, data["obs"]["desired_goal"]), mask
+
+
+def relabel(state: rb.BufferState, data: dict, t: jax.Array, e: jax.Array, key: jax.Array, cfg: HerConfig, env):
+    """Returns `data` (as from `buffer.gather`) with the first k/(k+1) of entries given hindsight goals.
+
+    Also returns the boolean mask of relabeled entries."""
+    goal, mask = hindsight_goals(state, data, t, e, key, cfg)
+    if goal is None:
+        return data, mask
     next_ag = data["next_obs"]["achieved_goal"]
-    goal = jnp.where(mask[:, None], new_goal, data["obs"]["desired_goal"])
     reward = jnp.where(mask, env.compute_reward(next_ag, goal).astype(jnp.float32), data["reward"])
     terminated = jnp.where(mask, env.compute_terminated(next_ag, goal).astype(jnp.float32), data["terminated"])
     obs = dict(data["obs"], desired_goal=goal)
-    next_obs = dict(data["next_obs"], desired_goal=jnp.where(mask[:, None], new_goal, data["next_obs"]["desired_goal"]))
+    next_obs = dict(data["next_obs"], desired_goal=jnp.where(mask[:, None], goal, data["next_obs"]["desired_goal"]))
     return dict(data, obs=obs, next_obs=next_obs, reward=reward, terminated=terminated), mask
