@@ -8,7 +8,7 @@ import pytest
 
 import toy_envs
 from tqc_jax.config import BufferConfig, LoopConfig, NormalizerConfig, TQCConfig, TrainConfig
-from tqc_jax.training.loop import eval_key
+from tqc_jax.training.loop import chunk_phase, eval_key
 from tqc_jax.training.programs import Trainer
 
 EVAL_KEYS = ("eval_return", "eval_return_std", "eval_length", "eval_success")
@@ -84,7 +84,7 @@ def goal_cfg(**loop) -> TrainConfig:
 @pytest.mark.parametrize("num_eval_envs", [3, 10])
 def test_in_program_evaluation_is_the_separate_rollout(num_eval_envs):
     """The evaluation inside the chunk's program gives the metrics of `rollout_episodes` (`Loop.evaluate`)
-    for the agent the chunk leaves and the key `eval_key(seed, step)`: 3 episodes on 4 rows (one round, a
+    for the agent the chunk leaves and the key `eval_key(PRNGKey(seed), step)`: 3 episodes on 4 rows (one round, a
     row masked out) and 10 (three rounds, the last one half masked). Episodes end at different steps
     (success terminates them), so the masking after an episode's end is exercised too."""
     trainer = Trainer(goal_cfg(num_eval_envs=num_eval_envs), env=toy_envs.PointGoalEnv(episode_length=9,
@@ -94,7 +94,7 @@ def test_in_program_evaluation_is_the_separate_rollout(num_eval_envs):
     want = {}
 
     def hook(carry, step, m):  # the carry is still valid here: the next chunk has not taken it yet
-        want[step] = {k: float(v) for k, v in reference(carry.agent, eval_key(2, step)).items()}
+        want[step] = {k: float(v) for k, v in reference(carry.agent, eval_key(jax.random.PRNGKey(2), step)).items()}
 
     carry, history = trainer.train(on_chunk=hook)
     evaluated = [h for h in history if "eval_return" in h]
@@ -104,7 +104,7 @@ def test_in_program_evaluation_is_the_separate_rollout(num_eval_envs):
     # evaluation alone (training switched off): the same numbers, the carry given back unchanged
     before = jax.device_get(carry)
     carry, [ev] = trainer.evaluate(carry, 777)
-    assert ev == {k: float(v) for k, v in reference(carry.agent, eval_key(2, 777)).items()}
+    assert ev == {k: float(v) for k, v in reference(carry.agent, eval_key(jax.random.PRNGKey(2), 777)).items()}
     for a, b in zip(jax.tree_util.tree_leaves(before), jax.tree_util.tree_leaves(carry)):
         np.testing.assert_array_equal(a, np.asarray(b))
     assert min(h["eval_length"] for h in evaluated) < 9, "episodes ended early: their later steps were masked out"
@@ -174,6 +174,25 @@ def test_loop_bootstraps_through_truncation_not_termination(trained):
     assert 3.6 < q["termination"][0] < 4.6 and 0.7 < q["termination"][1] < 1.3, q
 
 
+@pytest.mark.slow
+def test_nstep_returns_bootstrap_through_truncation_not_termination():
+    """The same two MDPs as `trained`, learned from 3-step returns (`--buffer.n-step 3`): the same values, so the
+    window stops at the episode's end, bootstraps with gamma**k from the true final observation after a time
+    limit and not at all after a termination."""
+    q = {}
+    for kind, env in (("truncation", toy_envs.CountingEnv(episode_length=5, horizon=1e9)),
+                      ("termination", toy_envs.CountingEnv(episode_length=1000, terminate_at=5))):
+        cfg = toy_cfg()
+        trainer = Trainer(cfg.replace(buffer=BufferConfig(capacity=cfg.buffer.capacity, n_step=3)), env=env)
+        assert trainer.loop.replay.sample.__qualname__.startswith("make_nstep_buffer")
+        carry, _ = trainer.train()
+        obs = jnp.array([[0.0, 0.0], [0.8 if kind == "termination" else 0.0, 0.0]])
+        atoms = trainer.loop.agent.critic_atoms(carry.agent, obs, jnp.zeros((2, 1)))
+        q[kind] = np.asarray(atoms.mean(axis=(0, 2)))
+    assert 8.5 < q["truncation"][0] < 11.5 and 8.5 < q["truncation"][1] < 11.5, q
+    assert 3.6 < q["termination"][0] < 4.6 and 0.7 < q["termination"][1] < 1.3, q
+
+
 def test_history_and_eval(trained):
     trainer, carry, history = trained["truncation"]
     assert len(history) == trainer.loop.num_chunks == 6
@@ -182,3 +201,31 @@ def test_history_and_eval(trained):
     assert last["eval_return"] == pytest.approx(5.0)  # 5 steps of reward 1 before the time limit
     assert last["train_return"] == pytest.approx(5.0)
     assert np.isfinite(last["critic_loss"])
+
+
+def test_chunk_phase_by_hand():
+    """The chunk's index arithmetic, worked out by hand for 3 training iterations and 2 evaluation rounds of 2
+    steps: 1 + 3 + 1 + 2 * 2 = 9 iterations. i = 0 resets the training rows, 1..3 train (output rows 0..2),
+    4 resets the rows for round 0, 5..8 are evaluation steps j = i - 5 = 0..3 (round j // 2, step j % 2);
+    step 1 of round 0 (i = 6) ends a round with a successor, so it resets the rows with round 1's keys. Outside
+    the evaluation steps rnd = t = 0, and the iterations that do not train write the spare row 3."""
+    names = ("first_reset", "training", "eval_reset", "evaluating", "rnd", "t", "round_ends", "reset_round",
+             "out_row")
+    want = {  # i: the fields in the order of `names`
+        0: (1, 0, 0, 0, 0, 0, 0, 1, 3),
+        1: (0, 1, 0, 0, 0, 0, 0, 1, 0),
+        2: (0, 1, 0, 0, 0, 0, 0, 1, 1),
+        3: (0, 1, 0, 0, 0, 0, 0, 1, 2),
+        4: (0, 0, 1, 0, 0, 0, 0, 0, 3),
+        5: (0, 0, 0, 1, 0, 0, 0, 1, 3),
+        6: (0, 0, 0, 1, 0, 1, 1, 1, 3),
+        7: (0, 0, 0, 1, 1, 0, 0, 1, 3),
+        8: (0, 0, 0, 1, 1, 1, 0, 1, 3),
+    }
+    phases = jax.jit(jax.vmap(lambda i: chunk_phase(i, 3, 2, 2)))(jnp.arange(9))
+    for i, row in want.items():
+        got = tuple(int(getattr(phases, n)[i]) for n in names)
+        assert got == row, (i, dict(zip(names, got)))
+    assert [bool(phases.on_training_rows[i]) for i in range(9)] == [True] * 4 + [False] * 5
+    assert Trainer(toy_cfg(steps_per_chunk=3, num_eval_envs=8), env=toy_envs.CountingEnv(episode_length=2)
+                   ).loop.chunk_iterations == 9  # 8 eval episodes on 4 rows: 2 rounds
