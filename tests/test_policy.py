@@ -2,6 +2,7 @@
 
 import dataclasses
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -230,7 +231,10 @@ def test_bad_exports_are_named(exported, tmp_path):
         arrays["params/MLP_0/Dense_1/kernel"] = np.zeros((31, 16), np.float32)
         np.savez(d / "actor.npz", **arrays)
 
-    d = broken("wrong_shape", wrong_kernel)
+    d = broken("edited", wrong_kernel)  # the checksum config.json records no longer matches
+    with pytest.raises(PolicyError, match=f"{d / 'actor.npz'} is damaged: its sha256 is not the one"):
+        load_policy(d)
+    d = broken("wrong_shape", lambda d: (wrong_kernel(d), drop_checksums(d)))  # an export from before checksums
     with pytest.raises(PolicyError, match=r"params/MLP_0/Dense_1 has kernel \(31, 16\) and bias \(16,\), expected a kernel \(32, n\)"):
         load_policy(d)
     # Never overwritten by accident.
@@ -238,6 +242,133 @@ def test_bad_exports_are_named(exported, tmp_path):
         export_policy(loop, state, path)
     export_policy(loop, state, path, overwrite=True)
     assert load_policy(path).action_size == 1
+
+
+def drop_checksums(d: Path) -> None:
+    """Makes the export `d` one of the format before checksums (config.json without its "files" entry)."""
+    cfg = json.loads((d / "config.json").read_text())
+    del cfg["files"]
+    (d / "config.json").write_text(json.dumps(cfg))
+
+
+# ------------------------------------------------------------------------- whole or absent to every reader
+READER = r"""
+import importlib.util, json, sys
+spec = importlib.util.spec_from_file_location("standalone_policy", sys.argv[1])
+mod = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(mod)
+path, min_reads, min_versions = sys.argv[2], int(sys.argv[3]), int(sys.argv[4])
+reads = torn = 0
+seen, errors = set(), []
+print("ready", flush=True)
+while reads < min_reads or len(seen) < min_versions:
+    reads += 1
+    try:
+        p = mod.load_policy(path)
+    except mod.PolicyError as e:
+        errors.append(str(e))
+        continue
+    step = p.config["agent_step"]  # export i has step i, first bias i and normaliser mean[0] i
+    seen.add(step)
+    torn += not (p.layers[0][1][0] == step and p.normalizer["mean"][0] == step)
+print(json.dumps({"reads": reads, "torn": torn, "errors": errors[:3], "n_errors": len(errors), "versions": len(seen)}))
+"""
+
+
+def version(loop, state, i):
+    """`state` made export number i: agent step i, the first bias of the first layer i, normaliser mean[0] i."""
+    params = jax.tree_util.tree_map(np.array, state.actor_params)
+    params["params"]["MLP_0"]["Dense_0"]["bias"][0] = i
+    mean = np.array(state.obs_norm.mean)
+    mean[0] = i
+    return state.replace(step=np.asarray(i), actor_params=params, obs_norm=state.obs_norm.replace(mean=mean))
+
+
+def hammer(tmp_path, min_reads: int, min_versions: int) -> dict:
+    """This process exports again and again while a reader process loads the policy until it has done
+    `min_reads` reads and seen `min_versions` different exports (a count, not a time: no machine speed)."""
+    loop, state = make(toy_envs.CountingEnv())
+    path = export_policy(loop, version(loop, state, 0), tmp_path / "policy")
+    module = str(Path(tqc_jax.__file__).parent / "run" / "policy.py")
+    reader = subprocess.Popen([sys.executable, "-c", READER, module, str(path), str(min_reads), str(min_versions)],
+                              stdout=subprocess.PIPE, text=True)
+    assert reader.stdout.readline().strip() == "ready"
+    i = 0
+    while reader.poll() is None:
+        i += 1
+        export_policy(loop, version(loop, state, i), path, overwrite=True)
+    result = json.loads(reader.stdout.read())
+    assert reader.wait() == 0
+    assert sorted(p.name for p in path.iterdir()) == ["actor.npz", "config.json", "normalizer.npz"]  # no temp left
+    return result
+
+
+def test_a_reader_never_sees_half_an_export_smoke(tmp_path):
+    result = hammer(tmp_path, min_reads=150, min_versions=10)
+    assert result["torn"] == 0 and result["n_errors"] == 0, result
+
+
+@pytest.mark.slow
+def test_a_reader_never_sees_half_an_export(tmp_path):
+    result = hammer(tmp_path, min_reads=1000, min_versions=50)
+    assert result["reads"] >= 1000 and result["torn"] == 0 and result["n_errors"] == 0, result
+
+
+def test_a_reader_between_two_renames_waits_for_the_writer(exported, tmp_path):
+    """The writer's state between its renames, made by hand: actor.npz of export 1 beside config.json of export 0,
+    under the writer's flock. The reader sees the mix, waits on the lock, and reads export 1 whole once the
+    writer's last rename is done (no timing: the lock orders them)."""
+    import threading
+
+    from tqc_jax.run import policy as mod
+
+    loop, state = make(toy_envs.CountingEnv())
+    path = export_policy(loop, version(loop, state, 0), tmp_path / "a")
+    staged = export_policy(loop, version(loop, state, 1), tmp_path / "b")
+    done = {}
+    with mod._folder_lock(path, exclusive=True) as held:
+        assert held
+        os.replace(staged / "actor.npz", path / "actor.npz")
+        os.replace(staged / "normalizer.npz", path / "normalizer.npz")
+        reader = threading.Thread(target=lambda: done.update(policy=load_policy(path)))
+        reader.start()
+        reader.join(timeout=0.5)
+        assert reader.is_alive()  # it found the mix and waits for the lock
+        os.replace(staged / "config.json", path / "config.json")
+    reader.join(timeout=30)
+    policy = done["policy"]
+    assert policy.config["agent_step"] == 1 and policy.layers[0][1][0] == 1 and policy.normalizer["mean"][0] == 1
+
+
+def test_older_exports_load_unchecked_and_new_ones_keep_the_layout(exported, tmp_path):
+    import shutil
+
+    root = Path(tqc_jax.__file__).parent.parent / "policies"
+    for d in sorted(root.iterdir()):  # the repository's exports, written before the checksums
+        assert "files" not in json.loads((d / "config.json").read_text())
+        assert load_policy(d).action_size >= 1
+    loop, state, path = exported["flat"]
+    cfg = json.loads((path / "config.json").read_text())
+    assert cfg["format"] == 1 and set(cfg["files"]) == {"actor.npz", "normalizer.npz"}
+    old = tmp_path / "old"
+    shutil.copytree(path, old)
+    drop_checksums(old)
+    np.testing.assert_array_equal(load_policy(old)(np.ones(2)), load_policy(path)(np.ones(2)))
+
+
+@pytest.mark.parametrize("umask", [0o022, 0o077])
+def test_export_modes_follow_the_umask(tmp_path, umask):
+    loop, state = make(toy_envs.CountingEnv())
+    previous = os.umask(umask)
+    try:
+        path = export_policy(loop, state, tmp_path / "policy")
+        first = {p.name: p.stat().st_mode & 0o777 for p in path.iterdir()}
+        export_policy(loop, state, path, overwrite=True)  # the in-place replacement too
+        second = {p.name: p.stat().st_mode & 0o777 for p in path.iterdir()}
+    finally:
+        os.umask(previous)
+    assert path.stat().st_mode & 0o777 == 0o777 & ~umask
+    assert first == second == {n: 0o666 & ~umask for n in ("actor.npz", "config.json", "normalizer.npz")}
 
 
 # ------------------------------------------------------------------------------------- gymnasium

@@ -8,7 +8,15 @@
   [observation, desired_goal] and their sizes), the action size, the actor's layers and activation,
   the log-std bounds, the dtype the actor computed in while training (``actor.compute_dtype``) and the
   one the loader computes in (``actor.inference_dtype``, always float32), the full `TrainConfig` dict and
-  the package versions.
+  the package versions, and (``files``) the sha256 of the two .npz files.
+
+An export is whole or absent to every reader (`write_export`, `read_export`): a new one is written as a hidden
+folder and renamed into place; one written over an existing export replaces its files one by one (config.json
+last, every name always there), and `load_policy` reads the three files as bytes and checks them against
+config.json's checksums, reading again while a writer is between its renames. The layout is the same as
+before the checksums: an older loader reads a new export (it ignores ``files``; during an overwrite it may
+pair files of two exports, but never finds one missing), and this loader reads an older export (such as the
+repository's policies/) unchecked.
 
 `load_policy(path)` returns a `Policy`: ``policy(obs) -> action`` for a NumPy array or a
 Gymnasium-style dict observation, batched or not, computed as tanh(mean) of the actor MLP in NumPy
@@ -22,11 +30,15 @@ be copied next to an exported policy and used where neither JAX nor this package
 
 from __future__ import annotations
 
+import contextlib
+import hashlib
+import io
 import json
 import math
 import os
+import secrets
 import shutil
-import tempfile
+import time
 import zipfile
 from pathlib import Path
 from typing import Any, Dict, List, Mapping, Optional, Tuple
@@ -36,11 +48,191 @@ import numpy as np
 EXPORT_FORMAT = 1
 INFERENCE_DTYPE = "float32"
 GOAL_KEYS = ("observation", "desired_goal")
-_FILES = ("actor.npz", "normalizer.npz", "config.json")
+_FILES = ("config.json", "actor.npz", "normalizer.npz")
+CHECKSUMS_KEY = "files"
+"""config.json's {file name: sha256 hex digest} of the export's .npz files, which `read_export` checks."""
+_LOCK_WAIT_S = 10.0
+_READ_TRIES = 20
 
 
 class PolicyError(ValueError):
     """A missing or damaged export, or an observation/space that does not fit it. One line, naming the culprit."""
+
+
+# ------------------------------------------------------------------------------ whole or absent on disk
+def _sha256(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+def _npz_bytes(arrays: Mapping[str, np.ndarray]) -> bytes:
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    return buf.getvalue()
+
+
+def _temp_name(name: str) -> str:
+    return f".{name}.tmp-{os.getpid()}-{secrets.token_hex(4)}"
+
+
+def _write_file(file: Path, data: bytes) -> None:
+    """`data` as the new file `file` (mode 0o666 less the umask, as `open` creates it), flushed to the disk."""
+    with open(file, "xb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def _fsync_folder(folder: Path) -> None:
+    with contextlib.suppress(OSError, AttributeError):  # best effort: not every OS opens folders
+        fd = os.open(folder, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+
+
+def _flock(fd: int, exclusive: bool) -> bool:
+    import fcntl
+
+    mode = (fcntl.LOCK_EX if exclusive else fcntl.LOCK_SH) | fcntl.LOCK_NB
+    deadline = time.monotonic() + _LOCK_WAIT_S
+    while True:
+        try:
+            fcntl.flock(fd, mode)
+            return True
+        except BlockingIOError:
+            if time.monotonic() > deadline:
+                return False
+            time.sleep(0.002)
+        except OSError:  # a filesystem without flock
+            return False
+
+
+@contextlib.contextmanager
+def _folder_lock(folder: Path, exclusive: bool):
+    """flock(2) on the folder itself (no lock file): exclusive for a writer replacing an export's files, shared
+    for a reader that found them mixed. Yields whether the lock is held: False where the OS or the filesystem
+    has no flock, or after `_LOCK_WAIT_S` seconds of waiting (the caller goes on without it)."""
+    try:
+        import fcntl  # noqa: F401 - POSIX only
+
+        fd = os.open(folder, os.O_RDONLY)
+    except (ImportError, OSError):
+        fd = None
+    try:
+        yield fd is not None and _flock(fd, exclusive)
+    finally:
+        if fd is not None:
+            os.close(fd)  # releases the lock
+
+
+def _write_new_folder(path: Path, blobs: Mapping[str, bytes]) -> bool:
+    """The export as a hidden folder beside `path`, renamed onto `path` (absent or empty): atomic. False where
+    `path` got files meanwhile (another export), so that the caller replaces them instead."""
+    tmp = path.with_name(_temp_name(path.name))
+    os.mkdir(tmp)  # mode 0o777 less the umask
+    try:
+        for name, data in blobs.items():
+            _write_file(tmp / name, data)
+        try:
+            os.rename(tmp, path)
+        except OSError:
+            if not path.is_dir():
+                raise
+            return False
+        _fsync_folder(path.parent)
+        return True
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _replace_files(path: Path, blobs: Mapping[str, bytes]) -> None:
+    """Every file of `blobs` written under a hidden name in `path`, then each renamed over its old one in the
+    order of `blobs` (config.json last): every name is always there and always one whole file."""
+    temps: Dict[str, Path] = {}
+    try:
+        for name, data in blobs.items():
+            temps[name] = path / _temp_name(name)
+            _write_file(temps[name], data)
+        for name, tmp in temps.items():
+            os.replace(tmp, path / name)
+        _fsync_folder(path)
+    finally:
+        for tmp in temps.values():
+            with contextlib.suppress(FileNotFoundError):
+                tmp.unlink()
+
+
+def write_export(path: Path, arrays: Mapping[str, Mapping[str, np.ndarray]], config: Mapping[str, Any]) -> None:
+    """Writes the export folder `path`: each entry of `arrays` as an .npz file, then `config` as config.json with
+    the files' sha256 under `CHECKSUMS_KEY`. Whole or absent for every `load_policy`:
+
+    * an absent (or empty) `path` is written as a hidden folder beside it and renamed into place;
+    * an existing export is replaced in place under an exclusive flock of the folder (two writers take turns):
+      the new files are written under hidden names, then each is renamed over its old one, config.json last. A
+      file is always there and always whole; a reader that reads between two renames gets files of two exports,
+      which their checksums show (`read_export` reads again).
+
+    Files get mode 0o666 and folders 0o777, less the user's umask (like any file the user writes)."""
+    if path.exists() and not path.is_dir():
+        raise PolicyError(f"policy export {path} is a file, not a folder")
+    blobs = {name: _npz_bytes(a) for name, a in arrays.items()}
+    config = dict(config, **{CHECKSUMS_KEY: {name: _sha256(b) for name, b in blobs.items()}})
+    blobs["config.json"] = json.dumps(config, indent=2, sort_keys=True).encode()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if not (path.is_dir() and any(path.iterdir())) and _write_new_folder(path, blobs):
+        return
+    with _folder_lock(path, exclusive=True):
+        _replace_files(path, blobs)
+
+
+def _read_files(path: Path) -> Dict[str, bytes]:
+    if not path.is_dir():
+        raise PolicyError(f"policy export {path} does not exist or is not a folder")
+    blobs = {}
+    for name in _FILES:
+        try:
+            blobs[name] = (path / name).read_bytes()
+        except FileNotFoundError:
+            raise PolicyError(f"policy export is incomplete: {path / name} is missing") from None
+        except OSError as e:
+            raise PolicyError(f"cannot read {path / name}: {e.strerror or e}") from None
+    return blobs
+
+
+def _mismatched(blobs: Mapping[str, bytes]) -> Optional[str]:
+    """The first file whose sha256 is not the one config.json records (None: all match, or no checksums)."""
+    try:
+        sums = json.loads(blobs["config.json"]).get(CHECKSUMS_KEY)
+    except (ValueError, AttributeError):
+        return None  # a damaged config.json: `load_policy` names it
+    if not isinstance(sums, Mapping):
+        return None  # an export written before the checksums (e.g. the repository's policies/): read as it is
+    return next((name for name, data in blobs.items() if name in sums and sums[name] != _sha256(data)), None)
+
+
+def read_export(path) -> Dict[str, bytes]:
+    """The bytes of config.json, actor.npz and normalizer.npz of the export `path`, all of one export.
+
+    Files whose checksums disagree with config.json are read again (a writer was between its renames), under a
+    shared flock of the folder from the second try on, which waits for a writer's renames to end; still
+    disagreeing files under the lock (or, without flock, the same bytes twice) are damaged: `PolicyError`."""
+    path = Path(path)
+    previous = None
+    for attempt in range(_READ_TRIES):
+        with _folder_lock(path, exclusive=False) if attempt else contextlib.nullcontext(False) as locked:
+            blobs = _read_files(path)
+        bad = _mismatched(blobs)
+        if bad is None:
+            return blobs
+        if locked or blobs == previous:
+            raise PolicyError(f"{path / bad} is damaged: its sha256 is not the one {path / 'config.json'} records "
+                              "(changed after the export; export it again)")
+        previous = blobs
+        time.sleep(0.02 * (attempt + 1))
+    raise PolicyError(f"policy export {path} kept changing while being read ({_READ_TRIES} tries): is another "
+                      "process exporting into it?")
 
 
 # --------------------------------------------------------------------------------------------- export
@@ -84,8 +276,8 @@ def export_policy(loop, agent_state, path, overwrite: bool = False) -> Path:
     """Writes the deterministic policy of `agent_state` (an agent state of the `tqc_jax.training.loop.Loop` `loop`, e.g.
     `program.loop`) to the folder `path`.
 
-    The folder is written beside `path` first and renamed into place, so a reader never sees half an
-    export. An existing non-empty `path` raises `FileExistsError` unless `overwrite=True`."""
+    A reader (`load_policy`) never sees half an export, nor files of two (`write_export`); an existing non-empty
+    `path` raises `FileExistsError` unless `overwrite=True`."""
     import dataclasses
 
     from tqc_platform import package_versions
@@ -132,22 +324,7 @@ def export_policy(loop, agent_state, path, overwrite: bool = False) -> Path:
         "versions": package_versions(),
     }
 
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.tmp-", dir=path.parent))
-    try:
-        np.savez(tmp / "actor.npz", **flat)
-        np.savez(tmp / "normalizer.npz", **normalizer)
-        (tmp / "config.json").write_text(json.dumps(config, indent=2, sort_keys=True))
-        if path.exists():
-            old = path.with_name(f".{path.name}.old-{os.getpid()}")
-            os.rename(path, old)
-            os.rename(tmp, path)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.rename(tmp, path)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+    write_export(path, {"actor.npz": flat, "normalizer.npz": normalizer}, config)
     return path
 
 
@@ -256,11 +433,9 @@ class Policy:
         return np.tanh(mean).astype(np.float32)
 
 
-def _read_npz(file: Path) -> Dict[str, np.ndarray]:
-    if not file.is_file():
-        raise PolicyError(f"policy export is incomplete: {file} is missing")
+def _read_npz(file: Path, data: bytes) -> Dict[str, np.ndarray]:
     try:
-        with np.load(file, allow_pickle=False) as z:
+        with np.load(io.BytesIO(data), allow_pickle=False) as z:
             return {k: np.asarray(z[k]) for k in z.files}
     except (OSError, ValueError, zipfile.BadZipFile, EOFError, KeyError) as e:
         raise PolicyError(f"{file} is damaged: {type(e).__name__}: {e}") from None
@@ -269,13 +444,10 @@ def _read_npz(file: Path) -> Dict[str, np.ndarray]:
 def load_policy(path) -> Policy:
     """Loads an export written by `export_policy`. Raises `PolicyError` naming the bad file or value."""
     path = Path(path).expanduser()
-    if not path.is_dir():
-        raise PolicyError(f"policy export {path} does not exist or is not a folder")
+    blobs = read_export(path)  # the three files of one export
     cfg_file = path / "config.json"
-    if not cfg_file.is_file():
-        raise PolicyError(f"policy export is incomplete: {cfg_file} is missing")
     try:
-        config = json.loads(cfg_file.read_text())
+        config = json.loads(blobs["config.json"])
         layout = config["obs_layout"]
         actor = config["actor"]
         action_size = int(config["action_size"])
@@ -291,7 +463,7 @@ def load_policy(path) -> Policy:
     if layout.get("kind") == "goal" and sum(layout.get("sizes", [])) != obs_size:
         raise PolicyError(f"{cfg_file}: goal layout sizes {layout.get('sizes')} do not add up to {obs_size}")
 
-    arrays = _read_npz(path / "actor.npz")
+    arrays = _read_npz(path / "actor.npz", blobs["actor.npz"])
     weights = []
     width = obs_size
     for layer in layers:
@@ -307,7 +479,7 @@ def load_policy(path) -> Policy:
     if width != 2 * action_size:
         raise PolicyError(f"{path / 'actor.npz'}: the last layer has {width} outputs, expected 2 x {action_size}")
 
-    norm = _read_npz(path / "normalizer.npz")
+    norm = _read_npz(path / "normalizer.npz", blobs["normalizer.npz"])
     try:
         mean, std = norm["mean"].astype(np.float32), norm["std"].astype(np.float32)
         clip, enabled = float(norm["clip"]), bool(norm["enabled"])
