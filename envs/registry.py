@@ -13,7 +13,7 @@ from typing import Callable, Dict, Tuple
 
 from envs import playground
 from envs.core import Env
-from tqc_platform.errors import InputValueError
+from tqc_platform.errors import InputTypeError, InputValueError, type_name
 
 # name -> (module, factory, fixed kwargs). Factories take the env's overrides as keyword arguments.
 _REGISTRY: Dict[str, Tuple[str, str, dict]] = {}
@@ -91,11 +91,21 @@ def override_names(name: str) -> list[str]:
 
 
 def make(name: str, **overrides) -> Env:
-    """Builds the raw env `name` (no vmap, no auto-reset). Unknown names or overrides raise a ValueError (an
-    `InputValueError`: bad input, one line)."""
+    """Builds the raw env `name` (no vmap, no auto-reset). A name that is not a str raises `InputTypeError`
+    (also a TypeError); unknown names or overrides, and override values the env refuses (`substeps=7`), raise an
+    `InputValueError` (a ValueError: bad input, one line)."""
+    if not isinstance(name, str):
+        raise InputTypeError(f"envs.make: the env name must be a str (one of envs.list_envs()), got {type_name(name)}")
     fn, fixed = _factory(name)
     valid = override_names(name)
     bad = sorted(set(overrides) - set(valid))
     if bad:
         raise InputValueError(f"env {name!r} has no override {', '.join(map(repr, bad))}; valid overrides: {', '.join(valid)}")
-    return fn(**fixed, **overrides)
+    if not overrides:
+        return fn(**fixed)
+    try:
+        return fn(**fixed, **overrides)
+    except ValueError as e:  # the env's one-line check of an override's value (its traceback stays chained)
+        if isinstance(e, InputValueError):
+            raise
+        raise InputValueError(f"env {name!r}: {e}") from e

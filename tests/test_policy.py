@@ -456,3 +456,25 @@ def test_spaces_that_do_not_match_are_named(exported):
     wrong = gym.spaces.Dict({"observation": gym.spaces.Box(-1, 1, (2,)), "desired_goal": gym.spaces.Box(-1, 1, (3,))})
     with pytest.raises(PolicyError, match=r"observation space \['desired_goal'\] has shape \(3,\), the policy expects \(1,\)"):
         check_spaces(goal, wrong, box)
+
+
+# ---------------------------------------------------------------------------------------- argument types
+def test_load_and_export_check_their_argument_types(exported, tmp_path):
+    from tqc_platform.errors import InputError
+
+    loop, state, path = exported["flat"]
+    for bad in (None, 3, {"path": "x"}):
+        with pytest.raises(PolicyError, match=r"load_policy: path must be a str or os.PathLike") as e:
+            load_policy(bad)
+        assert isinstance(e.value, TypeError) and isinstance(e.value, InputError)  # the project's input error
+    program = type("Program", (), {"loop": loop})()
+    with pytest.raises(TypeError, match=r"export_policy: loop must be a tqc_jax.training.loop.Loop .*; pass program.loop"):
+        export_policy(program, state, tmp_path / "p")
+    carry = type("Carry", (), {"agent": state})()
+    with pytest.raises(TypeError, match=r"agent_state must be an agent state .*; pass program.agent_state\(carry\)"):
+        export_policy(loop, carry, tmp_path / "p")
+    with pytest.raises(TypeError, match=r"export_policy: path must be a str or os.PathLike .*got NoneType"):
+        export_policy(loop, state, None)
+    with pytest.raises(TypeError, match=r"overwrite must be True or False, got 'yes'"):
+        export_policy(loop, state, tmp_path / "p", overwrite="yes")
+    assert not (tmp_path / "p").exists()

@@ -325,7 +325,7 @@ def evaluate(args: EvalArgs) -> int:
 
 def main(argv) -> int:
     from tqc_jax.cli.common import report_input_error, tyro_cli
-    from tqc_jax.run.policy import PolicyError  # a ValueError only: policy.py imports nothing of this package
+    from tqc_jax.run.policy import PolicyError  # an InputError here; a ValueError where policy.py runs alone
 
     try:
         return evaluate(tyro_cli(EvalArgs, argv, "tqc-evaluate"))

@@ -55,8 +55,25 @@ _LOCK_WAIT_S = 10.0
 _READ_TRIES = 20
 
 
-class PolicyError(ValueError):
+try:  # the project's bad-input error, where this file runs inside the package (alone, a plain ValueError)
+    from tqc_platform.errors import InputValueError as _BadInput
+except ImportError:  # pragma: no cover - the file copied next to an export
+    _BadInput = ValueError
+
+
+class PolicyError(_BadInput):
     """A missing or damaged export, or an observation/space that does not fit it. One line, naming the culprit."""
+
+
+class PolicyTypeError(PolicyError, TypeError):
+    """An argument of `load_policy` / `export_policy` of the wrong type, named with what was expected."""
+
+
+def _check_path(where: str, path) -> Path:
+    if isinstance(path, bool) or not isinstance(path, (str, os.PathLike)):
+        raise PolicyTypeError(f"{where}: path must be a str or os.PathLike (the export's folder), got "
+                              f"{type(path).__name__} {path!r}")
+    return Path(path).expanduser()
 
 
 # ------------------------------------------------------------------------------ whole or absent on disk
@@ -272,20 +289,36 @@ def _obs_layout(obs_example) -> Dict[str, Any]:
     return {"kind": "flat", "size": int(obs_example.shape[-1])}
 
 
+def _check_export_args(loop, agent_state, path, overwrite) -> Path:
+    """The types of `export_policy`'s arguments (`PolicyTypeError` naming the one that is not), and an existing
+    export refused without `overwrite`. Returns the absolute path."""
+    from tqc_jax.training.loop import Loop
+
+    if not isinstance(loop, Loop):
+        hint = "; pass program.loop" if isinstance(getattr(loop, "loop", None), Loop) else ""
+        raise PolicyTypeError(f"export_policy: loop must be a tqc_jax.training.loop.Loop (e.g. program.loop), got "
+                              f"{type(loop).__name__}{hint}")
+    if not all(hasattr(agent_state, a) for a in ("actor_params", "obs_norm", "step")):
+        hint = "; pass program.agent_state(carry) or carry.agent" if hasattr(agent_state, "agent") else ""
+        raise PolicyTypeError(f"export_policy: agent_state must be an agent state (actor_params, obs_norm, step), "
+                              f"got {type(agent_state).__name__}{hint}")
+    if not isinstance(overwrite, bool):
+        raise PolicyTypeError(f"export_policy: overwrite must be True or False, got {overwrite!r}")
+    path = _check_path("export_policy", path).absolute()
+    if path.exists() and not (path.is_dir() and not any(path.iterdir())) and not overwrite:
+        raise FileExistsError(f"policy export {path} already exists (pass overwrite=True to replace it)")
+    return path
+
+
 def export_policy(loop, agent_state, path, overwrite: bool = False) -> Path:
     """Writes the deterministic policy of `agent_state` (an agent state of the `tqc_jax.training.loop.Loop` `loop`, e.g.
-    `program.loop`) to the folder `path`.
-
-    A reader (`load_policy`) never sees half an export, nor files of two (`write_export`); an existing non-empty
-    `path` raises `FileExistsError` unless `overwrite=True`."""
+    `program.loop`) to the folder `path`. A reader (`load_policy`) never sees half an export, nor files of two
+    (`write_export`); an existing non-empty `path` raises `FileExistsError` unless `overwrite=True`."""
     import dataclasses
 
     from tqc_platform import package_versions
 
-    path = Path(path).expanduser().absolute()
-    if path.exists() and not (path.is_dir() and not any(path.iterdir())):
-        if not overwrite:
-            raise FileExistsError(f"policy export {path} already exists (pass overwrite=True to replace it)")
+    path = _check_export_args(loop, agent_state, path, overwrite)
     cfg = loop.cfg
     acfg = loop.agent.cfg
     flat = _flatten_params(agent_state.actor_params)
@@ -443,7 +476,7 @@ def _read_npz(file: Path, data: bytes) -> Dict[str, np.ndarray]:
 
 def load_policy(path) -> Policy:
     """Loads an export written by `export_policy`. Raises `PolicyError` naming the bad file or value."""
-    path = Path(path).expanduser()
+    path = _check_path("load_policy", path)
     blobs = read_export(path)  # the three files of one export
     cfg_file = path / "config.json"
     try:

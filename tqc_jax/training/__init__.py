@@ -7,6 +7,7 @@
 * `processes`: runs of several processes through `jax.distributed`;
 * `host_loop`: `HostTrainer`, Gymnasium envs simulated on the host, the rest on device;
 * `driver`: the one host driver of chunks (evaluation schedule, non-finite guard, progress, stop);
+* `arguments`: the Python API's argument types, checked first (`InputTypeError`);
 * `make_train`: read this first, `make_train(cfg) -> train(key)`, the whole run as one pure function.
 
 May import: `tqc_jax.core`, `tqc_jax.agents`, `tqc_jax.config`, `tqc_jax.data`, `envs`, `tqc_platform`;

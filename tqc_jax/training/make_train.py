@@ -40,6 +40,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from tqc_jax.config import TrainConfig
+from tqc_jax.training.arguments import check_train_arguments
 from tqc_jax.training.driver import ChunkReport
 from tqc_jax.training.loop import EVAL_KEY_OFFSET, Loop, TrainCarry
 
@@ -59,6 +60,7 @@ def make_train(cfg: TrainConfig, env=None, agent_factory=None):
     """`train(key) -> (final TrainCarry, {metric: (num_chunks,) array})` for `cfg`: pure and jittable (see
     the module docstring). `env` / `agent_factory` replace the env of `cfg.env` / the agent of `cfg.algo`, as
     in `Loop`."""
+    check_train_arguments("make_train", cfg, env, agent_factory)
     loop = Loop(cfg, env=env, agent_factory=agent_factory)
     steps = jnp.arange(1, loop.num_chunks + 1, dtype=jnp.int32) * loop.env_steps_per_chunk  # after each chunk
     do_eval = jnp.asarray(eval_schedule(loop))
