@@ -36,3 +36,26 @@ def test_envs_make_checks_types_and_override_values():
     with pytest.raises(InputValueError, match=r"env 'PointMaze_UMaze': PointMaze: invalid continuing_task 'x'"):
         envs.make("PointMaze_UMaze", continuing_task="x")
     assert issubclass(InputTypeError, InputError)
+
+
+# ------------------------------------------------------------------------------------ non-finite weights
+def test_evaluate_refuses_an_actor_with_non_finite_weights(tmp_path, capsys):
+    import shutil
+    from pathlib import Path
+
+    import numpy as np
+
+    from tqc_jax.cli.main import EXIT_BAD_INPUT, evaluate_main
+    from tqc_jax.run.policy import PolicyError, load_policy
+
+    d = tmp_path / "nan_policy"
+    shutil.copytree(Path(__file__).resolve().parent.parent / "policies" / "PointMaze_UMaze", d)  # no checksums
+    with np.load(d / "actor.npz") as z:
+        arrays = dict(z)
+    arrays["params/MLP_0/Dense_1/kernel"][0, 0] = np.nan
+    np.savez(d / "actor.npz", **arrays)
+    with pytest.raises(PolicyError, match=r"params/MLP_0/Dense_1 holds non-finite weights \(NaN or Inf\)"):
+        load_policy(d)
+    assert evaluate_main(["--policy", str(d), "--episodes", "2"]) == EXIT_BAD_INPUT
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"error: {d / 'actor.npz'}: params/MLP_0/Dense_1 holds non-finite"), err

@@ -474,6 +474,30 @@ def _read_npz(file: Path, data: bytes) -> Dict[str, np.ndarray]:
         raise PolicyError(f"{file} is damaged: {type(e).__name__}: {e}") from None
 
 
+def _actor_weights(file: Path, data: bytes, layers: List[str], obs_size: int, action_size: int):
+    """The actor's (kernel, bias) pairs from the bytes of actor.npz, their shapes chained from `obs_size` to
+    2 x `action_size` and their values finite."""
+    arrays = _read_npz(file, data)
+    weights = []
+    width = obs_size
+    for layer in layers:
+        try:
+            w, b = arrays[f"{layer}/kernel"].astype(np.float32), arrays[f"{layer}/bias"].astype(np.float32)
+        except KeyError as e:
+            raise PolicyError(f"{file} lacks {e.args[0]}") from None
+        if w.ndim != 2 or w.shape[0] != width or b.shape != (w.shape[1],):
+            raise PolicyError(f"{file}: {layer} has kernel {w.shape} and bias {b.shape}, "
+                              f"expected a kernel ({width}, n) and bias (n,)")
+        if not (np.all(np.isfinite(w)) and np.all(np.isfinite(b))):
+            raise PolicyError(f"{file}: {layer} holds non-finite weights (NaN or Inf); export the policy of a good "
+                              "checkpoint")
+        weights.append((w, b))
+        width = w.shape[1]
+    if width != 2 * action_size:
+        raise PolicyError(f"{file}: the last layer has {width} outputs, expected 2 x {action_size}")
+    return weights
+
+
 def load_policy(path) -> Policy:
     """Loads an export written by `export_policy`. Raises `PolicyError` naming the bad file or value."""
     path = _check_path("load_policy", path)
@@ -496,22 +520,7 @@ def load_policy(path) -> Policy:
     if layout.get("kind") == "goal" and sum(layout.get("sizes", [])) != obs_size:
         raise PolicyError(f"{cfg_file}: goal layout sizes {layout.get('sizes')} do not add up to {obs_size}")
 
-    arrays = _read_npz(path / "actor.npz", blobs["actor.npz"])
-    weights = []
-    width = obs_size
-    for layer in layers:
-        try:
-            w, b = arrays[f"{layer}/kernel"].astype(np.float32), arrays[f"{layer}/bias"].astype(np.float32)
-        except KeyError as e:
-            raise PolicyError(f"{path / 'actor.npz'} lacks {e.args[0]}") from None
-        if w.ndim != 2 or w.shape[0] != width or b.shape != (w.shape[1],):
-            raise PolicyError(f"{path / 'actor.npz'}: {layer} has kernel {w.shape} and bias {b.shape}, "
-                              f"expected a kernel ({width}, n) and bias (n,)")
-        weights.append((w, b))
-        width = w.shape[1]
-    if width != 2 * action_size:
-        raise PolicyError(f"{path / 'actor.npz'}: the last layer has {width} outputs, expected 2 x {action_size}")
-
+    weights = _actor_weights(path / "actor.npz", blobs["actor.npz"], layers, obs_size, action_size)
     norm = _read_npz(path / "normalizer.npz", blobs["normalizer.npz"])
     try:
         mean, std = norm["mean"].astype(np.float32), norm["std"].astype(np.float32)
