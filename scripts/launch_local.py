@@ -12,12 +12,17 @@ with a checkpoint, as on a preemption) and the launcher waits for them; Ctrl-C r
 terminal itself (the first stops the run after its chunk). `--cpu-devices K` gives each process K CPU devices
 (XLA's --xla_force_host_platform_device_count, added to XLA_FLAGS; JAX_PLATFORMS=cpu): how the tests run
 several devices per process on one CPU.
+
+Before starting anything it checks what would otherwise fail inside every process: a COMMAND that cannot be
+run (not found, not executable), a --port another process listens on, and XLA_FLAGS that XLA refuses
+(`tqc_platform.preflight`). Each is one line on stderr and exit status 2, like a bad option.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -51,19 +56,53 @@ def process_env(cpu_devices: Optional[int]) -> dict:
     return env
 
 
+def command_problem(command: Sequence[str]) -> Optional[str]:
+    """Why COMMAND cannot be started (its program not found on PATH, or not executable), or None."""
+    program = command[0]
+    if os.sep in program or (os.altsep and os.altsep in program):
+        if not os.path.exists(program):
+            return f"{program}: no such file"
+        if os.path.isdir(program) or not os.access(program, os.X_OK):
+            return f"{program}: not an executable file"
+        return None
+    if shutil.which(program) is None:
+        return f"{program}: command not found (not on PATH)"
+    return None
+
+
+def preflight(command: Sequence[str], port: Optional[int], env: dict) -> Optional[str]:
+    """The first reason the processes could not start (one line), or None."""
+    from tqc_platform.preflight import port_problem, xla_flags_problem
+
+    problem = command_problem(command)
+    if problem:
+        return f"launch_local.py: cannot run the command: {problem}"
+    if port is not None:
+        problem = port_problem(port)
+        if problem:
+            return f"--port {port}: {problem}; choose another --port or leave it out (a free one is chosen)"
+    return xla_flags_problem(env)  # marks the flags checked in env: the processes do not probe them again
+
+
 def exit_status(returncode: int) -> int:
     return 128 - returncode if returncode < 0 else returncode
 
 
 class Launcher:
     def __init__(self, command: Sequence[str], n: int, cpu_devices: Optional[int], grace_s: float,
-                 port: Optional[int] = None):
+                 port: Optional[int] = None, env: Optional[dict] = None):
         self.port = port or free_port()
         self.grace_s = grace_s
         self.lock = threading.Lock()
-        env = process_env(cpu_devices)
-        self.procs = [subprocess.Popen(process_command(command, n, i, self.port), env=env, stdout=subprocess.PIPE,
-                                       stderr=subprocess.PIPE, text=True, bufsize=1) for i in range(n)]
+        env = process_env(cpu_devices) if env is None else env
+        self.procs: List[subprocess.Popen] = []
+        try:
+            for i in range(n):
+                self.procs.append(subprocess.Popen(process_command(command, n, i, self.port), env=env, text=True,
+                                                   stdout=subprocess.PIPE, stderr=subprocess.PIPE, bufsize=1))
+        except OSError:  # the ones started already are stopped: none runs alone
+            self.stop()
+            raise
         self.threads = [threading.Thread(target=self.stream, args=(i, pipe, out), daemon=True)
                         for i, p in enumerate(self.procs) for pipe, out in ((p.stdout, sys.stdout), (p.stderr, sys.stderr))]
         for t in self.threads:
@@ -128,7 +167,16 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     if args.cpu_devices is not None and args.cpu_devices < 1:
         print(f"error: --cpu-devices must be a positive integer, got {args.cpu_devices}", file=sys.stderr)
         return 2
-    launcher = Launcher(command, args.num_processes, args.cpu_devices, args.grace_s, args.port)
+    env = process_env(args.cpu_devices)
+    problem = preflight(command, args.port, env)
+    if problem:
+        print(f"error: {problem}", file=sys.stderr)
+        return 2
+    try:
+        launcher = Launcher(command, args.num_processes, args.cpu_devices, args.grace_s, args.port, env)
+    except OSError as e:
+        print(f"error: launch_local.py: cannot run the command: {command[0]}: {e.strerror or e}", file=sys.stderr)
+        return 2
 
     def on_term(signum, frame):
         for p in launcher.procs:

@@ -5,6 +5,7 @@ evaluation of a stopped run joins its last chunk's row."""
 import hashlib
 import importlib.util
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -142,6 +143,40 @@ def test_resume_to_fewer_or_the_same_steps_is_refused_and_touches_nothing(stoppe
             in one_line(capsys))
     assert train_main(["--resume", str(d), "--total-steps", "200", "--log.no-progress-bar"]) == EXIT_BAD_INPUT
     assert f"--resume {d}: the run already finished its 200 env steps" in one_line(capsys)
+    assert snapshot(d) == before
+
+
+def test_ctrl_c_while_compiling_a_resumed_run_leaves_it_resumable(stopped_run, capsys, tmp_path, monkeypatch):
+    from tqc_jax.cli.main import EXIT_INTERRUPTED
+    from tqc_jax.training.programs import Program
+
+    def interrupted(self, carry):
+        raise KeyboardInterrupt  # what Ctrl-C raises while XLA compiles
+
+    monkeypatch.setattr(Program, "compile", interrupted)
+    d = copy_of(stopped_run, tmp_path)
+    before = snapshot(d)
+    assert train_main(["--resume", str(d), "--total-steps", "400", "--log.no-progress-bar"]) == EXIT_INTERRUPTED
+    assert capsys.readouterr().err.strip().splitlines() == [
+        f"interrupted: {d} is resumable from its checkpoint at env step 200: python scripts/train.py --resume {d}"]
+    assert snapshot(d) == before
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root writes into read-only folders")
+def test_resuming_a_read_only_run_is_refused_before_compiling(stopped_run, capsys, tmp_path):
+    d = copy_of(stopped_run, tmp_path)
+    before = snapshot(d)
+    subprocess.run(["chmod", "-R", "a-w", str(d)], check=True)
+    try:
+        assert train_main(["--resume", str(d), "--total-steps", "400", "--log.no-progress-bar"]) == EXIT_BAD_INPUT
+        assert one_line(capsys) == (f"error: --resume {d} is not writable by this user; make it writable or resume a "
+                                    "copy of it")
+        d.chmod(0o755)  # the folder writable, its metrics.jsonl not: still refused, naming the file
+        assert train_main(["--resume", str(d), "--total-steps", "400", "--log.no-progress-bar"]) == EXIT_BAD_INPUT
+        assert one_line(capsys).startswith(f"error: --resume {d}: {d}/")
+    finally:
+        subprocess.run(["chmod", "-R", "u+w", str(d)], check=True)
+    assert "compiled" not in capsys.readouterr().out
     assert snapshot(d) == before
 
 

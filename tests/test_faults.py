@@ -59,3 +59,186 @@ def test_evaluate_refuses_an_actor_with_non_finite_weights(tmp_path, capsys):
     assert evaluate_main(["--policy", str(d), "--episodes", "2"]) == EXIT_BAD_INPUT
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith(f"error: {d / 'actor.npz'}: params/MLP_0/Dense_1 holds non-finite"), err
+
+
+# ------------------------------------------------------------------------------ platform and launch faults
+import os  # noqa: E402
+import socket  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+from tqc_platform import preflight  # noqa: E402
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+TINY = [
+    "--env", "toy_point_goal",
+    "--agent.n-quantiles", "5", "--agent.n-critics", "2", "--agent.drop-per-critic", "1",
+    "--agent.actor-hidden", "16", "--agent.critic-hidden", "16",
+    "--buffer.capacity", "4000",
+    "--loop.num-envs", "4", "--loop.batch-size", "32", "--loop.grad-updates-per-step", "2",
+    "--loop.steps-per-chunk", "25", "--loop.learning-starts", "40",
+    "--loop.num-eval-envs", "4", "--log.no-progress-bar", "--total-steps", "100",
+]
+
+
+def cli(script: str, args, **env):
+    """(exit status, stdout, stderr) of `scripts/<script>` with the toy envs registered, `env` added."""
+    environ = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH")) if p))
+    environ.update(env)
+    p = subprocess.run([sys.executable, str(HERE / "run_with_toys.py"), str(ROOT / "scripts" / script), *args],
+                       env=environ, capture_output=True, text=True, timeout=600)
+    return p.returncode, p.stdout, p.stderr
+
+
+def one_error_line(err: str) -> str:
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: "), err[-3000:]
+    return lines[0]
+
+
+def on_cpu_only() -> bool:
+    import jax
+
+    return jax.default_backend() == "cpu"
+
+
+@pytest.mark.skipif(not on_cpu_only(), reason="JAX_PLATFORMS=cuda works on a machine with a GPU")
+def test_jax_platforms_cuda_without_a_gpu_is_one_line(tmp_path):
+    rc, out, err = cli("train.py", TINY + ["--run-dir", str(tmp_path / "r")], JAX_PLATFORMS="cuda")
+    assert rc == 2
+    line = one_error_line(err)
+    assert line.startswith("error: JAX found no CUDA device (JAX_PLATFORMS=cuda; "), line
+    assert line.endswith("install `.[cuda]` (CUDA 13, NVIDIA driver >= 580; `.[cuda12]`: >= 525) on a machine with "
+                         "an NVIDIA GPU, or unset JAX_PLATFORMS"), line
+    assert not (tmp_path / "r").exists()
+
+
+def test_backend_messages():
+    msg = preflight.backend_message("cuda", AssertionError())
+    assert msg.startswith("JAX found no CUDA device (JAX_PLATFORMS=cuda; ") and msg.endswith(preflight.CUDA_HINT)
+    msg = preflight.backend_message("tpu", RuntimeError("Unable to initialize backend 'tpu': INTERNAL: Failed to open "
+                                                        "libtpu.so (set JAX_PLATFORMS='' to automatically choose an "
+                                                        "available backend)"))
+    assert msg == ("JAX could not start JAX_PLATFORMS=tpu (Unable to initialize backend 'tpu': INTERNAL: Failed to open "
+                   "libtpu.so): unset JAX_PLATFORMS or name a backend this machine has (cpu; cuda with `.[cuda]` and "
+                   "an NVIDIA GPU)")
+
+
+def test_an_unknown_xla_flag_is_one_line_before_jax_starts(tmp_path):
+    rc, out, err = cli("train.py", TINY + ["--run-dir", str(tmp_path / "r")], XLA_FLAGS="--xla_no_such_flag=1")
+    assert rc == 2
+    line = one_error_line(err)
+    assert line.startswith("error: XLA_FLAGS: XLA (jaxlib "), line
+    assert line.endswith("does not know the flag --xla_no_such_flag=1; remove it from XLA_FLAGS (or unset XLA_FLAGS)")
+    assert not (tmp_path / "r").exists()
+
+
+def test_xla_flags_are_probed_unless_known():
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=banana")
+    env.pop(preflight.CHECKED_ENV, None)
+    problem = preflight.xla_flags_problem(env)  # the probe process: XLA's own verdict
+    assert problem.startswith("XLA_FLAGS: 'banana' is not a valid value of --xla_force_host_platform_device_count"), problem
+    env["XLA_FLAGS"] = "--xla_cpu_enable_fast_math=false"
+    assert preflight.xla_flags_problem(env) is None and env[preflight.CHECKED_ENV] == env["XLA_FLAGS"]
+    assert preflight.known_flags_only("--xla_force_host_platform_device_count=4")  # no probe for these
+    assert not preflight.known_flags_only("--xla_force_host_platform_device_count=x")
+    assert not preflight.known_flags_only("--xla_dump_to=/tmp")
+
+
+def test_a_run_dir_name_over_255_bytes_is_one_line(tmp_path, capsys):
+    from tqc_jax.cli.main import EXIT_BAD_INPUT, evaluate_main, train_main
+
+    long = tmp_path / ("x" * 300) / "run"
+    assert train_main(TINY + ["--run-dir", str(long)]) == EXIT_BAD_INPUT
+    line = one_error_line(capsys.readouterr().err)
+    assert line.endswith("is 300 bytes long, more than the 255 the filesystem allows; choose a shorter --run-dir"), line
+    assert train_main(TINY + ["--resume", str(long)]) == EXIT_BAD_INPUT
+    assert one_error_line(capsys.readouterr().err).endswith("is 300 bytes long, more than the 255 the filesystem allows")
+    assert evaluate_main(["--policy", str(long)]) == EXIT_BAD_INPUT
+    assert "File name too long" in one_error_line(capsys.readouterr().err)
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root writes into read-only folders")
+def test_a_read_only_run_dir_is_refused_before_anything_is_built(tmp_path, capsys):
+    from tqc_jax.cli.main import EXIT_BAD_INPUT, train_main
+
+    d = tmp_path / "ro"
+    d.mkdir()
+    d.chmod(0o555)
+    try:
+        assert train_main(TINY + ["--run-dir", str(d)]) == EXIT_BAD_INPUT
+    finally:
+        d.chmod(0o755)
+    assert one_error_line(capsys.readouterr().err) == (f"error: --run-dir {d} is not writable by this user; make it "
+                                                       "writable or choose another --run-dir")
+    assert not any(d.iterdir())
+
+
+def test_first_unwritable_names_the_folder_or_file(tmp_path, monkeypatch):
+    (tmp_path / "checkpoints" / "100").mkdir(parents=True)
+    (tmp_path / "checkpoints" / "100" / "data").write_text("x")
+    (tmp_path / "metrics.jsonl").write_text("{}\n")
+    refused = set()
+    real = os.access
+    monkeypatch.setattr(preflight.os, "access", lambda p, mode: Path(p) not in refused and real(p, mode))
+    assert preflight.first_unwritable(tmp_path, skip=("checkpoints",)) is None
+    refused.add(tmp_path / "checkpoints" / "100" / "data")  # a checkpoint's file: replaced, never written
+    assert preflight.first_unwritable(tmp_path, skip=("checkpoints",)) is None
+    refused.add(tmp_path / "metrics.jsonl")
+    assert preflight.first_unwritable(tmp_path, skip=("checkpoints",)) == tmp_path / "metrics.jsonl"
+    refused.add(tmp_path / "checkpoints" / "100")
+    assert preflight.first_unwritable(tmp_path / "checkpoints") == tmp_path / "checkpoints" / "100"
+
+
+def test_ctrl_c_while_compiling_a_new_run_leaves_it_empty(tmp_path, capsys, monkeypatch):
+    from tqc_jax.cli.main import EXIT_INTERRUPTED, train_main
+    from tqc_jax.training.programs import Trainer
+
+    def interrupted(self, *args):
+        raise KeyboardInterrupt  # what Ctrl-C raises while XLA compiles (the jitted init, then the chunk)
+
+    monkeypatch.setattr(Trainer, "init", interrupted)
+    d = tmp_path / "r"
+    assert train_main(TINY + ["--run-dir", str(d)]) == EXIT_INTERRUPTED == 130
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"interrupted: nothing was trained; {d} is empty (run the command again to start over)"]
+    assert not any(d.iterdir())
+
+
+def listening_socket():
+    s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    s.bind(("127.0.0.1", 0))
+    s.listen()
+    return s
+
+
+def test_a_port_in_use_is_one_line_in_launch_local_and_distributed(tmp_path, capsys):
+    from tqc_jax.cli.main import EXIT_BAD_INPUT, train_main
+
+    with listening_socket() as s:
+        port = s.getsockname()[1]
+        assert preflight.port_problem(port) == f"port {port} is in use (another process listens on it)"
+        p = subprocess.run([sys.executable, str(ROOT / "scripts" / "launch_local.py"), "-n", "2", "--port", str(port),
+                            "--", sys.executable, "-c", "print('never')"], capture_output=True, text=True, timeout=120)
+        assert p.returncode == 2 and p.stdout == "", p
+        assert one_error_line(p.stderr) == (f"error: --port {port}: port {port} is in use (another process listens on "
+                                            "it); choose another --port or leave it out (a free one is chosen)")
+        assert train_main(TINY + ["--run-dir", str(tmp_path / "r"), "--distributed", "--coordinator-address",
+                                  f"127.0.0.1:{port}", "--num-processes", "2", "--process-id", "0"]) == EXIT_BAD_INPUT
+        assert one_error_line(capsys.readouterr().err) == (f"error: --coordinator-address 127.0.0.1:{port}: port {port} "
+                                                           "is in use (another process listens on it); choose another port")
+    assert not (tmp_path / "r").exists()
+
+
+@pytest.mark.parametrize("command,message", [
+    (["no_such_program_here"], "no_such_program_here: command not found (not on PATH)"),
+    ([str(ROOT / "README.md")], f"{ROOT / 'README.md'}: not an executable file"),
+])
+def test_launch_local_with_a_command_it_cannot_run(command, message):
+    p = subprocess.run([sys.executable, str(ROOT / "scripts" / "launch_local.py"), "-n", "2", "--", *command],
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2 and p.stdout == ""
+    assert one_error_line(p.stderr) == f"error: launch_local.py: cannot run the command: {message}"

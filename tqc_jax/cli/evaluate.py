@@ -324,10 +324,17 @@ def evaluate(args: EvalArgs) -> int:
 
 
 def main(argv) -> int:
-    from tqc_jax.cli.common import report_input_error, tyro_cli
+    from tqc_jax.cli.common import EXIT_INTERRUPTED, report_input_error, start_platform, tyro_cli
     from tqc_jax.run.policy import PolicyError  # an InputError here; a ValueError where policy.py runs alone
 
     try:
-        return evaluate(tyro_cli(EvalArgs, argv, "tqc-evaluate"))
+        args = tyro_cli(EvalArgs, argv, "tqc-evaluate")
+        if args.backend == "mjx" or args.plot_distribution is not None:
+            start_platform(argv)  # XLA_FLAGS and the backend, before anything uses JAX (gym evaluations use none)
+        return evaluate(args)
     except (InputError, PolicyError) as e:  # anything else is a bug: its traceback stays
         return report_input_error(e)
+    except KeyboardInterrupt:
+        print("interrupted: the evaluation stopped before writing its results (--out, --video)", file=sys.stderr,
+              flush=True)
+        return EXIT_INTERRUPTED

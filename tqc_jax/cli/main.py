@@ -33,6 +33,7 @@ from tqc_jax.config import (
     algo_config_class,
 )
 from tqc_jax.cli.common import EXIT_BAD_INPUT, EXIT_NON_FINITE, CLIError, report_input_error, tyro_cli  # noqa: F401 (the exit statuses are part of this module's interface)
+from tqc_jax.cli.common import EXIT_INTERRUPTED, check_coordinator_port, report_interrupt, start_platform  # noqa: F401
 from tqc_platform.errors import InputError
 
 
@@ -192,6 +193,7 @@ def maybe_initialize_distributed(argv: Sequence[str]) -> bool:
     num_processes = _int_option("--num-processes", peek.num_processes)
     process_id = _int_option("--process-id", peek.process_id)
     timeout = _int_option("--distributed-timeout", peek.distributed_timeout)
+    check_coordinator_port(peek.coordinator_address, process_id)
     distributed.initialize(peek.coordinator_address, num_processes, process_id,
                            distributed.DEFAULT_TIMEOUT_S if timeout is None else timeout)
     return True
@@ -212,6 +214,10 @@ def resolve_num_devices(devices: str) -> int:
 def _stored_config(run_dir: Path):
     from tqc_jax.config import from_dict
 
+    from tqc_platform.preflight import path_problem
+
+    if path_problem(run_dir):  # a name too long for the filesystem: OSError from any look at it
+        raise CLIError(f"--resume {run_dir}: {path_problem(run_dir)}")
     path = run_dir / "config.json"
     if not path.is_file():
         raise CLIError(f"--resume {run_dir}: no config.json there, so it is not a tqc-jax run directory")
@@ -314,9 +320,9 @@ def train_main(argv: Optional[Sequence[str]] = None) -> int:
     from tqc_jax.training.driver import NonFiniteError
 
     argv = sys.argv[1:] if argv is None else list(argv)
-    multi = False
+    multi, args = False, None
     try:
-        multi = maybe_initialize_distributed(argv)  # before anything else touches a JAX backend
+        multi = start_platform(argv, lambda: maybe_initialize_distributed(argv))  # before anything else uses JAX
         if multi:
             from tqc_jax.training import processes as distributed
 
@@ -331,6 +337,11 @@ def train_main(argv: Optional[Sequence[str]] = None) -> int:
         return EXIT_NON_FINITE
     except InputError as e:  # anything else is a bug: its traceback stays
         status = report_input_error(e)
+        if multi:
+            leave_alone_if_others_go_on(e, status)
+        return status
+    except KeyboardInterrupt as e:  # while compiling, or the second Ctrl-C: one line saying what the run dir holds
+        status = report_interrupt(args)
         if multi:
             leave_alone_if_others_go_on(e, status)
         return status

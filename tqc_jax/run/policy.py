@@ -205,7 +205,11 @@ def write_export(path: Path, arrays: Mapping[str, Mapping[str, np.ndarray]], con
 
 
 def _read_files(path: Path) -> Dict[str, bytes]:
-    if not path.is_dir():
+    try:
+        is_dir = path.is_dir()
+    except OSError as e:  # e.g. a name too long for the filesystem
+        raise PolicyError(f"policy export {path}: {e.strerror or e}") from None
+    if not is_dir:
         raise PolicyError(f"policy export {path} does not exist or is not a folder")
     blobs = {}
     for name in _FILES:

@@ -18,6 +18,7 @@ from typing import Any, Dict, List, Optional, Union
 
 from tqc_jax.config import MAX_SEED, CheckpointConfig, LogConfig, TrainConfig, to_dict
 from tqc_platform.errors import InputError
+from tqc_platform.preflight import first_unwritable, path_problem
 
 
 class RunError(InputError):
@@ -94,13 +95,17 @@ def check_can_create(path: Path, flag: str, is_file: bool = False) -> None:
     or absent with nothing on the way to it a file and the deepest existing folder on the way writable (the
     folders are created). `flag` names the option in the message."""
     path = Path(path)
+    problem = path_problem(path)  # a name too long for the filesystem: OSError from any look at it
+    if problem:
+        raise RunError(f"{flag} {path}: {problem}; choose a shorter {flag}")
     if path.exists():
         if is_file and path.is_dir():
             raise RunError(f"{flag} {path} is a directory; give a file name")
         if not is_file and not path.is_dir():
             raise RunError(f"{flag} {path} is a file, not a directory; choose another {flag}")
-        if is_file and not os.access(path, os.W_OK):
-            raise RunError(f"{flag} {path} is not writable")
+        if not os.access(path, os.W_OK if is_file else os.W_OK | os.X_OK):
+            other = "resume a copy of it" if flag == "--resume" else f"choose another {flag}"
+            raise RunError(f"{flag} {path} is not writable by this user; make it writable or {other}")
         return
     for parent in path.absolute().parents:
         if parent.exists():
@@ -113,8 +118,12 @@ def check_can_create(path: Path, flag: str, is_file: bool = False) -> None:
 
 def check_run_dir(run_dir: Path, resume: bool) -> None:
     """A new run needs an empty or absent directory it can create; a resumed one an existing directory."""
-    check_can_create(run_dir, "--run-dir")
+    check_can_create(run_dir, "--resume" if resume else "--run-dir")
     if resume:
+        bad = first_unwritable(run_dir, skip=("checkpoints",))
+        if bad is not None:
+            raise RunError(f"--resume {run_dir}: {bad} is not writable by this user (the resumed run writes there); "
+                           f"make it writable (chmod -R u+w {run_dir}) or resume a copy of the run dir")
         return
     if run_dir.exists() and any(run_dir.iterdir()):
         what = "a different run" if (run_dir / "config.json").exists() else "other files"
