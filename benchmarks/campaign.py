@@ -552,6 +552,8 @@ def original_env_eval(policy_dir: str, episodes: int, seed: int) -> Optional[dic
 
 
 def collect(args) -> int:
+    from tqc_jax.run.policy import copy_export
+
     src = Path(getattr(args, "from"))
     plan = _read_json(src / "campaign.json")
     if plan is None:
@@ -583,9 +585,7 @@ def collect(args) -> int:
         pol = r["seeds"][i]["policy"] if i is not None else None
         if args.policies and pol:
             target = Path(args.policies) / r["name"]
-            if target.exists():
-                shutil.rmtree(target)
-            shutil.copytree(pol, target)
+            copy_export(pol, target)  # whole or absent to a reader of target (rmtree + copytree was neither)
             r["policy_copied_to"] = str(target)
             print(f"{r['name']}: seed {r['seeds'][i].get('seed')}'s policy copied to {target}")
     _write_json(dest / "campaign.json", plan)

@@ -13,6 +13,25 @@ from typing import Callable
 
 import envs  # noqa: F401  - sets the CPU XLA flag where safe, before jax starts
 import jax
+
+
+def preflight() -> None:
+    """XLA_FLAGS that XLA would abort on, and JAX_PLATFORMS=cuda without a CUDA plugin, as one line and exit
+    status 2 before a benchmark starts JAX (`tqc_platform.preflight`; the backend itself is not started here:
+    a parent process must not take GPU memory before its children)."""
+    import sys
+
+    try:
+        from tqc_platform.preflight import platform_problem, xla_flags_problem
+    except ImportError:  # an older checkout measured with --code DIR
+        return
+    problem = xla_flags_problem() or platform_problem()
+    if problem:
+        print(f"error: {problem}", file=sys.stderr)
+        raise SystemExit(2)
+
+
+preflight()
 try:
     from tqc_platform import package_versions
 except ImportError:  # an older checkout measured with --code DIR (program_size.py): it kept them in tqc_jax.run.policy

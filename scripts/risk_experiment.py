@@ -19,8 +19,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Tuple
 
-import tyro
-
 
 @dataclass(frozen=True)
 class RiskArgs:
@@ -59,7 +57,24 @@ def fmt(s) -> str:
 
 
 def main(argv=None) -> int:
-    args = tyro.cli(RiskArgs, args=sys.argv[1:] if argv is None else argv)
+    """Bad input (a flag, a missing policy with --skip-train, a platform fault) is one line and exit status 2, a
+    training run's failure its exit status, Ctrl-C 130 with one line; anything else keeps its traceback."""
+    from tqc_jax.cli.common import EXIT_INTERRUPTED, report_input_error, start_platform, tyro_cli
+    from tqc_platform.errors import InputError
+
+    argv = sys.argv[1:] if argv is None else list(argv)
+    try:
+        start_platform(argv)  # XLA_FLAGS and the backend, before anything uses JAX
+        return experiment(tyro_cli(RiskArgs, argv, "risk_experiment.py"))
+    except InputError as e:
+        return report_input_error(e)
+    except KeyboardInterrupt:
+        print("interrupted: the finished cells are kept in RUNS_DIR (--skip-train evaluates them); results.json is "
+              "written at the end", file=sys.stderr)
+        return EXIT_INTERRUPTED
+
+
+def experiment(args: RiskArgs) -> int:
     from tqc_jax.cli.main import train_main
     from tqc_jax.experiments import risk
 
@@ -69,8 +84,9 @@ def main(argv=None) -> int:
             cmd = train_command(args, alpha)
             print("python scripts/train.py " + " ".join(cmd), flush=True)
             t0 = time.perf_counter()
-            if train_main(cmd) != 0:
-                return 1
+            status = train_main(cmd)  # it printed its one line
+            if status != 0:
+                return status
             timing[f"{alpha:g}"] = time.perf_counter() - t0
         per_seed, trajectories = [], []
         for s in range(args.seed, args.seed + args.num_seeds):

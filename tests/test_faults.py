@@ -242,3 +242,60 @@ def test_launch_local_with_a_command_it_cannot_run(command, message):
                        capture_output=True, text=True, timeout=120)
     assert p.returncode == 2 and p.stdout == ""
     assert one_error_line(p.stderr) == f"error: launch_local.py: cannot run the command: {message}"
+
+
+# --------------------------------------------------------------------------- the same faults elsewhere
+def test_ctrl_c_in_a_grid_says_what_its_cells_hold_and_an_empty_cell_starts_again(tmp_path, capsys, monkeypatch):
+    from tqc_jax.experiments import grid as grid_mod
+    from tqc_jax.training.programs import SeedTrainer
+
+    def interrupted(self, *args):
+        raise KeyboardInterrupt  # what Ctrl-C raises while the first cell compiles
+
+    monkeypatch.setattr(SeedTrainer, "init", interrupted)
+    out = tmp_path / "grid"
+    argv = ["--env", "toy_counting", "--algos", "tqc", "sac", "--num-seeds", "2", "--total-steps", "100",
+            "--num-envs", "2", "--out-dir", str(out), "--no-overestimation"]
+    assert grid_mod.main(argv) == 130
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"interrupted: 0 of 2 cells finished (kept in {out}); the same command continues the grid"], err
+    g = grid_mod.GridConfig(env="toy_counting", algos=("tqc", "sac"), num_seeds=2, out_dir=out)
+    first = grid_mod.cells(g)[0]
+    assert grid_mod.cell_dir(g, first).is_dir() and grid_mod.cell_state(g, first) == "new"  # empty: not "broken"
+
+
+def test_risk_experiment_bad_input_is_one_line(tmp_path, capsys, monkeypatch):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("risk_experiment", ROOT / "scripts" / "risk_experiment.py")
+    mod = importlib.util.module_from_spec(spec)
+    monkeypatch.setitem(sys.modules, "risk_experiment", mod)  # its dataclass looks its module up
+    spec.loader.exec_module(mod)
+    assert mod.main(["--alphas", "x"]) == 2
+    assert one_error_line(capsys.readouterr().err).startswith("error: --alphas: ")
+    runs = tmp_path / "runs"
+    assert mod.main(["--skip-train", "--alphas", "1.0", "--num-seeds", "1", "--runs-dir", str(runs),
+                     "--out-dir", str(tmp_path / "out")]) == 2
+    assert one_error_line(capsys.readouterr().err) == (f"error: policy export {runs / 'alpha_1' / 'seed_0' / 'policy'} "
+                                                       "does not exist or is not a folder")
+    assert not (tmp_path / "out").exists()
+
+
+def test_benchmarks_refuse_platform_faults_in_one_line(monkeypatch, capsys):
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    try:
+        import common
+    finally:
+        sys.path.remove(str(ROOT / "benchmarks"))
+    monkeypatch.setenv("XLA_FLAGS", "--xla_no_such_flag")
+    monkeypatch.delenv(preflight.CHECKED_ENV, raising=False)
+    with pytest.raises(SystemExit) as e:
+        common.preflight()
+    assert e.value.code == 2
+    assert "does not know the flag --xla_no_such_flag" in one_error_line(capsys.readouterr().err)
+    monkeypatch.delenv("XLA_FLAGS")
+    monkeypatch.setenv("JAX_PLATFORMS", "cuda")
+    if preflight.platform_problem() is not None:  # no CUDA plugin installed here
+        with pytest.raises(SystemExit):
+            common.preflight()
+        assert one_error_line(capsys.readouterr().err).startswith("error: JAX found no CUDA device")

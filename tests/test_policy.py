@@ -478,3 +478,26 @@ def test_load_and_export_check_their_argument_types(exported, tmp_path):
     with pytest.raises(TypeError, match=r"overwrite must be True or False, got 'yes'"):
         export_policy(loop, state, tmp_path / "p", overwrite="yes")
     assert not (tmp_path / "p").exists()
+
+
+def test_copy_export_is_whole_and_adds_checksums(exported, tmp_path):
+    from tqc_jax.run.policy import copy_export
+
+    old = Path(tqc_jax.__file__).parent.parent / "policies" / "PointMaze_UMaze"  # an export before checksums
+    dst = copy_export(old, tmp_path / "policies" / "PointMaze_UMaze")
+    assert set(json.loads((dst / "config.json").read_text())["files"]) == {"actor.npz", "normalizer.npz"}
+    obs = {"observation": np.ones(4, np.float32), "desired_goal": np.zeros(2, np.float32)}
+    np.testing.assert_array_equal(load_policy(dst)(obs), load_policy(old)(obs))
+    loop, state, path = exported["flat"]
+    copy_export(path, dst)  # replaces the export there, file by file
+    assert load_policy(dst).obs_size == 2 and sorted(p.name for p in dst.iterdir()) == [
+        "actor.npz", "config.json", "normalizer.npz"]
+    broken = tmp_path / "broken"
+    import shutil
+
+    shutil.copytree(path, broken)
+    (broken / "normalizer.npz").write_bytes(b"truncated")
+    before = (dst / "config.json").read_bytes()
+    with pytest.raises(PolicyError, match="normalizer.npz is damaged"):
+        copy_export(broken, dst)
+    assert (dst / "config.json").read_bytes() == before

@@ -9,7 +9,8 @@ called).
   installed jaxlib takes (the flags `configure_cpu_xla_flags` and `launch_local.py --cpu-devices` set) or the
   same flags passed the probe in a parent process ($TQC_JAX_XLA_FLAGS_CHECKED);
 * `start_backend`: the backend $JAX_PLATFORMS asks for, started now (`jax.devices()`), so that a CUDA install
-  on a machine without a GPU is named instead of ending in an AssertionError deep inside a run;
+  on a machine without a GPU is named instead of ending in an AssertionError deep inside a run
+  (`platform_problem`: the part of that check that needs no backend);
 * `path_problem`: a path with a name longer than the filesystem takes (ENAMETOOLONG);
 * `first_unwritable`: the first folder (or file) under a directory that this user cannot write;
 * `port_problem`: a TCP port that another process already listens on (the coordinator of a multi-process run
@@ -135,6 +136,20 @@ def backend_message(platforms: str, error: BaseException) -> str:
     return f"JAX could not start a backend ({detail})"
 
 
+def platform_problem(environ: Optional[Mapping[str, str]] = None) -> Optional[str]:
+    """The fault `start_backend` would find that shows without starting a backend (JAX_PLATFORMS asks for CUDA and
+    no CUDA plugin of jax is installed), or None: for a process that must not start its backend yet."""
+    from tqc_platform import _ACCELERATOR_PLUGINS, _installed
+
+    environ = os.environ if environ is None else environ
+    platforms = environ.get("JAX_PLATFORMS", "")
+    asked = [p.strip().lower() for p in platforms.split(",") if p.strip()]
+    if asked and all(p in ("cuda", "gpu") for p in asked) and not any(
+            "cuda" in d and _installed(d) for d in _ACCELERATOR_PLUGINS):
+        return backend_message(platforms, AssertionError())
+    return None
+
+
 def start_backend(environ: Optional[Mapping[str, str]] = None) -> None:
     """Starts JAX's backend now (`jax.devices()`); a failure raises `PlatformError` saying what to do."""
     environ = os.environ if environ is None else environ
@@ -217,4 +232,4 @@ def port_problem(port: int) -> Optional[str]:
 
 
 __all__ = ["PlatformError", "CHECKED_ENV", "CUDA_HINT", "known_flags_only", "xla_flags_problem", "check_xla_flags",
-           "backend_message", "start_backend", "path_problem", "first_unwritable", "port_problem"]
+           "backend_message", "platform_problem", "start_backend", "path_problem", "first_unwritable", "port_problem"]

@@ -27,6 +27,7 @@ from typing import Any, Callable, Dict, List, Literal, Optional, Sequence, Tuple
 from tqc_jax.agents import registry
 from tqc_jax.config import (CheckpointConfig, ConfigError, LogConfig, TQCConfig, TrainConfig,
                             agent_config_for)
+from tqc_platform.errors import InputError
 
 
 @dataclass(frozen=True)
@@ -166,13 +167,13 @@ PROBE = "probe_"  # prefix of the bias probe's statistics in the cells' metric l
 
 
 def cell_state(grid: GridConfig, cell: Cell) -> str:
-    """'new' (no directory), 'done' (trained to the end: its summary says so), 'partial' (checkpointed, to be
+    """'new' (no directory, or an empty one), 'done' (trained to the end: its summary says so), 'partial' (checkpointed, to be
     resumed) or 'broken' (neither: stopped before its first checkpoint)."""
     from tqc_jax.training.loop import planned_env_steps
     from tqc_jax.run.spec import finished_steps
 
     d = cell_dir(grid, cell)
-    if not d.exists():
+    if not d.exists() or (d.is_dir() and not any(d.iterdir())):  # empty: a cell interrupted while it compiled
         return "new"
     if finished_steps(d) >= planned_env_steps(cell.cfg):  # its summary.json says so (an unreadable one does not)
         return "done"
@@ -371,15 +372,35 @@ def check_cells(grid: GridConfig, todo: List[Cell]) -> None:
                               "entry for it (another grid's output?); use another --out-dir")
 
 
+def interrupted_line(grid: GridConfig) -> str:
+    """What a grid that Ctrl-C stopped leaves in its cells, and what to do next, as one line."""
+    try:
+        states = [(c, cell_state(grid, c)) for c in cells(grid)]
+    except InputError:  # interrupted before the cells were checked
+        return "interrupted: nothing was written"
+    done = sum(s == "done" for _, s in states)
+    line = f"interrupted: {done} of {len(states)} cells finished (kept in {grid.out_dir})"
+    partial = [c.label for c, s in states if s == "partial"]
+    broken = [str(cell_dir(grid, c)) for c, s in states if s == "broken"]
+    if partial:
+        line += f"; {', '.join(partial)}: resumed from the checkpoint"
+    if broken:
+        line += f"; {', '.join(broken)}: stopped before a checkpoint, delete to run again"
+    return line + "; the same command continues the grid"
+
+
 def main(argv: Optional[Sequence[str]] = None) -> int:
     """The grid's command line. Bad input (`tqc_platform.errors.InputError`) is one line and exit status 2, before
-    anything is written; anything else keeps its traceback."""
-    from tqc_jax.cli.common import report_input_error, tyro_cli
+    anything is written; Ctrl-C is one line saying what the cells hold, exit status 130; anything else keeps its
+    traceback."""
+    from tqc_jax.cli.common import EXIT_INTERRUPTED, report_input_error, start_platform, tyro_cli
     from tqc_jax.run.spec import check_can_create
-    from tqc_platform.errors import InputError
 
+    argv = sys.argv[1:] if argv is None else list(argv)
+    grid = None
     try:
-        grid = tyro_cli(GridConfig, sys.argv[1:] if argv is None else list(argv), "tqc-grid")
+        start_platform(argv)  # XLA_FLAGS and the backend, before anything uses JAX
+        grid = tyro_cli(GridConfig, argv, "tqc-grid")
         import envs
 
         if grid.env not in envs.list_envs():
@@ -398,6 +419,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         run_grid(grid)
     except InputError as e:  # anything else is a bug: its traceback stays
         return report_input_error(e)
+    except KeyboardInterrupt:
+        print(interrupted_line(grid) if grid is not None else "interrupted: nothing was written", file=sys.stderr)
+        return EXIT_INTERRUPTED
     return 0
 
 

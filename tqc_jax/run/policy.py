@@ -192,11 +192,16 @@ def write_export(path: Path, arrays: Mapping[str, Mapping[str, np.ndarray]], con
       which their checksums show (`read_export` reads again).
 
     Files get mode 0o666 and folders 0o777, less the user's umask (like any file the user writes)."""
+    blobs = {name: _npz_bytes(a) for name, a in arrays.items()}
+    _write_blobs(path, blobs, config)
+
+
+def _write_blobs(path: Path, blobs: Dict[str, bytes], config: Mapping[str, Any]) -> None:
+    """`write_export` of the .npz files' bytes `blobs` and `config` (its checksums made here)."""
     if path.exists() and not path.is_dir():
         raise PolicyError(f"policy export {path} is a file, not a folder")
-    blobs = {name: _npz_bytes(a) for name, a in arrays.items()}
     config = dict(config, **{CHECKSUMS_KEY: {name: _sha256(b) for name, b in blobs.items()}})
-    blobs["config.json"] = json.dumps(config, indent=2, sort_keys=True).encode()
+    blobs = dict(blobs, **{"config.json": json.dumps(config, indent=2, sort_keys=True).encode()})
     path.parent.mkdir(parents=True, exist_ok=True)
     if not (path.is_dir() and any(path.iterdir())) and _write_new_folder(path, blobs):
         return
@@ -254,6 +259,21 @@ def read_export(path) -> Dict[str, bytes]:
         time.sleep(0.02 * (attempt + 1))
     raise PolicyError(f"policy export {path} kept changing while being read ({_READ_TRIES} tries): is another "
                       "process exporting into it?")
+
+
+def copy_export(src, dst) -> Path:
+    """Copies the export `src` to the folder `dst` (replacing an export there), whole or absent for every reader
+    of either: `src` is read as one export (`read_export`), `dst` written as `write_export` writes (with
+    checksums, also where `src` is an export from before them). Returns `dst`."""
+    src, dst = _check_path("copy_export", src), _check_path("copy_export", dst).absolute()
+    blobs = read_export(src)
+    try:
+        config = json.loads(blobs.pop("config.json"))
+        config.pop(CHECKSUMS_KEY, None)
+    except (ValueError, AttributeError) as e:
+        raise PolicyError(f"{src / 'config.json'} is damaged: {type(e).__name__}: {e}") from None
+    _write_blobs(dst, blobs, config)
+    return dst
 
 
 # --------------------------------------------------------------------------------------------- export
