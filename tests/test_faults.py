@@ -26,6 +26,16 @@ def test_make_train_checks_its_argument_types(args, kwargs, message):
     assert isinstance(e.value, TypeError) and "\n" not in str(e.value)
 
 
+def test_train_spec_checks_its_spec_and_config_types():
+    from tqc_jax.run.spec import RunSpec
+    from tqc_jax.run.training_run import train_spec
+
+    with pytest.raises(InputTypeError, match="train_spec: spec must be a tqc_jax.run.spec.RunSpec, got a dict"):
+        train_spec({"cfg": TrainConfig()})
+    with pytest.raises(InputTypeError, match="RunSpec: cfg must be a tqc_jax.TrainConfig"):
+        train_spec(RunSpec(cfg=None))
+
+
 def test_envs_make_checks_types_and_override_values():
     with pytest.raises(InputTypeError, match=r"envs.make: the env name must be a str .*got None"):
         envs.make(None)

@@ -17,7 +17,8 @@ from pathlib import Path
 from typing import Any, Dict, List, Optional, Union
 
 from tqc_jax.config import MAX_SEED, CheckpointConfig, LogConfig, TrainConfig, to_dict
-from tqc_platform.errors import InputError
+from tqc_jax.training.arguments import check_train_arguments
+from tqc_platform.errors import InputError, InputTypeError, type_name
 from tqc_platform.preflight import first_unwritable, path_problem
 
 
@@ -75,6 +76,9 @@ def default_run_dir(cfg: TrainConfig, num_seeds: int = 1) -> Path:
 def check_spec(spec: RunSpec) -> Path:
     """The checks of `spec` alone (seeds, --max-minutes, the run directory); returns the run directory (the
     default one where `spec` names none)."""
+    if not isinstance(spec, RunSpec):
+        raise InputTypeError(f"train_spec: spec must be a tqc_jax.run.spec.RunSpec, got {type_name(spec)}")
+    check_train_arguments("RunSpec", spec.cfg)
     k, seed = spec.num_seeds, spec.cfg.loop.seed
     if spec.resume and spec.run_dir is None:
         raise RunError("resume needs the run directory")

@@ -86,8 +86,8 @@ class TrainingRun:
         """Everything `__init__` checks before anything is written, and the program built."""
         from tqc_jax.run.logger import check_logs, check_sinks
 
+        self.run_dir = check_spec(spec)  # first: it checks the spec's types too
         self.spec, self.cfg, self.k = spec, spec.cfg, spec.num_seeds
-        self.run_dir = check_spec(spec)
         check_sinks(spec.log.tensorboard, spec.log.wandb_project)  # before anything compiles
         self.program = build_program(spec) if program is None else program
         if spec.resume:
