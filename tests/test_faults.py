@@ -136,13 +136,23 @@ def test_backend_messages():
                    "an NVIDIA GPU)")
 
 
-def test_an_unknown_xla_flag_is_one_line_before_jax_starts(tmp_path):
-    rc, out, err = cli("train.py", TINY + ["--run-dir", str(tmp_path / "r")], XLA_FLAGS="--xla_no_such_flag=1")
-    assert rc == 2
-    line = one_error_line(err)
+def test_an_unknown_xla_flag_is_one_line_before_jax_starts(tmp_path, capsys, monkeypatch):
+    """In this process (whose backend runs already) the check is the same: it comes before anything uses JAX, and
+    its probe process is where XLA would abort."""
+    from tqc_jax.cli.main import EXIT_BAD_INPUT, evaluate_main, train_main
+
+    monkeypatch.setenv("XLA_FLAGS", "--xla_no_such_flag=1")
+    monkeypatch.delenv(preflight.CHECKED_ENV, raising=False)
+    assert train_main(TINY + ["--run-dir", str(tmp_path / "r")]) == EXIT_BAD_INPUT
+    line = one_error_line(capsys.readouterr().err)
     assert line.startswith("error: XLA_FLAGS: XLA (jaxlib "), line
     assert line.endswith("does not know the flag --xla_no_such_flag=1; remove it from XLA_FLAGS (or unset XLA_FLAGS)")
     assert not (tmp_path / "r").exists()
+    assert evaluate_main(["--policy", str(ROOT / "policies" / "PointMaze_UMaze")]) == EXIT_BAD_INPUT
+    assert one_error_line(capsys.readouterr().err) == line
+    p = subprocess.run([sys.executable, str(ROOT / "scripts" / "launch_local.py"), "-n", "2", "--", sys.executable,
+                        "-c", "print('never')"], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2 and p.stdout == "" and one_error_line(p.stderr) == line
 
 
 def test_xla_flags_are_probed_unless_known():
