@@ -102,7 +102,7 @@ def xla_flags_problem(environ: Optional[MutableMapping[str, str]] = None, timeou
     env = dict(environ, JAX_PLATFORMS="cpu")
     try:
         p = subprocess.run([sys.executable, "-c", _PROBE], env=env, capture_output=True, text=True, timeout=timeout)
-    except subprocess.TimeoutExpired:
+    except (subprocess.TimeoutExpired, OSError):
         return None  # no verdict: the run itself will tell
     if p.returncode == 0:
         environ[CHECKED_ENV] = flags
