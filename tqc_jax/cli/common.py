@@ -169,16 +169,24 @@ def newest_run_dir(pattern_dir: Path, since: float) -> Optional[Path]:
     return max(found, key=lambda p: p.name, default=None)
 
 
-def report_interrupt(args) -> int:
-    """Prints the one line of a training command that Ctrl-C ended (what its run dir holds; `args`: its parsed
-    `TrainArgs`, None where it was interrupted while parsing); returns the exit status (130)."""
-    run_dir = None
-    if args is not None:
-        from tqc_jax.run.spec import default_run_dir
+def interrupted_run_dir(run) -> Optional[Path]:
+    """The run directory of `run`: its parsed `TrainArgs` or its `RunSpec` (None: interrupted before either);
+    a default one (runs/ENV-ALGO-sSEED-TIME, chosen when the run started) is looked up (`newest_run_dir`)."""
+    if run is None:
+        return None
+    from tqc_jax.run.spec import RunSpec, default_run_dir
 
-        given = args.resume or args.run_dir
-        run_dir = Path(given) if given else newest_run_dir(default_run_dir(args.config, args.num_seeds), STARTED)
-    print(f"interrupted: {run_dir_state(run_dir)}", file=sys.stderr, flush=True)
+    if isinstance(run, RunSpec):
+        given, cfg = run.run_dir, run.cfg
+    else:
+        given, cfg = run.resume or run.run_dir, run.config
+    return Path(given) if given else newest_run_dir(default_run_dir(cfg, run.num_seeds), STARTED)
+
+
+def report_interrupt(run) -> int:
+    """Prints the one line of a training command that Ctrl-C ended, saying what its run dir holds (`run`: its
+    `TrainArgs` or `RunSpec`, None where it was interrupted before); returns the exit status (130)."""
+    print(f"interrupted: {run_dir_state(interrupted_run_dir(run))}", file=sys.stderr, flush=True)
     return EXIT_INTERRUPTED
 
 
