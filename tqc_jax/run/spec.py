@@ -17,7 +17,9 @@ from pathlib import Path
 from typing import Any, Dict, List, Optional, Union
 
 from tqc_jax.config import MAX_SEED, CheckpointConfig, LogConfig, TrainConfig, to_dict
-from tqc_platform.errors import InputError
+from tqc_jax.training.arguments import check_train_arguments
+from tqc_platform.errors import InputError, InputTypeError, type_name
+from tqc_platform.preflight import first_unwritable, path_problem
 
 
 class RunError(InputError):
@@ -74,6 +76,9 @@ def default_run_dir(cfg: TrainConfig, num_seeds: int = 1) -> Path:
 def check_spec(spec: RunSpec) -> Path:
     """The checks of `spec` alone (seeds, --max-minutes, the run directory); returns the run directory (the
     default one where `spec` names none)."""
+    if not isinstance(spec, RunSpec):
+        raise InputTypeError(f"train_spec: spec must be a tqc_jax.run.spec.RunSpec, got {type_name(spec)}")
+    check_train_arguments("RunSpec", spec.cfg)
     k, seed = spec.num_seeds, spec.cfg.loop.seed
     if spec.resume and spec.run_dir is None:
         raise RunError("resume needs the run directory")
@@ -94,13 +99,17 @@ def check_can_create(path: Path, flag: str, is_file: bool = False) -> None:
     or absent with nothing on the way to it a file and the deepest existing folder on the way writable (the
     folders are created). `flag` names the option in the message."""
     path = Path(path)
+    problem = path_problem(path)  # a name too long for the filesystem: OSError from any look at it
+    if problem:
+        raise RunError(f"{flag} {path}: {problem}; choose a shorter {flag}")
     if path.exists():
         if is_file and path.is_dir():
             raise RunError(f"{flag} {path} is a directory; give a file name")
         if not is_file and not path.is_dir():
             raise RunError(f"{flag} {path} is a file, not a directory; choose another {flag}")
-        if is_file and not os.access(path, os.W_OK):
-            raise RunError(f"{flag} {path} is not writable")
+        if not os.access(path, os.W_OK if is_file else os.W_OK | os.X_OK):
+            other = "resume a copy of it" if flag == "--resume" else f"choose another {flag}"
+            raise RunError(f"{flag} {path} is not writable by this user; make it writable or {other}")
         return
     for parent in path.absolute().parents:
         if parent.exists():
@@ -113,8 +122,12 @@ def check_can_create(path: Path, flag: str, is_file: bool = False) -> None:
 
 def check_run_dir(run_dir: Path, resume: bool) -> None:
     """A new run needs an empty or absent directory it can create; a resumed one an existing directory."""
-    check_can_create(run_dir, "--run-dir")
+    check_can_create(run_dir, "--resume" if resume else "--run-dir")
     if resume:
+        bad = first_unwritable(run_dir, skip=("checkpoints",))
+        if bad is not None:
+            raise RunError(f"--resume {run_dir}: {bad} is not writable by this user (the resumed run writes there); "
+                           f"make it writable (chmod -R u+w {run_dir}) or resume a copy of the run dir")
         return
     if run_dir.exists() and any(run_dir.iterdir()):
         what = "a different run" if (run_dir / "config.json").exists() else "other files"
