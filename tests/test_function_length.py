@@ -13,8 +13,6 @@ KNOWN_LONG = {
     "agents/gaussian.py::update",
     "run/checkpoint.py::save",
     "run/checkpoint.py::_restore",
-    "run/policy.py::export_policy",
-    "run/policy.py::load_policy",
 }
 
 
