@@ -7,6 +7,8 @@
   program on the same machine loads its executables instead of compiling them;
 * `configure_cpu_collectives`: cross-process collectives for the CPU backend (gloo), which a multi-process
   run on CPUs needs (`tqc_jax.training.processes`; GPUs reduce through NCCL regardless);
+* `startup.CLOCK`: the phases from the process's start to its run's start (printed among the run's start
+  lines; `tqc_platform.startup`);
 * `package_versions`: the installed versions of what a run depends on (written into checkpoints, exported
   policies, run summaries and benchmark results).
 
@@ -25,6 +27,8 @@ when ``envs`` or ``tqc_jax`` is imported.
 """
 
 from __future__ import annotations
+
+from tqc_platform import startup  # first: its clock's "python" mark is the project's first import
 
 import importlib.metadata as md
 import os
@@ -124,7 +128,7 @@ def import_mjx():
     import io
 
     buf = io.StringIO()
-    with contextlib.redirect_stdout(buf):
+    with contextlib.redirect_stdout(buf), startup.timed_span("mujoco.mjx import"):
         import mujoco.mjx as mjx
     kept = [line for line in buf.getvalue().splitlines() if not line.startswith(_WARP_LINES)]
     if kept:

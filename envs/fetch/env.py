@@ -36,6 +36,7 @@ from mujoco import mjx
 
 from mujoco.mjx._src import math as mjx_math
 
+from envs import constants
 from envs.core import GoalEnv, State, make_state
 from envs.fetch import model as fm
 from envs.fetch.physics import BoxBoxContacts, ObjectIsland, make_step
@@ -282,10 +283,11 @@ class FetchEnv(GoalEnv):
 
     def _setup_data(self) -> mjx.Data:
         """The setup state through the position stage, object where ``_env_setup`` left it: a constant,
-        computed once (eagerly, also when first asked for inside a trace) by the same jitted MJX code."""
+        computed once (also when first asked for inside a trace) by the same jitted MJX code, as one compiled
+        program or from the disk cache of `envs.constants`."""
         if self._setup_positions is None:
-            with jax.ensure_compile_time_eval():
-                self._setup_positions = jax.jit(self._refresh_positions)(self._data0)
+            key = constants.model_bytes(self.mj_model) + constants.array_bytes(self._data0)
+            self._setup_positions = constants.env_constant(self._refresh_positions, self._data0, key)
         return self._setup_positions
 
     def _reset_state(self, data: mjx.Data, goal: jax.Array) -> State:

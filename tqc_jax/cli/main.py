@@ -33,6 +33,7 @@ from tqc_jax.config import (
     algo_config_class,
 )
 from tqc_jax.cli.common import EXIT_BAD_INPUT, EXIT_NON_FINITE, CLIError, report_input_error, tyro_cli  # noqa: F401 (the exit statuses are part of this module's interface)
+from tqc_platform import startup
 from tqc_platform.errors import InputError
 
 
@@ -313,6 +314,7 @@ def train_from_args(args: TrainArgs, argv: Sequence[str] = ()) -> dict:
 def train_main(argv: Optional[Sequence[str]] = None) -> int:
     from tqc_jax.training.driver import NonFiniteError
 
+    startup.CLOCK.mark("imports")  # the run's start lines list the startup phases (tqc_platform.startup)
     argv = sys.argv[1:] if argv is None else list(argv)
     multi = False
     try:
@@ -325,6 +327,7 @@ def train_main(argv: Optional[Sequence[str]] = None) -> int:
         else:
             args = parse_train_args(argv)
         setup_compile_cache(args.compile_cache)
+        startup.start_backend()  # marks "arguments", then starts the backend and marks "backend"
         train_from_args(args, argv)
     except NonFiniteError as e:
         print(f"error: {e}; training stopped, the last good checkpoint is kept", file=sys.stderr)

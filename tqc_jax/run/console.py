@@ -12,6 +12,7 @@ from typing import List, Optional
 
 from tqc_jax.config import to_dict
 from tqc_jax.run.spec import RunSpec
+from tqc_platform import startup
 
 
 def summary_line(m: dict) -> str:
@@ -26,13 +27,15 @@ def summary_line(m: dict) -> str:
 
 
 def start_lines(spec: RunSpec, program, device: str, process_count: int = 1, her_note: Optional[str] = None) -> List[str]:
-    """The lines a run prints before it trains: what trains where, the devices' layout and what they all-reduce,
+    """The lines a run prints before it trains: what trains where, the startup's phases (the first run of a
+    process, `tqc_platform.startup`), the devices' layout and what they all-reduce,
     the config as JSON, the HER note, the buffer plan and the chunk schedule."""
     from tqc_jax.training.programs import describe_buffer
 
     cfg, k = spec.cfg, spec.num_seeds
     what = f", {k} seeds {program.seeds} vmapped" if k > 1 else ""
     lines = [f"tqc-jax {cfg.algo} on {cfg.env}{what} | device: {device}"]
+    lines += [line for line in [startup.CLOCK.report()] if line]  # the first run of a process only
     if program.num_devices > 1 or spec.host_env:
         lines.append(program.describe())
     if program.num_devices > 1:

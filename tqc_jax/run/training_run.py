@@ -45,7 +45,7 @@ from tqc_jax.run.outputs import describe_device, open_loggers, seed_dirs, seed_s
 from tqc_jax.run.spec import (RunError, RunResult, RunSpec, check_resume_steps, check_spec, default_run_dir,
                               spec_settings)
 from tqc_jax.run.stats import final_metrics, mean_std
-from tqc_platform import package_versions
+from tqc_platform import package_versions, startup
 
 ChunkHook = Callable[[Any, int, List[Dict[str, float]]], Any]
 
@@ -90,6 +90,7 @@ class TrainingRun:
         self.run_dir = check_spec(spec)
         check_sinks(spec.log.tensorboard, spec.log.wandb_project)  # before anything compiles
         self.program = build_program(spec) if program is None else program
+        startup.CLOCK.mark("env and program")  # one of the startup phases the start lines list
         if spec.resume:
             check_resume_steps(self.run_dir, self.program.loop.total_env_steps, self.cfg.loop.total_steps, self.k)
             for d in seed_dirs(self.run_dir, self.program.seeds):
