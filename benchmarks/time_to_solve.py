@@ -21,9 +21,13 @@ commit in the same GPU call, unpack it into a git-ignored folder and carry it wi
 
     mkdir -p .oldrev && git archive 36cc274 | tar -x -C .oldrev && echo 36cc274 > .oldrev/REVISION
 
+``--table FILE`` prints the rows of a results file as a markdown table (settings, reached, env steps and
+seconds to the threshold, startup / compile / training seconds, final value, card, date, commit); a sweep of
+settings in one GPU call is benchmarks/gpu_sweep_tts.sh.
+
 Each run appends one row to `--out` (a JSON list; default docs/results/gpu/time_to_solve.json):
 {env, threshold, reached, seconds_to_threshold, env_steps_to_threshold, compile_seconds, first_chunk_seconds,
-card, date, command, git_rev, code, ...} plus the evaluation curve (seconds, env steps, metric).
+startup_seconds (this checkout: process start to the run's start), card, date, command, git_rev, code, ...} plus the evaluation curve (seconds, env steps, metric).
 """
 
 from __future__ import annotations
@@ -109,6 +113,7 @@ def run_here(args, train_args: List[str]) -> dict:
 
     program = build_program(spec)
     metric_box["key"] = main_metric(program.loop.goal_env)
+    startup_s = time.time() - T_START  # process start -> the run's start (imports, parsing, env and program built)
     result = train_spec(spec, hooks=[hook], program=program)
     end = time.time() - T_START
     hist = result.histories[0]
@@ -117,7 +122,8 @@ def run_here(args, train_args: List[str]) -> dict:
             "env_steps_total": int(hist[-1]["env_steps"]) if hist else 0,
             "final_value": hist[-1].get(metric_box["key"]) if hist else None,
             "compile_seconds": ct.get("chunk"), "compile_times": ct, "first_chunk_seconds": state["first_chunk"],
-            "run_dir": str(result.run_dir), "git_rev": common.git_rev(ROOT), "code": "this checkout"}
+            "startup_seconds": startup_s, "run_dir": str(result.run_dir), "git_rev": common.git_rev(ROOT),
+            "code": "this checkout"}
 
 
 def child_env(code: Path) -> dict:
@@ -222,8 +228,39 @@ def append_row(path: Path, row: dict) -> None:
     os.replace(tmp, path)
 
 
+def phase_seconds(row: dict) -> dict:
+    """startup / compile / training seconds of a row that reached its threshold (training: the rest of the time to
+    it, the buffer's allocation, the first chunk and every evaluation included); None where unknown."""
+    start, comp, total = row.get("startup_seconds"), row.get("compile_seconds"), row.get("seconds_to_threshold")
+    train = total - start - comp if None not in (start, comp, total) else None
+    return {"startup": start, "compile": comp, "training": train}
+
+
+def table(rows: List[dict]) -> str:
+    """The markdown table of `--out` rows: one per run, settings (train.py flags) first."""
+    def num(v, fmt="{:.1f}"):
+        return "-" if v is None else fmt.format(v)
+
+    lines = ["| settings | reached | env steps to threshold | s to threshold | startup s | compile s | training s | "
+             "final | card | date | commit |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        ph = phase_seconds(r)
+        lines.append(f"| {' '.join(r.get('train_args') or []) or 'preset'} | {'yes' if r.get('reached') else 'no'} | "
+                     f"{num(r.get('env_steps_to_threshold'), '{:,}')} | {num(r.get('seconds_to_threshold'))} | "
+                     f"{num(ph['startup'])} | {num(ph['compile'])} | {num(ph['training'])} | "
+                     f"{num(r.get('final_value'), '{:.3f}')} | {r.get('card')} | {str(r.get('date', ''))[:10]} | "
+                     f"{r.get('git_rev')} |")
+    return "\n".join(lines) + "\n"
+
+
 def main(argv: Optional[List[str]] = None):
-    own, train_args = common.split_train_args(sys.argv[1:] if argv is None else argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["--table"]:  # print the table of a results file: time_to_solve.py --table FILE
+        if len(argv) != 2:
+            raise SystemExit("usage: time_to_solve.py --table RESULTS.json")
+        print(table(json.loads(Path(argv[1]).read_text())), end="")
+        return None
+    own, train_args = common.split_train_args(argv)
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--env", default="FetchPush")
     p.add_argument("--threshold", type=float, default=None,

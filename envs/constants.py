@@ -92,7 +92,7 @@ def load(path: str, arg: Any) -> Optional[Any]:
             stored = [f[f"a{i}"] for i in range(len(leaves))] if len(f.files) == len(leaves) else None
     except (OSError, ValueError, KeyError):
         return None
-    if stored is None or any(s.shape != np.shape(x) or s.dtype != np.result_type(x) for s, x in zip(stored, leaves)):
+    if stored is None or any(s.shape != np.shape(x) or s.dtype != getattr(x, "dtype", np.asarray(x).dtype) for s, x in zip(stored, leaves)):
         return None
     with jax.ensure_compile_time_eval():
         return jax.tree_util.tree_unflatten(treedef, jax.device_put(stored))

@@ -1,0 +1,166 @@
+"""Startup (issue 29): the phase clock the run's start lines print (`tqc_platform.startup`), the env constants
+computed once and kept on disk (`envs.constants`), and the parsing helpers of the startup and HLO benchmarks.
+
+Times here are set by hand (no test depends on how fast anything runs); the env constants are checked on a
+small pure function, whose values the compiled program, the disk file and plain JAX must give bit for bit."""
+
+import json
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from envs import constants
+from tqc_platform import startup
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+
+# ------------------------------------------------------------------------------------------- the clock
+def test_clock_phases_and_spans_by_hand():
+    clock = startup.StartupClock(100.0, python_at=100.5)
+    clock.mark("imports", at=104.0)
+    clock.span("mujoco.mjx import", 105.0, 2.0)  # inside the next phase
+    clock.mark("env and program", at=110.0)
+    phases = clock.phases(until=111.0)
+    assert [(p, round(s, 6)) for p, s, _ in phases] == [("python", 0.5), ("imports", 3.5), ("env and program", 6.0),
+                                                         ("the rest", 1.0)]
+    assert phases[2][2] == [("mujoco.mjx import", 2.0)] and phases[1][2] == []
+    assert clock.total(until=111.0) == pytest.approx(11.0)
+    assert clock.line(until=111.0) == ("startup: 11.0 s from process start to the run (python 0.5, imports 3.5, "
+                                       "env and program 6.0 [mujoco.mjx import 2.0], the rest 1.0)")
+
+
+def test_clock_reports_once_per_process():
+    clock = startup.StartupClock(0.0)
+    clock.mark("imports", at=1.0)
+    assert clock.report().startswith("startup: ")
+    assert clock.report() is None  # a second run in the same process did not start with it
+
+
+def test_process_start_precedes_this_module():
+    assert startup.CLOCK.t0 <= startup.IMPORTED_AT
+
+
+def test_startup_benchmark_reads_the_phases_line():
+    import startup as bench
+
+    line = ("startup: 11.0 s from process start to the run (python 0.5, imports 3.5, env and program 6.0 "
+            "[mujoco.mjx import 2.0, env constants 1.5], the rest 1.0)")
+    m = bench.PHASES_LINE.match(line)
+    assert m and float(m.group(1)) == 11.0
+    assert bench.parse_phases(m.group(2)) == {"python": 0.5, "imports": 3.5, "env and program": 6.0,
+                                              "env and program: mujoco.mjx import": 2.0,
+                                              "env and program: env constants": 1.5, "the rest": 1.0}
+    assert bench.START_LINE.match("tqc-jax tqc on FetchPush | device: gpu x1 (NVIDIA H200)")
+    assert not bench.START_LINE.match("compilation cache: /tmp/x")
+
+
+# ----------------------------------------------------------------------------------- env constants
+def _positions(d):
+    return {"a": jnp.sin(d["a"]) * 3.0 + d["b"][0], "b": d["b"] * 2}
+
+
+ARG = {"a": jnp.linspace(0.0, 1.0, 7, dtype=jnp.float32), "b": jnp.arange(3, dtype=jnp.int32)}
+
+
+def test_env_constant_is_concrete_inside_a_trace_and_exact():
+    seen = {}
+
+    def reset(k):
+        value = constants.env_constant(_positions, ARG)  # no key: computed, never stored
+        seen["value"] = value
+        return value["a"] + k
+
+    jax.eval_shape(reset, jnp.zeros((7,), jnp.float32))
+    value = seen["value"]
+    assert not isinstance(value["a"], jax.core.Tracer)
+    want = jax.jit(_positions)(ARG)
+    for k in ("a", "b"):
+        np.testing.assert_array_equal(np.asarray(value[k]), np.asarray(want[k]))
+        assert value[k].dtype == want[k].dtype
+
+
+def test_env_constant_kept_on_disk_below_the_compile_cache(tmp_path):
+    old = jax.config.jax_compilation_cache_dir
+    jax.config.update("jax_compilation_cache_dir", str(tmp_path))
+    try:
+        key = constants.array_bytes(ARG)
+        first = constants.env_constant(_positions, ARG, key)
+        files = list((tmp_path / constants.CACHE_SUBDIR).glob("*.npz"))
+        assert len(files) == 1
+        # the file is what is loaded next time: change it and the change comes back (no recomputation)
+        with np.load(files[0]) as f:
+            stored = {n: f[n] for n in f.files}
+        stored["a0"] = stored["a0"] + 1.0
+        np.savez(files[0], **stored)
+        again = constants.env_constant(_positions, ARG, key)
+        np.testing.assert_array_equal(np.asarray(again["a"]), np.asarray(first["a"]) + 1.0)
+        # another key (another model or input) is another file
+        constants.env_constant(_positions, ARG, key + b"other")
+        assert len(list((tmp_path / constants.CACHE_SUBDIR).glob("*.npz"))) == 2
+        # a file not shaped like the input is recomputed, not used
+        np.savez(files[0], a0=np.zeros((2,), np.float32), a1=np.zeros((3,), np.int32))
+        fixed = constants.env_constant(_positions, ARG, key)
+        np.testing.assert_array_equal(np.asarray(fixed["a"]), np.asarray(first["a"]))
+    finally:
+        jax.config.update("jax_compilation_cache_dir", old)
+
+
+def test_env_constant_cache_key_names_the_function_and_the_input():
+    a = constants.cache_key(_positions, b"x")
+    assert a == constants.cache_key(_positions, b"x")
+    assert a != constants.cache_key(_positions, b"y")
+    assert a != constants.cache_key(test_env_constant_cache_key_names_the_function_and_the_input, b"x")
+
+
+def test_no_disk_cache_when_the_compile_cache_is_off():
+    old = jax.config.jax_compilation_cache_dir
+    jax.config.update("jax_compilation_cache_dir", None)
+    try:
+        assert constants.cache_dir() is None
+    finally:
+        jax.config.update("jax_compilation_cache_dir", old)
+
+
+# ------------------------------------------------------------------------------- HLO and table helpers
+def test_dump_hlo_parses_instructions_by_hand():
+    import dump_hlo
+
+    text = "\n".join([
+        "HloModule jit_chunk",
+        "%body.1 (p: (s32[], f32[4])) -> (s32[], f32[4]) {",
+        "  %p = (s32[], f32[4]{0}) parameter(0)",
+        "  ROOT %t = (s32[], /*index=1*/f32[4]{0}) tuple(%a, %b)",
+        "}",
+        "ENTRY %main.2 (x: f32[8,64,2]) -> f32[512,2] {",
+        '  %w = (s32[], (f32[4]{0}, u32[2]{0})) while(%t0), condition=%c, body=%body.1, '
+        'backend_config={"known_trip_count":{"n":"8"},"known_init_step":{"init":"0","step":"1"}}',
+        "  %g = f32[512,2]{1,0} gather(%x, %i), offset_dims={1}",
+        "  %f = f32[8,64]{1,0} fusion(%x), kind=kLoop, calls=%fc",
+        "  ROOT %s = f32[512,2]{1,0} scatter(%g, %i, %u), to_apply=%add",
+        "}",
+    ])
+    a = dump_hlo.analyze_hlo(text)
+    assert a["instructions"] == 6 and a["computations"] == 2
+    assert a["whiles"] == 1 and a["trip_counts"] == [8]
+    assert a["fusions"] == 1 and a["gathers"] == 1 and a["scatters"] == 1
+    assert [(op, n) for op, _, n in a["gather_shapes"]] == [("gather", 1024), ("scatter", 1024)]
+    assert dump_hlo.elements("(f32[8,4096,31]{2,1,0}, s32[])") == 8 * 4096 * 31
+
+
+def test_time_to_solve_table_and_phase_seconds():
+    import time_to_solve
+
+    row = {"train_args": ["--loop.grad-updates-per-step", "32"], "reached": True, "env_steps_to_threshold": 1024000,
+           "seconds_to_threshold": 219.5, "startup_seconds": 35.0, "compile_seconds": 94.9, "final_value": 0.988,
+           "card": "NVIDIA H200", "date": "2026-12-21T22:50:00", "git_rev": "b8fc436"}
+    assert time_to_solve.phase_seconds(row) == pytest.approx({"startup": 35.0, "compile": 94.9, "training": 89.6})
+    md = time_to_solve.table([row, {"train_args": [], "reached": False, "card": "cpu"}])
+    assert "| --loop.grad-updates-per-step 32 | yes | 1,024,000 | 219.5 | 35.0 | 94.9 | 89.6 | 0.988 |" in md
+    assert "| preset | no | - | - | - | - | - | - | cpu |" in md
+    json.dumps(row)
