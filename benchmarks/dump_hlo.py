@@ -3,7 +3,7 @@
 
     python benchmarks/dump_hlo.py --env FetchPush --values 8 32 --dump /tmp/hlo --out /tmp/hlo/g.json
     python benchmarks/dump_hlo.py --env inverted_pendulum --values 8 32 -- --num-envs 16 --loop.batch-size 64
-    python benchmarks/dump_hlo.py --env FetchPush --flag --loop.steps-per-chunk --values 25 50 100
+    python benchmarks/dump_hlo.py --env FetchPush --flag=--loop.steps-per-chunk --values 25 50 100
     XLA_EXTRA="--xla_gpu_autotune_level=0" python benchmarks/dump_hlo.py ...   # a compiler lever (XLA_FLAGS)
 
 Per value, the env built once and shared (`Trainer(cfg, env=env)`), the chunk lowered from the carry's
@@ -67,6 +67,9 @@ def _own_args(argv):
     p.add_argument("--values", nargs="+", default=["8", "32"])
     p.add_argument("--dump", default=None, help="XLA's dump of the chunk module goes here (one .tar.xz per value)")
     p.add_argument("--pass-re", default="unroll", help="--xla_dump_hlo_pass_re: passes dumped after (with --dump)")
+    p.add_argument("--keep-dumps", nargs="+", default=None,
+                   help="with --dump: archive the dumps of these values only (default: every value); the others' "
+                        "files are analysed and removed")
     p.add_argument("--no-compile", action="store_true", help="StableHLO only")
     p.add_argument("--out", default=None, help="JSON results (and OUT with .md: the table)")
     args = p.parse_args(own)
@@ -163,16 +166,24 @@ def pass_dumps(dump: Path, before: set) -> List[dict]:
     return rows
 
 
-def tar_dump(dump: Path, names: List[str], label: str) -> Optional[str]:
-    if not names:
-        return None
-    path = dump / f"chunk_{label}.tar.xz"
-    with tarfile.open(path, "w:xz") as tar:
-        for name in names:
-            tar.add(dump / name, arcname=name)
+MAX_ARCHIVE = 15 * 2 ** 20  # a device call brings back files of at most 16 MiB
+
+
+def tar_dump(dump: Path, names: List[str], label: str, keep: bool) -> Optional[str]:
+    """The dumped files `names` as one .tar.xz (kept only if `keep`; the pass dumps left out where the archive
+    would exceed MAX_ARCHIVE, keeping the module before and after optimisation); the files themselves removed."""
+    path = None
+    if keep and names:
+        path = dump / f"chunk_{label}.tar.xz"
+        for chosen in (names, [n for n in names if "optimizations" in n]):
+            with tarfile.open(path, "w:xz") as tar:
+                for name in chosen:
+                    tar.add(dump / name, arcname=name)
+            if path.stat().st_size <= MAX_ARCHIVE:
+                break
     for name in names:
         (dump / name).unlink()
-    return str(path)
+    return str(path) if path else None
 
 
 def warm_up() -> None:
@@ -213,7 +224,9 @@ def measure(args, env, value: str) -> dict:
     row["whiles_removed"] = shlo["while"] - hlo["whiles"]
     if dump:
         row["pass_dumps"] = pass_dumps(dump, before)
-        row["dump_archive"] = tar_dump(dump, [r["file"] for r in row["pass_dumps"]], f"{args.flag.strip('-').replace('.', '_')}_{value}")
+        keep = args.keep_dumps is None or value in args.keep_dumps
+        row["dump_archive"] = tar_dump(dump, [r["file"] for r in row["pass_dumps"]],
+                                       f"{args.flag.strip('-').replace('.', '_')}_{value}", keep)
     return row
 
 

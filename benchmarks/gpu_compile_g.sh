@@ -4,7 +4,9 @@
 # no persistent compilation cache, one small warm-up compile first), each G: StableHLO ops, optimised HLO
 # instructions / fusions / while loops with their trip counts / gathers, compile seconds; with DUMP=1 (default)
 # XLA's dump of the chunk module (before and after optimisation, and after every pass matching PASS_RE,
-# default the unrolling passes) as $OUT/hlo/chunk_loop_grad-updates-per-step_<G>.tar.xz.
+# default the unrolling passes) as $OUT/hlo/chunk_loop_grad-updates-per-step_<G>.tar.xz for the G in KEEP_DUMPS
+# (default "8 32": a call returns at most 8 files; every G's dumps are analysed in the JSON all the same; an
+# archive over 15 MiB keeps only the module before and after optimisation).
 # Levers (XLA_EXTRA, added to XLA_FLAGS), each checked in a small process first (an unknown flag aborts XLA;
 # a refused one is dropped and named), e.g.
 #   XLA_EXTRA="--xla_gpu_enable_while_loop_unrolling=WHILE_LOOP_UNROLLING_NO_UNROLL"
@@ -13,7 +15,7 @@
 # Expected device time: wheel install ~30 s, imports and env build ~35 s, then per G its lowering (~10 s) and
 # compile (65 s at G 8, 95 s at G 32 on the H200, 2026-12-21; G 16 and 64 unknown): ~8 min for 8 16 32 64.
 # The JSON is written after every G (a call cut by its timeout keeps the G values done). Files back: gpu.txt,
-# compile_g.{json,md,log}, hlo/*.tar.xz (each at most a few MB).
+# compile_g.{json,md,log}, hlo/*.tar.xz (two, at most 15 MiB each): 6 files.
 # CPU check: GPU_SETUP_NO_INSTALL=1 ENV_NAME=PointMaze_UMaze VALUES="8 32" TRAIN_ARGS="--num-envs 16
 #   --loop.batch-size 64 --loop.steps-per-chunk 10 --loop.num-eval-envs 16 --buffer.capacity 20000" OUT=/tmp/x
 set -uo pipefail
@@ -32,10 +34,11 @@ for f in ${XLA_EXTRA:-}; do
 done
 export XLA_EXTRA="${kept[*]:-}"
 DUMP_ARGS=()
-if [ "${DUMP:-1}" = 1 ]; then DUMP_ARGS=(--dump "$OUT/hlo" --pass-re "$PASS_RE"); fi
+read -r -a KA <<< "${KEEP_DUMPS:-8 32}"
+if [ "${DUMP:-1}" = 1 ]; then DUMP_ARGS=(--dump "$OUT/hlo" --pass-re "$PASS_RE" --keep-dumps "${KA[@]}"); fi
 left=$(( 580 - ($(date +%s) - T0) ))
 echo "XLA_EXTRA='$XLA_EXTRA'; $ENV_NAME $FLAG ${VA[*]}; ${left} s left" | tee -a "$OUT/compile_g.log"
-timeout "$left" python3 benchmarks/dump_hlo.py --env "$ENV_NAME" --flag "$FLAG" --values "${VA[@]}" "${DUMP_ARGS[@]}" \
+timeout "$left" python3 benchmarks/dump_hlo.py --env "$ENV_NAME" --flag="$FLAG" --values "${VA[@]}" "${DUMP_ARGS[@]}" \
   --out "$OUT/compile_g.json" -- "${TA[@]}" 2>&1 | grep -v -i warp | tee -a "$OUT/compile_g.log" | tail -n 30
 [ -f "$OUT/compile_g.md" ] && cat "$OUT/compile_g.md"
 ls -la "$OUT/hlo" 2>/dev/null | tail -n 6

@@ -36,7 +36,7 @@ for s in "${RUNS[@]}"; do
   M=$(python3 -c "print(round(min($CAP_MIN, ($left - 25) / 60), 2))")
   read -r -a TA <<< "$s"
   echo "=== run $i [${s:-preset}]: --max-minutes $M (${left} s left)" | tee -a "$OUT/sweep_tts.log"
-  timeout "$left" python3 benchmarks/time_to_solve.py --env "$ENV_NAME" --threshold "$THRESHOLD" --max-minutes "$M" \
+  timeout "$left" python3 benchmarks/time_to_solve.py --env "$ENV_NAME" --threshold="$THRESHOLD" --max-minutes "$M" \
     --run-dir "$SW/run$i" --out "$OUT/sweep_tts.json" -- "${TA[@]}" 2>&1 | grep -v -i warp | grep -v '^{"train' \
     | tee -a "$OUT/sweep_tts.log" | tail -n 4
   [ -f "$OUT/sweep_tts.json" ] && python3 benchmarks/time_to_solve.py --table "$OUT/sweep_tts.json" | tee "$OUT/sweep_tts.md"
