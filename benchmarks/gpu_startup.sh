@@ -7,8 +7,8 @@
 # (tqc_platform.startup: imports, arguments, backend, env and program with the mujoco.mjx import and the env
 # constants). Before the call, on the CPU, from the repo root:
 #   bash ../shared/gpu/fetch-wheels.sh && rm -f .whl/pyopengl-*.whl .whl/glfw-*.whl
-#   rm -rf .baseline && mkdir -p .baseline && git archive b8fc436 | tar -x -C .baseline && echo b8fc436 > .baseline/REVISION
-# and carry [".whl", ".baseline"] (.baseline is git-ignored, 2.4 MB). Expected device time: wheel install ~30 s,
+#   rm -rf .baseline && mkdir -p .baseline && git archive b8fc436 scripts tqc_jax envs tqc_platform | tar -x -C .baseline && echo b8fc436 > .baseline/REVISION
+# and carry [".whl", ".baseline"] (.baseline is git-ignored, 0.6 MB). Expected device time: wheel install ~30 s,
 # then 2 + 4 x REPEATS launches of ~35 s (baseline) and ~10-20 s (this checkout): ~6 min at REPEATS=3.
 # Files back: gpu.txt, startup.{json,md,log}. CPU check: GPU_SETUP_NO_INSTALL=1 ENV_NAME=inverted_pendulum REPEATS=1
 # OUT=/tmp/x (with .baseline unpacked as above).

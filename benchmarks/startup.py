@@ -40,6 +40,7 @@ from typing import Dict, List, Optional
 
 ROOT = Path(__file__).resolve().parents[1]
 BASELINE_REV = "b8fc436"
+BASELINE_PATHS = ("scripts", "tqc_jax", "envs", "tqc_platform")  # what its train.py needs
 START_LINE = re.compile(r"^tqc-jax \S+ on \S+")
 PHASES_LINE = re.compile(r"^startup: ([\d.]+) s from process start to the run \((.*)\)$")
 
@@ -107,7 +108,7 @@ def baseline_dir(arg: Optional[str]) -> Path:
             raise SystemExit(f"error: --baseline {arg}: no scripts/train.py there")
         return path
     path = Path(tempfile.mkdtemp(prefix=f"startup-{BASELINE_REV}-"))
-    archive = subprocess.run(["git", "archive", BASELINE_REV], cwd=ROOT, capture_output=True, check=False)
+    archive = subprocess.run(["git", "archive", BASELINE_REV, *BASELINE_PATHS], cwd=ROOT, capture_output=True, check=False)
     if archive.returncode != 0:
         raise SystemExit(f"error: git archive {BASELINE_REV} failed ({archive.stderr.decode().strip()}); "
                          "pass --baseline DIR")
