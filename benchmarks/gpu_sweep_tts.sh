@@ -9,7 +9,7 @@
 #   SETTINGS="--loop.grad-updates-per-step 16|--loop.grad-updates-per-step 32"
 #   SETTINGS="--loop.grad-updates-per-step 64|--loop.grad-updates-per-step 32 --loop.batch-size 16384"
 #   SETTINGS="--num-envs 1024 --loop.grad-updates-per-step 16|--num-envs 4096 --loop.grad-updates-per-step 32"
-#   SETTINGS="--num-envs 512 --loop.grad-updates-per-step 8|--loop.eval-every 250000 --loop.num-eval-envs 200"
+#   SETTINGS="--num-envs 512 --loop.grad-updates-per-step 8|--loop.eval-every 250000"
 # Prints the table after every run (settings, reached, env steps and seconds to the threshold, startup / compile /
 # training seconds, final success, card, date, commit). Files back: gpu.txt, sweep_tts.json (every run's row),
 # sweep_tts.md (the table), sweep_tts.log. ENV_NAME and THRESHOLD change the task; for a CPU check only:
