@@ -144,6 +144,32 @@ def test_time_to_solve_here_and_other_checkout(tmp_path):
     assert new["code"] == "this checkout" and new["compile_seconds"] > 0 and set(new["compile_times"]) == {"chunk"}
     assert old_row["git_rev"] == "fake0001" and old_row["compile_seconds"] is None and old_row["exit_status"] == 0
     assert old_row["env_steps_total"] < 100_000  # stopped at the threshold, not run to --total-steps
+    # this checkout's row splits the time to the threshold into startup / compile / training; the old one's cannot
+    assert 0 < new["startup_seconds"] < new["first_chunk_seconds"] and "startup_seconds" not in old_row
+    table = subprocess.run([sys.executable, str(BENCH / "time_to_solve.py"), "--table", str(out)], capture_output=True,
+                           text=True, env=env_vars(), timeout=300, cwd=str(ROOT))
+    assert table.returncode == 0 and table.stdout.count("\n| ") == 2 and "| yes | 100 |" in table.stdout
+
+
+@pytest.mark.slow
+def test_startup_benchmark_against_a_baseline_checkout(tmp_path):
+    """benchmarks/startup.py with a stand-in baseline (this checkout's CLI behind its own scripts/train.py): every
+    launch stopped at its start line, this checkout's phases read from its own start line, the table written."""
+    base = tmp_path / "base"
+    (base / "scripts").mkdir(parents=True)
+    (base / "scripts" / "train.py").write_text(
+        f"import sys\nsys.path[:0] = [{str(ROOT)!r}]\nfrom tqc_jax.cli.main import train_main\nsys.exit(train_main())\n")
+    (base / "REVISION").write_text("fake0002\n")
+    out = tmp_path / "startup.json"
+    run("startup.py", "--env", "inverted_pendulum", "--repeats", 1, "--modes", "warm", "--baseline", base, "--out", out,
+        toys=False)
+    res = json.loads(out.read_text())
+    assert res["baseline_rev"] == "fake0002" and res["modes"] == ["warm"]
+    for code in ("baseline", "this"):
+        assert len(res["results"][code]["warm"]["runs"]) == 1 and res["results"][code]["warm"]["median"] > 0
+    phases = res["results"]["this"]["warm_phases"]
+    assert {"total", "imports", "arguments", "backend", "env and program"} <= set(phases)
+    assert res["ratio"]["warm"] > 0 and "| warm |" in out.with_suffix(".md").read_text()
 
 
 def test_time_to_solve_rejects_unknown_env_threshold(tmp_path):

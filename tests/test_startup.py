@@ -164,3 +164,27 @@ def test_time_to_solve_table_and_phase_seconds():
     assert "| --loop.grad-updates-per-step 32 | yes | 1,024,000 | 219.5 | 35.0 | 94.9 | 89.6 | 0.988 |" in md
     assert "| preset | no | - | - | - | - | - | - | cpu |" in md
     json.dumps(row)
+
+
+@pytest.mark.slow
+def test_fetch_setup_constant_from_disk_gives_the_same_resets(tmp_path):
+    """A second FetchPush env in a process with the compile cache on loads its setup state from the file the
+    first one wrote: the same 84 leaves and the same reset states, bit for bit."""
+    from envs.fetch import make_fetch
+
+    old = jax.config.jax_compilation_cache_dir
+    jax.config.update("jax_compilation_cache_dir", str(tmp_path))
+    try:
+        first = make_fetch("Push")
+        keys = jax.random.split(jax.random.PRNGKey(3), 4)
+        a = jax.vmap(first.reset)(keys)
+        assert len(list((tmp_path / constants.CACHE_SUBDIR).glob("*.npz"))) == 1
+        second = make_fetch("Push")
+        b = jax.vmap(second.reset)(keys)
+        assert len(list((tmp_path / constants.CACHE_SUBDIR).glob("*.npz"))) == 1  # loaded, not written again
+        for x, y in zip(jax.tree_util.tree_leaves(first._setup_data()), jax.tree_util.tree_leaves(second._setup_data())):
+            np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+        for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
+            np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    finally:
+        jax.config.update("jax_compilation_cache_dir", old)
