@@ -34,6 +34,7 @@ from tqc_jax.config import (
 )
 from tqc_jax.cli.common import EXIT_BAD_INPUT, EXIT_NON_FINITE, CLIError, report_input_error, tyro_cli  # noqa: F401 (the exit statuses are part of this module's interface)
 from tqc_jax.cli.common import EXIT_INTERRUPTED, check_coordinator_port, report_interrupt, start_platform  # noqa: F401
+from tqc_platform import startup
 from tqc_platform.errors import InputError
 
 
@@ -319,10 +320,12 @@ def train_from_args(args: TrainArgs, argv: Sequence[str] = ()) -> dict:
 def train_main(argv: Optional[Sequence[str]] = None) -> int:
     from tqc_jax.training.driver import NonFiniteError
 
+    startup.CLOCK.mark("imports")  # the run's start lines list the startup phases (tqc_platform.startup)
     argv = sys.argv[1:] if argv is None else list(argv)
     multi, args = False, None
     try:
         multi = start_platform(argv, lambda: maybe_initialize_distributed(argv))  # before anything else uses JAX
+        startup.CLOCK.mark("backend")  # $XLA_FLAGS checked, --distributed initialised, the backend started
         if multi:
             from tqc_jax.training import processes as distributed
 
@@ -331,6 +334,7 @@ def train_main(argv: Optional[Sequence[str]] = None) -> int:
         else:
             args = parse_train_args(argv)
         setup_compile_cache(args.compile_cache)
+        startup.CLOCK.mark("arguments")
         train_from_args(args, argv)
     except NonFiniteError as e:
         print(f"error: {e}; training stopped, the last good checkpoint is kept", file=sys.stderr)
