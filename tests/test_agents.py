@@ -10,17 +10,20 @@ import shutil
 import sys
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+import flax.linen as nn
 import pytest
 from flax import struct
 
 from tqc_jax.agents import Agent, registry
 from tqc_jax.agents.common import ActorCritic, Batch, mean_over_devices, optimiser_step, scalar_q
+from tqc_jax.agents.networks import ActorExport
+from tqc_jax.core.networks import make_critic_ensemble
 from tqc_jax.run.checkpoint import Checkpointer, CheckpointError
 from tqc_jax.cli.main import train_main, train_args_type
 from tqc_jax.config import (AgentCommon, ConfigError, DDPGConfig, SACConfig, TD3Config, TQCConfig, TrainConfig,
@@ -170,11 +173,81 @@ def test_builtin_registry_and_protocol():
 def test_registry_and_config_import_without_jax():
     import subprocess
 
-    code = ("import sys; import tqc_jax.agents, tqc_jax.config; from tqc_jax.agents import registry; "
+    code = ("import sys; import tqc_jax, tqc_jax.agents, tqc_jax.config; from tqc_jax.agents import registry; "
+            "import tqc_jax.agents.tqc, tqc_jax.agents.sac, tqc_jax.agents.td3; "
+            "from tqc_jax.agents.tqc.config import TQCConfig; assert tqc_jax.config.TQCConfig is TQCConfig; "
             "registry.config_class('td3'); print(registry.names()); assert 'jax' not in sys.modules, 'jax imported'")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "('tqc', 'sac', 'td3', 'ddpg')"
+
+
+# ------------------------------------------------------------------ a network factory of its own
+class LinearActor(nn.Module):
+    """A one-layer actor: tanh(W s + b), an actor the NumPy policy loader does not run."""
+
+    action_size: int
+
+    @nn.compact
+    def __call__(self, obs):
+        return jnp.tanh(nn.Dense(self.action_size)(obs))
+
+
+class LinearNetworks(NamedTuple):
+    actor: nn.Module
+    critic: nn.Module
+
+    def inference(self, actor_params, obs):
+        return self.actor.apply(actor_params, obs)
+
+    def export_actor(self, actor_params):
+        return ActorExport(actor_params, {"kind": "toy_linear"})
+
+
+def linear_networks(cfg, action_size, n_critics, critic_outputs):
+    return LinearNetworks(LinearActor(action_size),
+                          make_critic_ensemble(n_critics, critic_outputs, tuple(cfg.critic_hidden), cfg.activation))
+
+
+class LinearToyAgent(ToyAgent):
+    """The toy agent on networks of its own factory: only the factory and the deterministic action change."""
+
+    network_factory = staticmethod(linear_networks)
+
+    def mu(self, params, obs):
+        return self.networks.inference(params, obs)
+
+
+def test_an_agent_names_its_network_factory_and_its_actor_exports(tmp_path):
+    """The policy export writes what the factory declares; the NumPy loader refuses a kind it cannot run in one
+    line, and the exported params run with the factory's inference function give the agent's actions."""
+    from tqc_jax.run.policy import PolicyError, export_policy, load_policy, read_actor_params
+    from tqc_jax.training.loop import Loop
+    from toy_envs import PointGoalEnv
+
+    env = PointGoalEnv()
+    cfg = TrainConfig(env=env.name, algo="ddpg", agent=DDPGConfig(actor_hidden=(8,), critic_hidden=(8,)))
+    loop = Loop(cfg, env=env, agent_factory=LinearToyAgent)
+    assert isinstance(loop.agent.actor, LinearActor) and loop.agent.networks.critic is loop.agent.critic
+    state = loop.agent.init(jax.random.PRNGKey(0))
+    state = state.replace(actor_params=jax.tree_util.tree_map(lambda x: 3.0 * x, state.actor_params))
+    path = export_policy(loop, state, tmp_path / "policy")
+    stored = json.loads((path / "config.json").read_text())
+    assert stored["actor"] == {"kind": "toy_linear"}
+    with pytest.raises(PolicyError) as e:
+        load_policy(path)
+    assert str(e.value) == (f"{path / 'config.json'}: the NumPy loader runs actors of kind tanh_gaussian_mlp, this "
+                            "export's is 'toy_linear': read its params with read_actor_params(path) and run them with "
+                            "its network factory's inference function")
+    obs = jnp.asarray(np.random.default_rng(0).normal(size=(6, loop.obs_size)), jnp.float32)
+    got = loop.agent.networks.inference(read_actor_params(path), state.obs_norm.normalize(obs))
+    np.testing.assert_array_equal(np.asarray(got), np.asarray(loop.agent.act(state, obs, deterministic=True)))
+    assert float(jnp.max(jnp.abs(got))) > 0.1  # not a trivial policy
+    # The built-in factory's export still loads in NumPy (its entry names no kind).
+    builtin = Loop(cfg, env=env)
+    assert "kind" not in json.loads((export_policy(builtin, builtin.agent.init(jax.random.PRNGKey(0)),
+                                                   tmp_path / "builtin") / "config.json").read_text())["actor"]
+    assert load_policy(tmp_path / "builtin").action_size == loop.action_size
 
 
 # ------------------------------------------------------------------------------- old checkpoints

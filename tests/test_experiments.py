@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from tqc_jax.config import ConfigError, LoopConfig, TQCConfig, TrainConfig
-from tqc_jax.experiments import overestimation as oe
+from tqc_jax.analysis import overestimation as oe
 from tqc_jax.run import stats
 from tqc_jax.experiments import table
 from tqc_jax.experiments.grid import GridConfig, cells, run_grid

@@ -325,3 +325,31 @@ def test_spaces_that_do_not_match_are_named(exported):
     wrong = gym.spaces.Dict({"observation": gym.spaces.Box(-1, 1, (2,)), "desired_goal": gym.spaces.Box(-1, 1, (3,))})
     with pytest.raises(PolicyError, match=r"observation space \['desired_goal'\] has shape \(3,\), the policy expects \(1,\)"):
         check_spaces(goal, wrong, box)
+
+
+# ------------------------------------------------------------------------- the committed exports
+COMMITTED = sorted(p for p in (Path(__file__).parent.parent / "policies").iterdir() if (p / "config.json").is_file())
+
+
+@pytest.mark.parametrize("path", COMMITTED, ids=[p.name for p in COMMITTED])
+def test_committed_policies_load_and_are_what_the_factory_exports(path):
+    """Every committed export under policies/ loads, and today's export of an actor of its config writes the same
+    actor entry and the same array names (the built-in factory keeps the on-disk format). Older exports lack the
+    dtype fields, which the loader reads as float32."""
+    from tqc_jax.agents import registry
+    from tqc_jax.config import from_dict
+
+    policy = load_policy(path)
+    stored = json.loads((path / "config.json").read_text())
+    x = np.zeros((3, policy.obs_size), np.float32)
+    assert policy(x).shape == (3, policy.action_size) and np.all(np.isfinite(policy(x)))
+    cfg = from_dict(stored["train_config"])
+    agent = registry.agent_class(cfg.algo)(cfg.agent, policy.obs_size, policy.action_size)
+    params, entry = agent.networks.export_actor(agent.init(jax.random.PRNGKey(0)).actor_params)
+    dtypes = ("compute_dtype", "inference_dtype")
+    assert {k: v for k, v in entry.items() if k not in dtypes} == {k: v for k, v in stored["actor"].items()
+                                                                   if k not in dtypes}
+    assert "kind" not in entry and stored["actor"].get("compute_dtype", "float32") == entry["compute_dtype"]
+    with np.load(path / "actor.npz") as z:
+        assert sorted(z.files) == sorted("/".join(p.key for p in k) for k, _ in
+                                         jax.tree_util.tree_flatten_with_path(params)[0])

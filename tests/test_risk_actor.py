@@ -87,13 +87,13 @@ def test_risk_alpha_1_is_bit_identical_to_the_mean_actor(monkeypatch, actor_drop
     default = cfg()
     default = default.replace(agent=dataclasses.replace(default.agent, actor_drop_per_critic=actor_drop))
     assert_bit_identical(new, run_chunks(Trainer(default))[0])
-    import tqc_jax.agents.tqc
+    import tqc_jax.agents.tqc.agent
 
     def patched(alpha, log_prob, atoms, drop_per_critic=0, truncation="sort", risk_alpha=1.0):
         assert risk_alpha == 1.0 and truncation == "sort"
         return mean_actor_loss(alpha, log_prob, atoms, drop_per_critic)
 
-    monkeypatch.setattr(tqc_jax.agents.tqc.losses, "actor_loss", patched)
+    monkeypatch.setattr(tqc_jax.agents.tqc.agent.losses, "actor_loss", patched)
     old, m_old = run_chunks(Trainer(c))
     assert_bit_identical(new, old)
     assert m_new == m_old and m_new["updates"] > 0

@@ -7,7 +7,7 @@ training run as one pure, jittable function of a `TrainConfig`, in one screen:
 
 Importing the package is cheap and JAX-free: `tqc_jax.load_policy` runs an exported policy with NumPy
 alone. The JAX parts (`make_train`, `TQC`, `TQCState`, `Batch`) are imported on first use. The algorithms are
-the package `tqc_jax.agents` (one module each, one registry).
+the package `tqc_jax.agents` (one folder each, one registry).
 """
 
 from tqc_platform import configure_cpu_xla_flags as _configure
@@ -50,9 +50,9 @@ def __getattr__(name):
 
         return make_train
     if name in ("TQC", "TQCState"):
-        from tqc_jax.agents import tqc
+        from tqc_jax.agents.tqc import agent
 
-        return getattr(tqc, name)
+        return getattr(agent, name)
     if name == "Batch":
         from tqc_jax.agents.common import Batch
 

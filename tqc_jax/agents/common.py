@@ -1,16 +1,25 @@
 """What every agent shares: the `Batch` of network inputs, the G-update scan, the device average, the
-optimiser step, the scalar-critic read-out, and `ActorCritic`, the static parts of an agent with a
-`TanhGaussianActor` and a critic ensemble (TQC, SAC, TD3, DDPG)."""
+optimiser step, the scalar-critic read-out, and `ActorCritic`, the static parts of an agent with an actor and a
+critic ensemble made by the network factory it names (`tqc_jax.agents.networks`; TQC, SAC, TD3, DDPG), and the
+Polyak step of its targets.
+
+Hyperparameters as values: an `ActorCritic` reads its learning rates, tau and gamma (and what a subclass adds to
+`HPARAMS`, e.g. TQC's d) through `hparam(name)`: from its config (Python numbers, compiled in as constants: the
+default) or, in the copy `with_hparams(values)` returns, from `values`, arrays that may be traced, so that runs
+that differ only in these values train as one vmapped program (`tqc_jax.training.programs.HParamTrainer`).
+`hparam_values(cfg)` is the host-side pytree of a config's values (float32, int32 for counts)."""
 
 from __future__ import annotations
 
-from typing import Dict, NamedTuple, Tuple
+import copy
+from typing import Any, Dict, Mapping, NamedTuple, Tuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optax
 
-from tqc_jax.core.networks import TanhGaussianActor, make_critic_ensemble
+from tqc_jax.agents.networks import tanh_gaussian_networks
 
 
 class Batch(NamedTuple):
@@ -55,6 +64,13 @@ def own_copy(tree):
     return jax.tree_util.tree_map(jnp.copy, tree)
 
 
+def polyak(new, old, tau, keep):
+    """tau * new + keep * old, leaf by leaf, with keep = 1 - tau given (optax's `incremental_update` with
+    step size tau computes the same from Python numbers; given as a value, 1 - tau is rounded once, on the host,
+    exactly as the constant is)."""
+    return jax.tree_util.tree_map(lambda n, o: tau * n + keep * o, new, old)
+
+
 def scalar_q(critic, critic_params, obs: jax.Array, action: jax.Array) -> jax.Array:
     """(B, C) Q values of an ensemble of C one-output critics (`networks.make_critic_ensemble(C, 1, ...)`)
     at normalised inputs."""
@@ -62,28 +78,73 @@ def scalar_q(critic, critic_params, obs: jax.Array, action: jax.Array) -> jax.Ar
 
 
 class ActorCritic:
-    """The static parts (config, sizes, modules, optimisers) of an agent with a `TanhGaussianActor` (whose
-    tanh(mean) is the deterministic action the policy export writes) and an ensemble of `n_critics` critics
-    with `critic_outputs` outputs each, both trained with Adam. A subclass lists its metric names in `METRICS`
-    and defines `init`, `act`, `update` and `q_estimates` (`tqc_jax.agents.protocol.Agent`)."""
+    """The static parts (config, sizes, networks, optimisers) of an agent with an actor and an ensemble of
+    `n_critics` critics with `critic_outputs` outputs each, both trained with Adam.
+
+    The networks come from the factory the agent names, `network_factory` (a class attribute, or the constructor
+    argument of that name): `network_factory(cfg, action_size, n_critics, critic_outputs)` returns a
+    `tqc_jax.agents.networks.Networks` (actor, critic, the deterministic `inference` the policy export runs, and
+    what the export writes); the built-in one is `tanh_gaussian_networks` (a `TanhGaussianActor` whose tanh(mean)
+    is the deterministic action). A subclass lists its metric names in `METRICS` and defines `init`, `act`,
+    `update` and `q_estimates` (`tqc_jax.agents.protocol.Agent`).
+
+    `HPARAMS` names the config fields that may vary over the runs of one vmapped program (see the module
+    docstring); a subclass adds its own and reads every one of them through `hparam`."""
 
     METRICS: Tuple[str, ...] = ()
+    HPARAMS: Tuple[str, ...] = ("actor_lr", "critic_lr", "tau", "gamma")
+    INTEGER_HPARAMS: Tuple[str, ...] = ()  # those of `HPARAMS` that are counts (int32 values)
+    network_factory = staticmethod(tanh_gaussian_networks)
+    hparams: Mapping[str, Any] | None = None  # set in the copy `with_hparams` returns
 
     def __init__(self, cfg, obs_size: int, action_size: int, n_critics: int, critic_outputs: int,
-                 axis_name: str | None = None):
+                 axis_name: str | None = None, network_factory=None):
         self.cfg = cfg
         self.axis_name = axis_name  # set under shard_map: gradients and metrics are averaged over this axis
         self.obs_size = int(obs_size)
         self.action_size = int(action_size)
-        self.actor = TanhGaussianActor(
-            action_size, tuple(cfg.actor_hidden), cfg.activation, cfg.log_std_min, cfg.log_std_max, cfg.compute_dtype
-        )
-        self.critic = make_critic_ensemble(
-            n_critics, critic_outputs, tuple(cfg.critic_hidden), cfg.activation, cfg.critic_layer_norm,
-            cfg.compute_dtype,
-        )
-        self.actor_tx = optax.adam(cfg.actor_lr)
-        self.critic_tx = optax.adam(cfg.critic_lr)
+        factory = self.network_factory if network_factory is None else network_factory
+        self.networks = factory(cfg, self.action_size, n_critics, critic_outputs)
+        self.actor = self.networks.actor
+        self.critic = self.networks.critic
+        self.make_optimisers()
+
+    # ------------------------------------------------------------------------------- hyperparameters
+    def make_optimisers(self) -> None:
+        """The Adam optimisers at this agent's learning rates (`hparam`). A subclass with more adds its own."""
+        self.actor_tx = optax.adam(self.hparam("actor_lr"))
+        self.critic_tx = optax.adam(self.hparam("critic_lr"))
+
+    def hparam(self, name: str):
+        """The value of hyperparameter `name`: the bound value (`with_hparams`) or the config's number."""
+        return getattr(self.cfg, name) if self.hparams is None else self.hparams[name]
+
+    def polyak_rates(self):
+        """(tau, 1 - tau) of the target networks' Polyak step, 1 - tau computed on the host either way."""
+        if self.hparams is None:
+            return self.cfg.tau, 1.0 - self.cfg.tau
+        return self.hparams["tau"], self.hparams["keep"]
+
+    @classmethod
+    def hparam_values(cls, cfg) -> Dict[str, np.ndarray]:
+        """The `HPARAMS` of `cfg` as host arrays, float32 (int32 for integer fields), plus "keep" = 1 - tau
+        (rounded once from the Python number, as the constant of the default path is)."""
+        values = {n: np.asarray(getattr(cfg, n), np.int32 if n in cls.INTEGER_HPARAMS else np.float32)
+                  for n in cls.HPARAMS}
+        values["keep"] = np.asarray(1.0 - cfg.tau, np.float32)
+        return values
+
+    def with_hparams(self, values: Mapping[str, Any]) -> "ActorCritic":
+        """A copy of this agent that reads its `HPARAMS` from `values` (arrays, traced where they vary over
+        vmapped runs; the keys of `hparam_values`), its optimisers rebuilt at those learning rates. Adam's state
+        does not depend on the learning rate, so the agent state (and a checkpoint of it) is the same."""
+        missing = sorted((set(self.HPARAMS) | {"keep"}) - set(values))
+        if missing:
+            raise ValueError(f"with_hparams: values for {', '.join(missing)} are missing (got {sorted(values)})")
+        bound = copy.copy(self)
+        bound.hparams = dict(values)
+        bound.make_optimisers()
+        return bound
 
     def init_params(self, key: jax.Array):
         """(actor params, critic params), initialised from `key` at inputs of this agent's sizes."""

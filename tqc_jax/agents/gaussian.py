@@ -17,7 +17,7 @@ import optax
 from flax import struct
 
 from tqc_jax.core import losses
-from tqc_jax.agents.common import ActorCritic, Batch, mean_over_devices, optimiser_step, own_copy
+from tqc_jax.agents.common import ActorCritic, Batch, mean_over_devices, optimiser_step, own_copy, polyak
 from tqc_jax.core.networks import deterministic_action, sample_action
 from tqc_jax.core.normalizer import RunningNorm
 
@@ -44,12 +44,16 @@ class GaussianAgent(ActorCritic):
     `tqc_jax.config.GaussianActorCommon`."""
 
     METRICS = ("critic_loss", "actor_loss", "alpha_loss", "alpha", "entropy", "q_mean", "target_mean")
+    HPARAMS = ActorCritic.HPARAMS + ("alpha_lr",)
     state_class = GaussianAgentState
 
     def __init__(self, cfg, obs_size: int, action_size: int, axis_name: str | None = None):
         super().__init__(cfg, obs_size, action_size, cfg.n_critics, self.critic_outputs(cfg), axis_name)
         self.target_entropy = float(-action_size if cfg.target_entropy is None else cfg.target_entropy)
-        self.alpha_tx = optax.adam(cfg.alpha_lr)
+
+    def make_optimisers(self) -> None:
+        super().make_optimisers()
+        self.alpha_tx = optax.adam(self.hparam("alpha_lr"))
 
     @staticmethod
     def critic_outputs(cfg) -> int:
@@ -100,6 +104,10 @@ class GaussianAgent(ActorCritic):
         """The actor's loss for reparameterised actions a ~ pi(.|s) and their log-densities (normalised `obs`)."""
         raise NotImplementedError
 
+    def target_mean(self, target: jax.Array) -> jax.Array:
+        """The "target_mean" metric: the mean of the critic's target (TQC with a bound d: of its kept atoms)."""
+        return jnp.mean(target)
+
     # ---------------------------------------------------------------------------------------- update
     def update(self, state, batch: Batch, key: jax.Array) -> tuple[Any, Dict[str, jax.Array]]:
         k_next, k_pi = jax.random.split(key)
@@ -129,17 +137,10 @@ class GaussianAgent(ActorCritic):
         critic_params, critic_opt = optimiser_step(self.critic_tx, critic_grads, state.critic_opt, state.critic_params)
         actor_params, actor_opt = optimiser_step(self.actor_tx, actor_grads, state.actor_opt, state.actor_params)
         log_alpha, alpha_opt = optimiser_step(self.alpha_tx, alpha_grad, state.alpha_opt, state.log_alpha)
-        target_params = optax.incremental_update(critic_params, state.target_critic_params, self.cfg.tau)
+        target_params = polyak(critic_params, state.target_critic_params, *self.polyak_rates())
 
-        metrics = {
-            "critic_loss": critic_loss,
-            "actor_loss": actor_loss,
-            "alpha_loss": alpha_loss,
-            "alpha": alpha,
-            "entropy": -jnp.mean(log_prob),
-            "q_mean": jnp.mean(pred),
-            "target_mean": jnp.mean(target),
-        }
+        metrics = {"critic_loss": critic_loss, "actor_loss": actor_loss, "alpha_loss": alpha_loss, "alpha": alpha,
+                   "entropy": -jnp.mean(log_prob), "q_mean": jnp.mean(pred), "target_mean": self.target_mean(target)}
         metrics = mean_over_devices(metrics, self.axis_name)
         new_state = state.replace(
             actor_params=actor_params,

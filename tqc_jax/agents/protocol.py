@@ -13,9 +13,12 @@ The state must have these fields (the loop and the export read them):
 * ``obs_norm``: the `tqc_jax.core.normalizer.RunningNorm` of the inputs; the loop replaces it
   (`state.replace(obs_norm=...)`) after every vector step, the agent normalises raw observations with it;
 * ``step``: () int32, the number of `update` calls so far;
-* ``actor_params``: the params of a `tqc_jax.core.networks.TanhGaussianActor` whose tanh(mean) is the
-  deterministic action, which `tqc_jax.run.policy.export_policy` writes out (an agent with another actor
-  trains and evaluates, but cannot be exported: pass `--log.no-export-policy`).
+* ``actor_params``: the params of the actor, which `tqc_jax.run.policy.export_policy` writes out as the agent's
+  ``networks`` (what its network factory made, `tqc_jax.agents.networks.Networks`) declare through
+  ``networks.export_actor``; ``networks.inference(actor_params, normalised obs)`` is the deterministic action.
+  The built-in factory's `TanhGaussianActor` runs in the NumPy loader (`tqc_jax.load_policy`); another kind of
+  actor is exported with its kind named, and its params read back with `tqc_jax.run.policy.read_actor_params`.
+  An agent without ``networks`` trains and evaluates, but cannot be exported: pass `--log.no-export-policy`.
 
 Everything else in the state is the agent's own; checkpoints store every array leaf by its path and
 check names, shapes, dtypes and the static fields (`tqc_jax.run.checkpoint`).

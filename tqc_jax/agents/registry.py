@@ -1,29 +1,59 @@
 """The one table of algorithms: name -> (config class, agent class).
 
 Config validation (`tqc_jax.config.TrainConfig`, `config.from_dict`, `config.agent_config_for`), the
-CLI's `--algo` choices (`tqc_jax.cli.main`), the loop (`tqc_jax.training.loop.make_agent`), the experiment grid and the
-checkpoints all read this table. Adding an algorithm is one module (a config dataclass deriving from
-`tqc_jax.config.AgentCommon` and an agent class with the `tqc_jax.agents.protocol.Agent` methods) and one
-line: an entry of `BUILTIN` below, or a call `register("name", MyConfig, MyAgent)` before the run is built
-(`tests/test_agents.py` registers a toy agent defined in the test file and trains it through the CLI).
+CLI's `--algo` choices (`tqc_jax.cli.main`), the loop (`tqc_jax.training.loop.make_agent`), the experiment grid
+and the checkpoints all read this table. Adding an algorithm is one module or folder (a config dataclass deriving
+from `tqc_jax.agents.config_base.AgentCommon` and an agent class with the `tqc_jax.agents.protocol.Agent`
+methods) and one line: an entry of `BUILTIN` below, or a call `register("name", MyConfig, MyAgent)` before the
+run is built (`tests/test_agents.py` registers a toy agent defined in the test file and trains it through the CLI).
 
-Entries may name their classes as "module:attribute" strings, imported on first use, so this module (and
-so `tqc_jax.config`, which reads it) imports neither JAX nor any agent.
+Every entry names classes. The config classes are imported here (they are plain Python); an agent class may be
+given by a loader, a function of no arguments that imports it with an ordinary `import` statement and returns
+it, so that this module (and so `tqc_jax.config`, which reads it) imports no JAX until an agent is built.
 """
 
 from __future__ import annotations
 
-import importlib
 from dataclasses import dataclass
-from typing import Dict, Tuple, Union
+from typing import Callable, Dict, Tuple, Union
 
-ClassRef = Union[type, str]
+from tqc_jax.agents.sac.config import SACConfig
+from tqc_jax.agents.td3.config import DDPGConfig, TD3Config
+from tqc_jax.agents.tqc.config import TQCConfig
 
-BUILTIN: Dict[str, Tuple[str, str]] = {
-    "tqc": ("tqc_jax.config:TQCConfig", "tqc_jax.agents.tqc:TQC"),
-    "sac": ("tqc_jax.config:SACConfig", "tqc_jax.agents.sac:SAC"),
-    "td3": ("tqc_jax.config:TD3Config", "tqc_jax.agents.td3:TD3"),
-    "ddpg": ("tqc_jax.config:DDPGConfig", "tqc_jax.agents.td3:DDPG"),
+AgentRef = Union[type, Callable[[], type]]
+"""An agent class, or a loader: a function of no arguments returning it (called once, on first use)."""
+
+
+def load_tqc() -> type:
+    from tqc_jax.agents.tqc.agent import TQC
+
+    return TQC
+
+
+def load_sac() -> type:
+    from tqc_jax.agents.sac.agent import SAC
+
+    return SAC
+
+
+def load_td3() -> type:
+    from tqc_jax.agents.td3.agent import TD3
+
+    return TD3
+
+
+def load_ddpg() -> type:
+    from tqc_jax.agents.td3.agent import DDPG
+
+    return DDPG
+
+
+BUILTIN: Dict[str, Tuple[type, AgentRef]] = {
+    "tqc": (TQCConfig, load_tqc),
+    "sac": (SACConfig, load_sac),
+    "td3": (TD3Config, load_td3),
+    "ddpg": (DDPGConfig, load_ddpg),
 }
 
 
@@ -34,38 +64,32 @@ class UnknownAlgoError(KeyError):
         return str(self.args[0])
 
 
-def _resolve(ref: ClassRef) -> type:
-    if not isinstance(ref, str):
-        return ref
-    module, _, attr = ref.partition(":")
-    return getattr(importlib.import_module(module), attr)
-
-
 @dataclass
 class Entry:
-    """One algorithm: its config class and agent class (classes, or "module:attribute" strings)."""
+    """One algorithm: its config class and its agent class (or the loader that imports it)."""
 
     name: str
-    config: ClassRef
-    agent: ClassRef
-
-    def config_class(self) -> type:
-        self.config = _resolve(self.config)
-        return self.config
+    config: type
+    agent: AgentRef
 
     def agent_class(self) -> type:
-        self.agent = _resolve(self.agent)
+        if not isinstance(self.agent, type):
+            self.agent = self.agent()
         return self.agent
 
 
 _REGISTRY: Dict[str, Entry] = {name: Entry(name, c, a) for name, (c, a) in BUILTIN.items()}
 
 
-def register(name: str, config: ClassRef, agent: ClassRef) -> None:
+def register(name: str, config: type, agent: AgentRef) -> None:
     """Adds algorithm `name` (or replaces the entry of that name): `config` is its frozen config dataclass,
-    `agent` its agent class, called as `agent(config_instance, obs_size, action_size, axis_name=None)`."""
+    `agent` its agent class (or a loader returning it), called as
+    `agent(config_instance, obs_size, action_size, axis_name=None)`."""
     if not isinstance(name, str) or not name.isidentifier() or name != name.lower():
         raise ValueError(f"an algorithm name must be a lower-case identifier, got {name!r}")
+    if not isinstance(config, type) or not callable(agent):
+        raise ValueError(f"register({name!r}, ...) takes a config class and an agent class (or a loader), "
+                         f"got {config!r} and {agent!r}")
     _REGISTRY[name] = Entry(name, config, agent)
 
 
@@ -87,7 +111,7 @@ def entry(name: str) -> Entry:
 
 def config_class(name: str) -> type:
     """The config dataclass of algorithm `name`; `UnknownAlgoError` if it is not registered."""
-    return entry(name).config_class()
+    return entry(name).config
 
 
 def agent_class(name: str) -> type:

@@ -2,218 +2,24 @@
 
 Every field is used by the code; invalid values raise `ConfigError` naming the field and the value.
 `TrainConfig.algo` names an algorithm of `tqc_jax.agents.registry`, whose entry gives the class `agent`
-must be; the built-in algorithms' configs are defined here (TQCConfig, SACConfig, TD3Config, DDPGConfig).
+must be. Each built-in algorithm's config lives in its agent's folder (`tqc_jax.agents.tqc.config.TQCConfig`,
+`sac.config.SACConfig`, `td3.config.TD3Config` / `DDPGConfig`), their bases and the validators in
+`tqc_jax.agents.config_base`; `tqc_jax.config` re-exports them all.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass, field
-from typing import Literal, Optional, Tuple
+from typing import Literal, Optional
 
 from tqc_jax.agents import registry
-from tqc_jax.core.options import ACTIVATIONS, COMPUTE_DTYPES, TRUNCATIONS, Activation, ComputeDtype, Truncation
-from tqc_platform.errors import InputError
-
-
+from tqc_jax.agents.config_base import AgentCommon, ConfigError, in_range, nonneg_int, positive_float, positive_int
+from tqc_jax.agents.tqc.config import TQCConfig
 
 MAX_SEED = 2**32 - 1
 """The largest seed: jax's PRNGKey keeps only a seed's low 32 bits (without jax_enable_x64), so seeds s and
 s + 2**32 would train the same run, and seeds of 2**63 or more overflow."""
-
-
-class ConfigError(InputError):
-    """An invalid configuration value. The message names the field and the value.
-
-    Deliberately not a ValueError: the CLI reports it as one line itself (tyro would turn a ValueError
-    raised while it builds the config into a multi-line box)."""
-
-
-def _positive_int(obj, *names: str) -> None:
-    for n in names:
-        v = getattr(obj, n)
-        if not isinstance(v, int) or isinstance(v, bool) or v <= 0:
-            raise ConfigError(f"{type(obj).__name__}.{n} must be a positive integer, got {v!r}")
-
-
-def _nonneg_int(obj, *names: str) -> None:
-    for n in names:
-        v = getattr(obj, n)
-        if not isinstance(v, int) or isinstance(v, bool) or v < 0:
-            raise ConfigError(f"{type(obj).__name__}.{n} must be a non-negative integer, got {v!r}")
-
-
-def _positive_float(obj, *names: str) -> None:
-    for n in names:
-        v = getattr(obj, n)
-        if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v) or v <= 0:
-            raise ConfigError(f"{type(obj).__name__}.{n} must be a positive finite number, got {v!r}")
-
-
-def _in_range(obj, name: str, lo: float, hi: float, lo_open=False, hi_open=False) -> None:
-    v = getattr(obj, name)
-    ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-    ok = ok and (v > lo if lo_open else v >= lo) and (v < hi if hi_open else v <= hi)
-    if not ok:
-        lb, rb = ("(" if lo_open else "["), (")" if hi_open else "]")
-        raise ConfigError(f"{type(obj).__name__}.{name} must be in {lb}{lo}, {hi}{rb}, got {v!r}")
-
-
-def _hidden(obj, name: str) -> None:
-    v = getattr(obj, name)
-    if not isinstance(v, tuple) or not v or any(not isinstance(h, int) or isinstance(h, bool) or h <= 0 for h in v):
-        raise ConfigError(f"{type(obj).__name__}.{name} must be a non-empty tuple of positive layer widths, got {v!r}")
-
-
-def _check_common(cfg) -> None:
-    _hidden(cfg, "actor_hidden")
-    _hidden(cfg, "critic_hidden")
-    if cfg.activation not in ACTIVATIONS:
-        raise ConfigError(f"{type(cfg).__name__}.activation must be one of {', '.join(ACTIVATIONS)}; got {cfg.activation!r}")
-    if cfg.compute_dtype not in COMPUTE_DTYPES:
-        raise ConfigError(f"{type(cfg).__name__}.compute_dtype must be one of {', '.join(COMPUTE_DTYPES)}; "
-                          f"got {cfg.compute_dtype!r}")
-    _positive_float(cfg, "actor_lr", "critic_lr")
-    _in_range(cfg, "gamma", 0.0, 1.0)
-    _in_range(cfg, "tau", 0.0, 1.0, lo_open=True)
-
-
-def _check_gaussian_actor(cfg) -> None:
-    """The temperature and log-std fields shared by the tanh-Gaussian agents (TQC, SAC)."""
-    name = type(cfg).__name__
-    _positive_float(cfg, "alpha_lr", "init_alpha")
-    if cfg.target_entropy is not None and not math.isfinite(cfg.target_entropy):
-        raise ConfigError(f"{name}.target_entropy must be finite or None, got {cfg.target_entropy!r}")
-    if not cfg.log_std_min < cfg.log_std_max:
-        raise ConfigError(f"{name}.log_std_min ({cfg.log_std_min}) must be smaller than log_std_max ({cfg.log_std_max})")
-
-
-@dataclass(frozen=True)
-class AgentCommon:
-    """The fields every agent has: networks, learning rates, discount and target rate."""
-
-    actor_hidden: Tuple[int, ...] = (256, 256)
-    critic_hidden: Tuple[int, ...] = (256, 256)
-    activation: Activation = "relu"
-    critic_layer_norm: bool = False
-    """LayerNorm after each critic hidden layer (helps at large batch / high update ratios)."""
-    actor_lr: float = 3e-4
-    critic_lr: float = 3e-4
-    gamma: float = 0.99
-    tau: float = 0.005
-    """Polyak rate of the target critics."""
-    compute_dtype: ComputeDtype = "float32"
-    """The networks' matmuls and activations: float32, or bfloat16 with float32 params (flax dtype /
-    param_dtype); network outputs are cast back to float32, so losses, targets and optimiser steps stay float32."""
-
-    def __post_init__(self):
-        _check_common(self)
-
-
-@dataclass(frozen=True)
-class GaussianActorCommon(AgentCommon):
-    """The temperature and log-std fields of the tanh-Gaussian agents (TQC, SAC)."""
-
-    alpha_lr: float = 3e-4
-    init_alpha: float = 1.0
-    target_entropy: Optional[float] = None
-    """Entropy target of the temperature loss; None means -dim(A)."""
-    log_std_min: float = -20.0
-    log_std_max: float = 2.0
-
-    def __post_init__(self):
-        super().__post_init__()
-        _check_gaussian_actor(self)
-
-
-@dataclass(frozen=True)
-class TQCConfig(GaussianActorCommon):
-    """The TQC agent: networks, losses and optimisers."""
-
-    n_quantiles: int = 25
-    """N: atoms per critic."""
-    n_critics: int = 3
-    """N_c: critics in the ensemble."""
-    drop_per_critic: int = 2
-    """d: the largest d * N_c atoms of the pooled target are dropped."""
-    actor_drop_per_critic: int = 0
-    """Atoms per critic dropped from the actor's Q estimate (0 = mean of all atoms, the authors' code)."""
-    risk_alpha: float = 1.0
-    """CVaR level of the actor's objective, in (0, 1]: the actor maximises the mean of the lowest risk_alpha
-    fraction of the current critics' pooled atoms (`losses.cvar`) instead of their mean (risk-averse; the
-    entropy term is unchanged). 1.0 = the mean, the authors' code, bit-identical to it. Values below 1 need
-    actor_drop_per_critic = 0 (both select which atoms the actor sees)."""
-    kappa: float = 1.0
-    """Huber threshold of the quantile loss."""
-    truncation: Truncation = "sort"
-    """How the largest atoms are dropped (target and, with actor_drop_per_critic, actor): "sort" sorts the
-    pooled atoms and slices; "top_k" takes the smallest with jax.lax.top_k of the negated atoms (same values)."""
-
-    def __post_init__(self):
-        _positive_int(self, "n_quantiles", "n_critics")
-        _nonneg_int(self, "drop_per_critic", "actor_drop_per_critic")
-        for name in ("drop_per_critic", "actor_drop_per_critic"):
-            if getattr(self, name) >= self.n_quantiles:
-                raise ConfigError(
-                    f"TQCConfig.{name} must be smaller than n_quantiles={self.n_quantiles}, got {getattr(self, name)}"
-                )
-        if self.truncation not in TRUNCATIONS:
-            raise ConfigError(f"TQCConfig.truncation must be one of {', '.join(TRUNCATIONS)}; got {self.truncation!r}")
-        super().__post_init__()
-        _positive_float(self, "kappa")
-        _in_range(self, "risk_alpha", 0.0, 1.0, lo_open=True)
-        if self.risk_alpha != 1.0 and self.actor_drop_per_critic:
-            raise ConfigError(f"TQCConfig.risk_alpha={self.risk_alpha} < 1 does not combine with actor_drop_per_critic="
-                              f"{self.actor_drop_per_critic}; set one of them (risk_alpha 1 or actor_drop_per_critic 0)")
-
-
-@dataclass(frozen=True)
-class SACConfig(GaussianActorCommon):
-    """SAC: twin (or N) scalar critics, clipped double-Q (min) target, automatic temperature."""
-
-    n_critics: int = 2
-
-    def __post_init__(self):
-        _positive_int(self, "n_critics")
-        super().__post_init__()
-
-
-@dataclass(frozen=True)
-class DeterministicActorCommon(AgentCommon):
-    """The exploration noise of the deterministic-actor agents (TD3, DDPG)."""
-
-    exploration_noise: float = 0.1
-    """Std of the Gaussian noise added to actions while collecting data."""
-    log_std_min = -20.0  # not fields: the exported actor's unused log-std head is bounded like TQC's
-    log_std_max = 2.0
-
-    def __post_init__(self):
-        super().__post_init__()
-        _in_range(self, "exploration_noise", 0.0, 10.0)
-
-
-@dataclass(frozen=True)
-class DDPGConfig(DeterministicActorCommon):
-    """DDPG: deterministic actor, one scalar critic, Gaussian exploration noise, Polyak targets."""
-
-
-@dataclass(frozen=True)
-class TD3Config(DeterministicActorCommon):
-    """TD3: deterministic actor, twin critics with a min target, target policy smoothing, delayed actor."""
-
-    n_critics: int = 2
-    target_noise: float = 0.2
-    """Std of the target policy smoothing noise."""
-    target_noise_clip: float = 0.5
-    policy_delay: int = 2
-    """The actor and the targets are updated every policy_delay critic updates."""
-
-    def __post_init__(self):
-        _positive_int(self, "n_critics", "policy_delay")
-        super().__post_init__()
-        for name in ("target_noise", "target_noise_clip"):
-            _in_range(self, name, 0.0, 10.0)
 
 
 def algo_config_class(algo: str, what: str = "algo") -> type:
@@ -247,8 +53,8 @@ class BufferConfig:
     """Refuse to allocate a buffer larger than this fraction of the device memory that is free."""
 
     def __post_init__(self):
-        _positive_int(self, "capacity")
-        _in_range(self, "max_memory_fraction", 0.0, 1.0, lo_open=True)
+        positive_int(self, "capacity")
+        in_range(self, "max_memory_fraction", 0.0, 1.0, lo_open=True)
 
 
 @dataclass(frozen=True)
@@ -267,7 +73,7 @@ class HerConfig:
             raise ConfigError(f"HerConfig.strategy must be one of future, final, episode, none; got {self.strategy!r}")
         if self.episodes not in ("all", "finished"):
             raise ConfigError(f"HerConfig.episodes must be all or finished; got {self.episodes!r}")
-        _nonneg_int(self, "n_sampled_goal")
+        nonneg_int(self, "n_sampled_goal")
 
     @property
     def relabel_fraction(self) -> float:
@@ -285,7 +91,7 @@ class NormalizerConfig:
     """Floor of the standard deviation (HER baselines use 1e-2)."""
 
     def __post_init__(self):
-        _positive_float(self, "clip", "eps")
+        positive_float(self, "clip", "eps")
 
 
 @dataclass(frozen=True)
@@ -309,8 +115,8 @@ class LoopConfig:
     seed: int = 0
 
     def __post_init__(self):
-        _positive_int(self, "num_envs", "total_steps", "batch_size", "grad_updates_per_step", "steps_per_chunk", "num_eval_envs")
-        _nonneg_int(self, "learning_starts", "eval_every")
+        positive_int(self, "num_envs", "total_steps", "batch_size", "grad_updates_per_step", "steps_per_chunk", "num_eval_envs")
+        nonneg_int(self, "learning_starts", "eval_every")
         if not isinstance(self.seed, int) or isinstance(self.seed, bool) or not 0 <= self.seed <= MAX_SEED:
             raise ConfigError(f"LoopConfig.seed must be an integer in [0, {MAX_SEED}] (jax keys hold 32 bits of "
                               f"it), got {self.seed!r}")
@@ -329,8 +135,8 @@ class CheckpointConfig:
     host-env path, where the Gymnasium simulators are not saved, with new episodes: `tqc_jax.training.host_loop`)."""
 
     def __post_init__(self):
-        _nonneg_int(self, "every")
-        _positive_int(self, "keep")
+        nonneg_int(self, "every")
+        positive_int(self, "keep")
 
 
 @dataclass(frozen=True)
@@ -363,7 +169,7 @@ class TrainConfig:
 
     def __post_init__(self):
         if self.episode_length is not None:
-            _positive_int(self, "episode_length")
+            positive_int(self, "episode_length")
         cls = algo_config_class(self.algo, "TrainConfig.algo")
         if not isinstance(self.agent, cls):
             raise ConfigError(

@@ -60,6 +60,43 @@ def truncated_target_atoms(next_atoms: jax.Array, drop_per_critic: int, method: 
     return jnp.sort(pooled, axis=-1)[:, :kept]
 
 
+def truncation_mask(n_critics: int, n_atoms: int, drop_per_critic) -> jax.Array:
+    """(C N,) bool: True for the C (N - d) smallest of the C N sorted pooled atoms, the ones
+    `truncated_target_atoms` keeps. `drop_per_critic` may be a traced integer (a hyperparameter that varies over
+    the runs of one vmapped program): the mask has the same shape for every d, the slice does not."""
+    return jnp.arange(n_critics * n_atoms) < n_critics * (n_atoms - drop_per_critic)
+
+
+def sorted_pooled_atoms(next_atoms: jax.Array) -> jax.Array:
+    """next_atoms (B, C, N) -> all C N atoms of all critics, sorted ascending: (B, C N). With
+    `truncation_mask` this is `truncated_target_atoms` as a mask: the kept atoms are the same values at the
+    same positions, the dropped ones stay in place (to be masked out of the loss and the statistics)."""
+    b, c, n = next_atoms.shape
+    return jnp.sort(next_atoms.reshape(b, c * n), axis=-1)
+
+
+def masked_quantile_huber_loss(pred: jax.Array, target: jax.Array, mask: jax.Array, kappa: float = 1.0) -> jax.Array:
+    """`quantile_huber_loss` over the target atoms where `mask` (M,) is True: the mean over every (batch, critic,
+    quantile, kept target) quadruple. With the mask of `truncation_mask` and the target of `sorted_pooled_atoms`
+    it is the loss of the sliced target, up to float rounding (a sum over M masked terms instead of the kept
+    ones: the same terms, summed in another order)."""
+    if pred.ndim != 3 or target.ndim != 2 or pred.shape[0] != target.shape[0] or mask.shape != target.shape[-1:]:
+        raise ValueError(f"masked_quantile_huber_loss wants pred (B, C, N), target (B, M) and mask (M,); got "
+                         f"{pred.shape}, {target.shape} and {mask.shape}")
+    target = jax.lax.stop_gradient(target)
+    tau = quantile_midpoints(pred.shape[-1], pred.dtype)
+    delta = target[:, None, None, :] - pred[:, :, :, None]  # (B, C, N, M)
+    weight = jnp.abs(tau[None, None, :, None] - (delta < 0).astype(pred.dtype))
+    terms = jnp.where(mask[None, None, None, :], weight * huber(delta, kappa), 0.0)
+    count = pred.shape[0] * pred.shape[1] * pred.shape[2] * jnp.sum(mask)
+    return jnp.sum(terms) / count.astype(pred.dtype)
+
+
+def masked_mean(x: jax.Array, mask: jax.Array) -> jax.Array:
+    """The mean of x (B, M) over the entries where `mask` (M,) is True."""
+    return jnp.sum(jnp.where(mask, x, 0.0)) / (x.shape[0] * jnp.sum(mask)).astype(x.dtype)
+
+
 def critic_target(
     reward: jax.Array,
     terminated: jax.Array,

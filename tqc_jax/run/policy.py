@@ -1,23 +1,27 @@
 """Exported policies: the deterministic actor as NumPy arrays, and a pure-NumPy loader that runs anywhere.
 
-`export_policy(loop, agent_state, path)` writes
+`export_policy(loop, agent_state, path)` writes what the agent's network factory declares for its actor
+(`agent.networks.export_actor`, `tqc_jax.agents.networks`):
 
 * ``actor.npz``: the actor's params as flat arrays named by their flax path ("params/MLP_0/Dense_0/kernel"),
 * ``normalizer.npz``: the input normaliser (mean, std, clip, enabled),
 * ``config.json``: the env name, the observation layout (flat, or goal with the key order
-  [observation, desired_goal] and their sizes), the action size, the actor's layers and activation,
-  the log-std bounds, the dtype the actor computed in while training (``actor.compute_dtype``) and the
-  one the loader computes in (``actor.inference_dtype``, always float32), the full `TrainConfig` dict and
-  the package versions.
+  [observation, desired_goal] and their sizes), the action size, the actor's entry (``actor``), the full
+  `TrainConfig` dict and the package versions. For the built-in actor (a `TanhGaussianActor` MLP, kind
+  "tanh_gaussian_mlp", the entry carries no "kind") the entry is its layers and activation, the log-std
+  bounds, the dtype the actor computed in while training (``actor.compute_dtype``) and the one the loader
+  computes in (``actor.inference_dtype``, always float32). Another factory's actor is written with its own
+  entry, whose "kind" names it.
 
-`load_policy(path)` returns a `Policy`: ``policy(obs) -> action`` for a NumPy array or a
-Gymnasium-style dict observation, batched or not, computed as tanh(mean) of the actor MLP in NumPy
+`load_policy(path)` (for the kinds of `NUMPY_ACTOR_KINDS`; any other is refused in one line, and
+`read_actor_params(path)` gives its params to run with its factory's inference function) returns a
+`Policy`: ``policy(obs) -> action`` for a NumPy array or a Gymnasium-style dict observation, batched or not, computed as tanh(mean) of the actor MLP in NumPy
 float32. An actor trained with ``--agent.compute-dtype bfloat16`` (float32 params, bfloat16 matmuls and
 activations) therefore runs in float32 here: its actions differ from the training-time ones by the
 bfloat16 rounding (8 significand bits: differences of the order of a percent in the pre-tanh mean);
-`Policy.trained_compute_dtype` says which it was, and its repr says so. This module imports only the standard library and NumPy at load time (the exporter touches the
-loop's objects, and the Gymnasium wrapper imports gymnasium when it is first used), so the file can
-be copied next to an exported policy and used where neither JAX nor this package is installed.
+`Policy.trained_compute_dtype` says which it was, and its repr says so. This module imports only the
+standard library and NumPy at load time (the exporter touches the loop's objects, and the Gymnasium
+wrapper imports gymnasium when it is first used), so the file can be copied next to an exported policy and used where neither JAX nor this package is installed.
 """
 
 from __future__ import annotations
@@ -35,6 +39,9 @@ import numpy as np
 
 EXPORT_FORMAT = 1
 INFERENCE_DTYPE = "float32"
+TANH_GAUSSIAN_MLP = "tanh_gaussian_mlp"  # the built-in actor's kind (`tqc_jax.agents.networks`)
+NUMPY_ACTOR_KINDS = (TANH_GAUSSIAN_MLP,)
+"""The actor kinds this loader runs (an export's config.json "actor"."kind"; absent means the built-in one)."""
 GOAL_KEYS = ("observation", "desired_goal")
 _FILES = ("actor.npz", "normalizer.npz", "config.json")
 
@@ -55,16 +62,25 @@ def _flatten_params(tree: Mapping, prefix: Tuple[str, ...] = ()) -> Dict[str, np
     return out
 
 
-def _actor_layers(flat: Dict[str, np.ndarray], n_hidden: int) -> List[str]:
-    """The actor's Dense layers in order, checked against `TanhGaussianActor`'s MLP(hidden, 2 * A)."""
-    layers = [f"params/MLP_0/Dense_{i}" for i in range(n_hidden + 1)]
+def _check_tanh_gaussian_mlp(flat: Dict[str, np.ndarray], actor: Dict[str, Any], obs_size: int,
+                             action_size: int) -> None:
+    """The export of a TanhGaussianActor MLP: its Dense layers are exactly `actor["layers"]`, the first takes the
+    env's flat observation and the last gives the mean and log-std of every action."""
+    layers = list(actor["layers"])
     expected = {f"{l}/{p}" for l in layers for p in ("kernel", "bias")}
     if set(flat) != expected:
-        raise PolicyError(
-            f"the actor params are not a TanhGaussianActor MLP with {n_hidden} hidden layers: "
-            f"got {sorted(flat)}"
-        )
-    return layers
+        raise PolicyError(f"the actor params are not a TanhGaussianActor MLP with {len(layers) - 1} hidden layers: "
+                          f"got {sorted(flat)}")
+    in_size = flat[f"{layers[0]}/kernel"].shape[0]
+    out_size = flat[f"{layers[-1]}/kernel"].shape[1]
+    if in_size != obs_size or out_size != 2 * action_size:
+        raise PolicyError(f"actor maps {in_size} -> {out_size} but the env has obs size {obs_size} and "
+                          f"action size {action_size}")
+
+
+def actor_kind(actor: Mapping[str, Any]) -> str:
+    """The kind of an exported actor (config.json's "actor" entry): its "kind", or the built-in one."""
+    return str(actor.get("kind", TANH_GAUSSIAN_MLP))
 
 
 def _obs_layout(obs_example) -> Dict[str, Any]:
@@ -82,28 +98,17 @@ def _obs_layout(obs_example) -> Dict[str, Any]:
 
 def export_policy(loop, agent_state, path, overwrite: bool = False) -> Path:
     """Writes the deterministic policy of `agent_state` (an agent state of the `tqc_jax.training.loop.Loop` `loop`, e.g.
-    `program.loop`) to the folder `path`.
+    `program.loop`) to the folder `path`: what the agent's network factory declares for its actor
+    (`agent.networks.export_actor`, `tqc_jax.agents.networks`), checked here as the NumPy loader will read it
+    where it is a kind the loader runs (`NUMPY_ACTOR_KINDS`).
 
     The folder is written beside `path` first and renamed into place, so a reader never sees half an
     export. An existing non-empty `path` raises `FileExistsError` unless `overwrite=True`."""
-    import dataclasses
-
-    from tqc_platform import package_versions
-
     path = Path(path).expanduser().absolute()
     if path.exists() and not (path.is_dir() and not any(path.iterdir())):
         if not overwrite:
             raise FileExistsError(f"policy export {path} already exists (pass overwrite=True to replace it)")
-    cfg = loop.cfg
-    acfg = loop.agent.cfg
-    flat = _flatten_params(agent_state.actor_params)
-    layers = _actor_layers(flat, len(acfg.actor_hidden))
-    layout = _obs_layout(loop.obs_example)
-    in_size = flat[f"{layers[0]}/kernel"].shape[0]
-    out_size = flat[f"{layers[-1]}/kernel"].shape[1]
-    if in_size != layout["size"] or out_size != 2 * loop.action_size:
-        raise PolicyError(f"actor maps {in_size} -> {out_size} but the env has obs size {layout['size']} and "
-                          f"action size {loop.action_size}")
+    flat, actor, layout = _actor_export(loop, agent_state)
     norm = agent_state.obs_norm
     normalizer = {
         "mean": np.asarray(norm.mean, np.float32),
@@ -111,27 +116,47 @@ def export_policy(loop, agent_state, path, overwrite: bool = False) -> Path:
         "clip": np.asarray(norm.clip, np.float32),
         "enabled": np.asarray(bool(norm.enabled)),
     }
-    config = {
+    _write_export(path, flat, normalizer, _export_config(loop, agent_state, actor, layout))
+    return path
+
+
+def _actor_export(loop, agent_state) -> Tuple[Dict[str, np.ndarray], Dict[str, Any], Dict[str, Any]]:
+    """(actor.npz's arrays, config.json's "actor" entry, the observation layout) of the loop's agent."""
+    networks = getattr(loop.agent, "networks", None)
+    if networks is None or not hasattr(networks, "export_actor"):
+        raise PolicyError(f"the {loop.cfg.algo} agent names no network factory with an actor export (agent.networks."
+                          "export_actor, see tqc_jax.agents.networks); train with --log.no-export-policy")
+    params, actor = networks.export_actor(agent_state.actor_params)
+    flat, actor = _flatten_params(params), dict(actor)
+    layout = _obs_layout(loop.obs_example)
+    if actor_kind(actor) in NUMPY_ACTOR_KINDS:  # the loader's checks, at export time
+        _check_tanh_gaussian_mlp(flat, actor, layout["size"], int(loop.action_size))
+        actor["inference_dtype"] = INFERENCE_DTYPE
+    return flat, actor, layout
+
+
+def _export_config(loop, agent_state, actor: Dict[str, Any], layout: Dict[str, Any]) -> Dict[str, Any]:
+    import dataclasses
+
+    from tqc_platform import package_versions
+
+    cfg = loop.cfg
+    return {
         "format": EXPORT_FORMAT,
         "env": cfg.env,
         "env_name": getattr(loop.env, "name", cfg.env),
         "obs_layout": layout,
         "action_size": int(loop.action_size),
-        "actor": {
-            "hidden": [int(h) for h in acfg.actor_hidden],
-            "activation": acfg.activation,
-            "layers": layers,
-            "log_std_min": float(acfg.log_std_min),
-            "log_std_max": float(acfg.log_std_max),
-            "deterministic_action": "tanh(mean)",
-            "compute_dtype": str(getattr(acfg, "compute_dtype", "float32")),
-            "inference_dtype": INFERENCE_DTYPE,
-        },
+        "actor": actor,
         "train_config": dataclasses.asdict(cfg),
         "agent_step": int(np.asarray(agent_state.step)),
         "versions": package_versions(),
     }
 
+
+def _write_export(path: Path, flat: Dict[str, np.ndarray], normalizer: Dict[str, np.ndarray],
+                  config: Dict[str, Any]) -> None:
+    """The three files, written in a folder beside `path` and renamed into place."""
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.tmp-", dir=path.parent))
     try:
@@ -148,7 +173,6 @@ def export_policy(loop, agent_state, path, overwrite: bool = False) -> Path:
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    return path
 
 
 # ----------------------------------------------------------------------------------------- inference
@@ -266,9 +290,7 @@ def _read_npz(file: Path) -> Dict[str, np.ndarray]:
         raise PolicyError(f"{file} is damaged: {type(e).__name__}: {e}") from None
 
 
-def load_policy(path) -> Policy:
-    """Loads an export written by `export_policy`. Raises `PolicyError` naming the bad file or value."""
-    path = Path(path).expanduser()
+def _read_config(path: Path) -> Dict[str, Any]:
     if not path.is_dir():
         raise PolicyError(f"policy export {path} does not exist or is not a folder")
     cfg_file = path / "config.json"
@@ -276,6 +298,23 @@ def load_policy(path) -> Policy:
         raise PolicyError(f"policy export is incomplete: {cfg_file} is missing")
     try:
         config = json.loads(cfg_file.read_text())
+    except ValueError as e:
+        raise PolicyError(f"{cfg_file} is damaged: {type(e).__name__}: {e}") from None
+    actor = config.get("actor") if isinstance(config, dict) else None
+    if isinstance(actor, dict) and actor_kind(actor) not in NUMPY_ACTOR_KINDS:
+        raise PolicyError(f"{cfg_file}: the NumPy loader runs actors of kind {', '.join(NUMPY_ACTOR_KINDS)}, this "
+                          f"export's is {actor_kind(actor)!r}: read its params with read_actor_params(path) and run "
+                          "them with its network factory's inference function")
+    return config
+
+
+def load_policy(path) -> Policy:
+    """Loads an export written by `export_policy` of an actor this loader runs (`NUMPY_ACTOR_KINDS`). Raises
+    `PolicyError` naming the bad file or value (or the actor kind it cannot run)."""
+    path = Path(path).expanduser()
+    config = _read_config(path)
+    cfg_file = path / "config.json"
+    try:
         layout = config["obs_layout"]
         actor = config["actor"]
         action_size = int(config["action_size"])
@@ -290,34 +329,60 @@ def load_policy(path) -> Policy:
         raise PolicyError(f"{cfg_file}: unknown activation {activation!r}; valid: {', '.join(NUMPY_ACTIVATIONS)}")
     if layout.get("kind") == "goal" and sum(layout.get("sizes", [])) != obs_size:
         raise PolicyError(f"{cfg_file}: goal layout sizes {layout.get('sizes')} do not add up to {obs_size}")
+    weights = _read_weights(path / "actor.npz", layers, obs_size, action_size)
+    mean, std, clip, enabled = _read_normalizer(path / "normalizer.npz", obs_size)
+    return Policy(path, config, weights, mean, std, clip, enabled)
 
-    arrays = _read_npz(path / "actor.npz")
+
+def _read_weights(file: Path, layers: List[str], obs_size: int, action_size: int) -> List[Tuple[np.ndarray, np.ndarray]]:
+    """The (kernel, bias) pairs of a TanhGaussianActor MLP's layers, their shapes checked."""
+    arrays = _read_npz(file)
     weights = []
     width = obs_size
     for layer in layers:
         try:
             w, b = arrays[f"{layer}/kernel"].astype(np.float32), arrays[f"{layer}/bias"].astype(np.float32)
         except KeyError as e:
-            raise PolicyError(f"{path / 'actor.npz'} lacks {e.args[0]}") from None
+            raise PolicyError(f"{file} lacks {e.args[0]}") from None
         if w.ndim != 2 or w.shape[0] != width or b.shape != (w.shape[1],):
-            raise PolicyError(f"{path / 'actor.npz'}: {layer} has kernel {w.shape} and bias {b.shape}, "
+            raise PolicyError(f"{file}: {layer} has kernel {w.shape} and bias {b.shape}, "
                               f"expected a kernel ({width}, n) and bias (n,)")
         weights.append((w, b))
         width = w.shape[1]
     if width != 2 * action_size:
-        raise PolicyError(f"{path / 'actor.npz'}: the last layer has {width} outputs, expected 2 x {action_size}")
+        raise PolicyError(f"{file}: the last layer has {width} outputs, expected 2 x {action_size}")
+    return weights
 
-    norm = _read_npz(path / "normalizer.npz")
+
+def _read_normalizer(file: Path, obs_size: int) -> Tuple[np.ndarray, np.ndarray, float, bool]:
+    norm = _read_npz(file)
     try:
         mean, std = norm["mean"].astype(np.float32), norm["std"].astype(np.float32)
         clip, enabled = float(norm["clip"]), bool(norm["enabled"])
     except KeyError as e:
-        raise PolicyError(f"{path / 'normalizer.npz'} lacks {e.args[0]}") from None
+        raise PolicyError(f"{file} lacks {e.args[0]}") from None
     if mean.shape != (obs_size,) or std.shape != (obs_size,):
-        raise PolicyError(f"{path / 'normalizer.npz'}: mean {mean.shape} / std {std.shape}, expected ({obs_size},)")
+        raise PolicyError(f"{file}: mean {mean.shape} / std {std.shape}, expected ({obs_size},)")
     if enabled and not (np.all(np.isfinite(std)) and np.all(std > 0) and np.all(np.isfinite(mean))):
-        raise PolicyError(f"{path / 'normalizer.npz'}: mean/std hold non-finite or non-positive values")
-    return Policy(path, config, weights, mean, std, clip, enabled)
+        raise PolicyError(f"{file}: mean/std hold non-finite or non-positive values")
+    return mean, std, clip, enabled
+
+
+def read_actor_params(path) -> Dict[str, Any]:
+    """The exported actor's params as the nested dict the agent's actor module takes (actor.npz's arrays, by their
+    flax path), for an actor of any kind: `networks.inference(read_actor_params(path), normalised_obs)` runs it
+    with its network factory's inference function (`tqc_jax.agents.networks`), e.g. one the NumPy loader cannot."""
+    path = Path(path).expanduser()
+    if not path.is_dir():
+        raise PolicyError(f"policy export {path} does not exist or is not a folder")
+    tree: Dict[str, Any] = {}
+    for name, value in _read_npz(path / "actor.npz").items():
+        *parents, leaf = name.split("/")
+        node = tree
+        for p in parents:
+            node = node.setdefault(p, {})
+        node[leaf] = value
+    return tree
 
 
 # -------------------------------------------------------------------------------------- gymnasium

@@ -12,6 +12,7 @@ from typing import Dict
 import jax
 import jax.numpy as jnp
 
+from tqc_jax.agents.networks import tanh_gaussian_networks
 from tqc_jax.core import losses
 from tqc_jax.agents.common import scalar_q
 from tqc_jax.agents.gaussian import GaussianAgent, GaussianAgentState
@@ -22,9 +23,10 @@ class SACState(GaussianAgentState):
 
 
 class SAC(GaussianAgent):
-    """SAC; see the module docstring. `cfg` is a `tqc_jax.config.SACConfig`."""
+    """SAC; see the module docstring. `cfg` is a `tqc_jax.agents.sac.config.SACConfig`."""
 
     state_class = SACState
+    network_factory = staticmethod(tanh_gaussian_networks)  # a TanhGaussianActor and one-output critics
 
     @staticmethod
     def critic_outputs(cfg) -> int:
@@ -41,7 +43,7 @@ class SAC(GaussianAgent):
 
     def critic_target(self, state, batch, next_obs, next_action, next_log_prob, alpha):
         next_q = self.q_values(state.target_critic_params, next_obs, next_action)
-        return losses.min_q_target(batch.reward, batch.terminated, next_q, next_log_prob, alpha, self.cfg.gamma)
+        return losses.min_q_target(batch.reward, batch.terminated, next_q, next_log_prob, alpha, self.hparam("gamma"))
 
     def critic_loss(self, critic_params, obs, action, target):
         q = self.q_values(critic_params, obs, action)

@@ -7,8 +7,9 @@ and checkpoints as TQC.
   the target actor and critics move toward the new networks by Polyak averaging.
 * DDPG: one critic, no target smoothing and no delay: y = r + gamma (1 - terminated) Q'(s', mu'(s')).
 
-The actor is TQC's `TanhGaussianActor` with tanh(mean) as the deterministic action (its log-std head is
-unused), so policy export and `load_policy` work unchanged; exploration adds N(0, exploration_noise).
+The actor is the built-in network factory's `TanhGaussianActor` (`tqc_jax.agents.networks`) with tanh(mean) as
+the deterministic action (its log-std head is unused), so policy export and `load_policy` work unchanged;
+exploration adds N(0, exploration_noise).
 """
 
 from __future__ import annotations
@@ -17,11 +18,11 @@ from typing import Any, Dict
 
 import jax
 import jax.numpy as jnp
-import optax
 from flax import struct
 
+from tqc_jax.agents.networks import tanh_gaussian_networks
 from tqc_jax.core import losses
-from tqc_jax.agents.common import ActorCritic, Batch, mean_over_devices, optimiser_step, own_copy, scalar_q
+from tqc_jax.agents.common import ActorCritic, Batch, mean_over_devices, optimiser_step, own_copy, polyak, scalar_q
 from tqc_jax.core.normalizer import RunningNorm
 
 
@@ -37,10 +38,11 @@ class DeterministicState(struct.PyTreeNode):
 
 
 class TD3(ActorCritic):
-    """TD3; `cfg` is a `tqc_jax.config.TD3Config`. DDPG is the special case of one critic, no smoothing and no
-    delay (`DDPG` overrides `n_critics`, `smoothing` and `delay`)."""
+    """TD3; `cfg` is a `tqc_jax.agents.td3.config.TD3Config`. DDPG is the special case of one critic, no smoothing
+    and no delay (`DDPG` overrides `n_critics`, `smoothing` and `delay`)."""
 
     METRICS = ("critic_loss", "actor_loss", "q_mean", "target_mean")
+    network_factory = staticmethod(tanh_gaussian_networks)  # tanh(mean) of a TanhGaussianActor is mu(s)
 
     def __init__(self, cfg, obs_size: int, action_size: int, axis_name: str | None = None):
         super().__init__(cfg, obs_size, action_size, self.n_critics(cfg), 1, axis_name)
@@ -96,7 +98,7 @@ class TD3(ActorCritic):
         if sigma > 0:
             next_a = losses.smoothed_target_action(next_a, sigma * jax.random.normal(key, next_a.shape), clip)
         next_q = self.q_values(state.target_critic_params, next_obs, next_a)
-        target = losses.min_q_target(batch.reward, batch.terminated, next_q, None, 0.0, cfg.gamma)
+        target = losses.min_q_target(batch.reward, batch.terminated, next_q, None, 0.0, self.hparam("gamma"))
 
         def critic_loss_fn(p):
             q = self.q_values(p, obs, batch.action)
@@ -115,14 +117,14 @@ class TD3(ActorCritic):
             return jax.tree_util.tree_map(lambda n, o: jnp.where(delayed, n, o), new, old)
 
         actor_params = pick(actor_new, state.actor_params)
+        rates = self.polyak_rates()
         new = state.replace(
             actor_params=actor_params,
             actor_opt=pick(actor_opt_new, state.actor_opt),
             critic_params=critic_params,
             critic_opt=critic_opt,
-            target_actor_params=pick(optax.incremental_update(actor_params, state.target_actor_params, cfg.tau),
-                                     state.target_actor_params),
-            target_critic_params=pick(optax.incremental_update(critic_params, state.target_critic_params, cfg.tau),
+            target_actor_params=pick(polyak(actor_params, state.target_actor_params, *rates), state.target_actor_params),
+            target_critic_params=pick(polyak(critic_params, state.target_critic_params, *rates),
                                       state.target_critic_params),
             step=state.step + 1,
         )
@@ -131,7 +133,7 @@ class TD3(ActorCritic):
 
 
 class DDPG(TD3):
-    """DDPG; `cfg` is a `tqc_jax.config.DDPGConfig`."""
+    """DDPG; `cfg` is a `tqc_jax.agents.td3.config.DDPGConfig`."""
 
     def n_critics(self, cfg) -> int:
         return 1
