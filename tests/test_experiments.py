@@ -221,3 +221,25 @@ def test_grid_cli_dry_run_and_bad_env(capsys):
     assert "3 cells x 3 seeds" in out and "tqc N=25 d=0 Nc=3" in out and "  sac" in out
     assert main(["--env", "hopr", "--dry-run"]) == 2
     assert "unknown env 'hopr'" in capsys.readouterr().err
+
+
+def test_grid_prints_its_gpu_time_estimate(capsys):
+    """The estimate from one run's measured env steps/s (tqc_jax/experiments/rates.py): ant's 5M env steps per run
+    round up to 5,017,600 (whole chunks of 100 vector steps x 1024 envs); TQC at 93,688 env steps/s on the H200, 5
+    seeds: 5 x 5,017,600 / 93,688 = 267.8 s = 4.5 min; SAC on the H100 has no rate."""
+    from tqc_jax.experiments.grid import main
+
+    assert main(["--env", "ant", "--algos", "tqc", "sac", "--num-seeds", "5", "--total-steps", "5000000",
+                 "--dry-run"]) == 0
+    out = capsys.readouterr().out
+    assert "  tqc N=25 d=2 Nc=3: 5 runs x 5,017,600 env steps: H100 3.8 min, H200 4.5 min" in out
+    assert "  sac: 5 runs x 5,017,600 env steps: H200 3.1 min" in out
+    assert "  total on H100: 3.8 min + 1 unmeasured program(s)" in out and "  total on H200: 7.6 min" in out
+    assert main(["--env", "walker2d", "--algos", "tqc", "--drop-per-critic", "0", "1", "2", "3", "5", "--num-seeds",
+                 "5", "--vmap-values", "--total-steps", "1000000", "--dry-run"]) == 0
+    out = capsys.readouterr().out
+    # main-first: the preset's d = 2 leads the group.
+    assert ("  tqc N=25 d=2 Nc=3 | tqc N=25 d=0 Nc=3 | tqc N=25 d=1 Nc=3 | tqc N=25 d=3 Nc=3 | tqc N=25 d=5 Nc=3  "
+            "(one vmapped program)") in out
+    assert "25 runs x 1,024,000 env steps: unmeasured (no rate for this task and algorithm)" in out
+    assert "  total on H200: unmeasured (1 program(s) without a rate)" in out

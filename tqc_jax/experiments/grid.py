@@ -69,8 +69,13 @@ class GridConfig:
     """Env steps between a cell's checkpoints (0: when it stops, and at its end)."""
     checkpoint_buffer: bool = True
     """Keep the replay buffers in the cells' checkpoints (an exact resume; off: resume with empty buffers)."""
+    vmap_values: bool = False
+    """Train cells that differ only in hyperparameter values (learning rates, tau, gamma, TQC's d; not N or N_c,
+    which change shapes) as ONE vmapped program of cells x seeds (`programs.HParamTrainer`); each cell keeps its own
+    run directory. Off: each cell is its own program of K vmapped seeds."""
     dry_run: bool = False
-    """Only validate and list the cells (with their env steps and seeds), then exit."""
+    """Only validate and list the cells (with their env steps and seeds, their programs and the GPU time estimate),
+    then exit."""
 
     def __post_init__(self):
         if not self.algos:
@@ -182,30 +187,32 @@ def cell_state(grid: GridConfig, cell: Cell) -> str:
     return "broken"
 
 
-def run_cell(cell: Cell, grid: GridConfig, log=print, deadline: Optional[float] = None,
-             clock: Callable[[], float] = time.monotonic) -> Optional[Dict[str, Any]]:
-    """Trains (or resumes) one cell's K seeds in its run directory; returns its results entry, or None when the
-    grid's time budget stopped it first (its checkpoint is kept; the next call resumes it). The budget is checked
-    after every chunk: `clock() > deadline` stops the cell there."""
-    from tqc_jax.analysis.overestimation import BiasProbe
-    from tqc_jax.run.build import build_program
+def cell_spec(cell: Cell, grid: GridConfig, state: str):
+    """The `RunSpec` of a cell in its state ('new' or 'partial', from `cell_state`)."""
     from tqc_jax.run.spec import RunSpec
-    from tqc_jax.run.training_run import train_spec
 
-    t0 = time.monotonic()
-    state = cell_state(grid, cell)
     if state == "broken":
         raise ConfigError(f"grid cell {cell.label!r}: {cell_dir(grid, cell)} holds a run without a checkpoint or "
                           "summary (stopped before its first checkpoint); delete that directory to run the cell again")
-    spec = RunSpec(cfg=cell.cfg, run_dir=cell_dir(grid, cell), resume=state == "partial", num_seeds=grid.num_seeds,
+    return RunSpec(cfg=cell.cfg, run_dir=cell_dir(grid, cell), resume=state == "partial", num_seeds=grid.num_seeds,
                    checkpoint=CheckpointConfig(every=grid.checkpoint_every, save_buffer=grid.checkpoint_buffer),
                    log=LogConfig(tensorboard=False, progress_bar=False, export_policy=True), handle_sigint=False)
-    if state == "partial":
-        log(f"[{cell.label}] resuming from its checkpoint in {spec.run_dir}")
-    program = build_program(spec)  # built here: the probe needs its loop and seeds
-    probe = BiasProbe(program, grid.bias_episodes, grid.tail_tol) if grid.overestimation else None
+
+
+def bias_probe(grid: GridConfig, program):
+    """The grid's critic-bias probe of `program`'s runs, or None without `overestimation`."""
+    from tqc_jax.analysis.overestimation import BiasProbe
+
+    return BiasProbe(program, grid.bias_episodes, grid.tail_tol) if grid.overestimation else None
+
+
+def cell_hook(cell: Cell, grid: GridConfig, program, log, stop: Callable[[int], bool], t0: float, stopped: dict,
+              probe=None):
+    """The per-chunk hook of a cell's run: its evaluation line (and the bias statistics of `probe`, default
+    `bias_probe(grid, program)`, added to the metrics), and the grid's time budget: `stop(step)` True stops the run
+    there (`stopped["by_budget"]` set)."""
+    probe = bias_probe(grid, program) if probe is None else probe
     metric = program.loop.main_metric
-    stopped = {"by_budget": False}
 
     def hook(carry, step, ms):
         from tqc_jax.training.driver import has_eval
@@ -220,17 +227,144 @@ def run_cell(cell: Cell, grid: GridConfig, log=print, deadline: Optional[float] 
                 if "soft_bias_mean" in stats[0]:
                     line += " | soft " + " ".join(f"{st['soft_bias_mean']:.2f}" for st in stats)
             log(line + f" | {time.monotonic() - t0:.0f} s")
-        if deadline is not None and clock() > deadline:
+        if stop(step):
             stopped["by_budget"] = True
             return True
         return False
 
+    return hook
+
+
+def run_cell(cell: Cell, grid: GridConfig, log=print, deadline: Optional[float] = None,
+             clock: Callable[[], float] = time.monotonic) -> Optional[Dict[str, Any]]:
+    """Trains (or resumes) one cell's K seeds in its run directory; returns its results entry, or None when the
+    grid's time budget stopped it first (its checkpoint is kept; the next call resumes it). The budget is checked
+    after every chunk: `clock() > deadline` stops the cell there."""
+    from tqc_jax.run.build import build_program
+    from tqc_jax.run.training_run import train_spec
+
+    t0 = time.monotonic()
+    state = cell_state(grid, cell)
+    spec = cell_spec(cell, grid, state)
+    if state == "partial":
+        log(f"[{cell.label}] resuming from its checkpoint in {spec.run_dir}")
+    program = build_program(spec)  # built here: the probe needs its loop and seeds
+    stopped = {"by_budget": False}
+    hook = cell_hook(cell, grid, program, log, lambda step: deadline is not None and clock() > deadline, t0, stopped)
     result = train_spec(spec, hooks=[hook], say=lambda line: None, program=program)
     if stopped["by_budget"] and result.summary.get("env_steps", 0) < program.loop.total_env_steps:
         log(f"[{cell.label}] stopped by the grid's time budget at env step {result.summary['env_steps']:,}; "
             "the next call resumes it")
         return None
     return cell_entry(cell, grid, result.histories, result.program, time.monotonic() - t0)
+
+
+def run_group(group: List[Cell], grid: GridConfig, log=print, deadline: Optional[float] = None,
+              clock: Callable[[], float] = time.monotonic) -> Optional[List[Dict[str, Any]]]:
+    """Trains (or resumes) cells that differ only in hyperparameter values (`value_groups`) as ONE vmapped program
+    of G x K runs (`tqc_jax.training.programs.HParamTrainer`), each cell in its own run directory, as `run_cell`
+    would write it (`tqc_jax.experiments.lockstep`). Returns their entries, or None when the budget stopped them
+    (all after the same chunk; each keeps its checkpoint, the next call resumes them together)."""
+    import copy
+
+    from tqc_jax.experiments.lockstep import CellView, Lockstep, SharedDecision, run_in_lockstep
+    from tqc_jax.run.training_run import train_spec
+    from tqc_jax.training.loop import Loop, make_agent
+    from tqc_jax.training.programs import HParamTrainer
+
+    t0 = time.monotonic()
+    states = [cell_state(grid, c) for c in group]
+    specs = [cell_spec(c, grid, st) for c, st in zip(group, states)]
+    base = Loop(group[0].cfg)
+    lockstep = Lockstep(HParamTrainer(base, [c.cfg.agent for c in group], grid.num_seeds))
+    log(f"[{' | '.join(c.label for c in group)}] one program: {lockstep.group.describe()}"
+        + (", resuming from their checkpoints" if states[0] == "partial" else ""))
+    decide = SharedDecision(lockstep, lambda step: deadline is not None and clock() > deadline)
+    stopped = {"by_budget": False}
+    jobs, probes = [], {}
+    for g, (cell, spec) in enumerate(zip(group, specs)):
+        loop = copy.copy(base)  # the cell's config and agent, for the files its run writes
+        loop.cfg, loop.agent = cell.cfg, make_agent(cell.cfg, base.obs_size, base.action_size)
+        view = CellView(lockstep, g, loop)
+        if cell.cfg.agent.gamma not in probes:  # one probe (one compile) per gamma: it reads nothing else that varies
+            probes[cell.cfg.agent.gamma] = bias_probe(grid, view)
+        hook = cell_hook(cell, grid, view, log, decide, t0, stopped, probes[cell.cfg.agent.gamma])
+        jobs.append(lambda spec=spec, hook=hook, view=view: train_spec(spec, hooks=[hook], say=lambda line: None,
+                                                                        program=view))
+    results = run_in_lockstep(lockstep, jobs)
+    steps = results[0].summary.get("env_steps", 0)
+    if stopped["by_budget"] and steps < base.total_env_steps:
+        log(f"[{' | '.join(c.label for c in group)}] stopped by the grid's time budget at env step {steps:,}; "
+            "the next call resumes them")
+        return None
+    wall = time.monotonic() - t0
+    return [cell_entry(c, grid, r.histories, r.program, wall) for c, r in zip(group, results)]
+
+
+def train_cells(group: List[Cell], grid: GridConfig, log, deadline: Optional[float],
+                clock: Callable[[], float]) -> Optional[List[Dict[str, Any]]]:
+    """The entries of a group of cells trained (`run_group`, or `run_cell` for one), or None if stopped by the budget."""
+    if len(group) > 1:
+        return run_group(group, grid, log, deadline, clock)
+    entry = run_cell(group[0], grid, log, deadline, clock)
+    return None if entry is None else [entry]
+
+
+def value_key(cfg: TrainConfig) -> str:
+    """What a cell's program depends on besides its hyperparameter values: its config without the agent's
+    `HPARAMS` (learning rates, tau, gamma, TQC's d), as a string. Cells of equal keys differ only in values, not
+    shapes, and can train as one vmapped program; an agent without `HPARAMS` has no values to vary."""
+    import json
+
+    from tqc_jax.agents import registry
+
+    d = dataclasses.asdict(cfg)
+    for name in getattr(registry.agent_class(cfg.algo), "HPARAMS", ()):
+        d["agent"].pop(name)
+    return json.dumps(d, sort_keys=True, default=str)
+
+
+def value_groups(grid: GridConfig, todo: List[Cell]) -> List[List[Cell]]:
+    """The cells to train, in order, as groups: with `grid.vmap_values`, cells of equal `value_key` in the same
+    state (all new, or all checkpointed at the same step) form one group (its place: its first cell's), each
+    other cell a group of one. Finished cells are groups of one (kept, not trained)."""
+    if not grid.vmap_values:
+        return [[c] for c in todo]
+    groups: Dict[Any, List[Cell]] = {}
+    for i, cell in enumerate(todo):
+        state = cell_state(grid, cell)
+        if state not in ("new", "partial"):
+            groups[("alone", i)] = [cell]
+            continue
+        step = latest_checkpoint(cell_dir(grid, cell)) if state == "partial" else 0
+        groups.setdefault((value_key(cell.cfg), state, step), []).append(cell)
+    return list(groups.values())
+
+
+def gpu_estimate(grid: GridConfig, todo: List[Cell]) -> List[str]:
+    """The grid's GPU time estimate, per program (a cell of K seeds, or a group of cells with `vmap_values`) and in
+    total, from the env steps each still has to run (`tqc_jax.experiments.rates`)."""
+    from tqc_jax.experiments import rates
+    from tqc_jax.training.loop import planned_env_steps
+
+    out = []
+    for group in value_groups(grid, todo):
+        cell = group[0]
+        state = cell_state(grid, cell)
+        if state == "done":
+            continue
+        done = latest_checkpoint(cell_dir(grid, cell)) if state == "partial" else 0
+        loop = cell.cfg.loop
+        sizes = {"num_envs": loop.num_envs, "batch_size": loop.batch_size,
+                 "grad_updates_per_step": loop.grad_updates_per_step}
+        out.append(rates.estimate(" | ".join(c.label for c in group), cell.cfg.env, cell.cfg.algo,
+                                  len(group) * grid.num_seeds, planned_env_steps(cell.cfg) - done, sizes))
+    return rates.describe(out)
+
+
+def latest_checkpoint(run_dir: Path) -> int:
+    """The env step of the newest checkpoint in `run_dir/checkpoints` (its step-named folders)."""
+    return max(int(p.name) for p in (run_dir / "checkpoints").iterdir() if p.name.isdigit())
 
 
 def cell_entry(cell: Cell, grid: GridConfig, histories, program, wall_time_s: float) -> Dict[str, Any]:
@@ -273,10 +407,6 @@ def run_grid(grid: GridConfig, base: Optional[TrainConfig] = None, log=print,
     budget ends is checkpointed and the grid stops; the next call continues it. `clock` (seconds) is what the
     budget is measured with: the budget starts at the first `clock()` and is checked before each cell and after
     each chunk (tests pass a clock they advance themselves)."""
-    import jax
-
-    from tqc_jax.config import to_dict
-
     todo = cells(grid, base)  # validates every cell first
     cfg0 = todo[0].cfg
     out = Path(grid.out_dir)
@@ -286,40 +416,59 @@ def run_grid(grid: GridConfig, base: Optional[TrainConfig] = None, log=print,
         import json
 
         previous = {c["label"]: c for c in json.loads(results_path.read_text()).get("cells", [])}
-    results: Dict[str, Any] = {
-        "env": cfg0.env, "num_seeds": grid.num_seeds, "grid": {k: (str(v) if isinstance(v, Path) else v)
-                                                             for k, v in dataclasses.asdict(grid).items()},
-        "base_config": to_dict(base_config(grid, base)), "device": f"{jax.default_backend()} ({jax.devices()[0].device_kind})",
-        "jax": jax.__version__, "cells": [], "remaining": [c.label for c in todo],
-    }
+    results = new_results(grid, base, todo)
     log(f"grid on {cfg0.env}: {len(todo)} cells x {grid.num_seeds} seeds: " + "; ".join(c.label for c in todo))
+    for line in gpu_estimate(grid, todo):
+        log(line)
     t0 = time.monotonic()
     deadline = clock() + 60 * grid.max_minutes if grid.max_minutes is not None else None
-    for cell in todo:
-        state = cell_state(grid, cell)
-        if state == "done" and cell.label in previous:
-            entry = previous[cell.label]
-            log(f"[{cell.label}] already finished in {cell_dir(grid, cell)}: kept")
-        elif state == "done":
-            raise ConfigError(f"grid cell {cell.label!r}: {cell_dir(grid, cell)} is finished but {results_path} has no "
-                              "entry for it (another grid's output?); use another --out-dir")
+    for group in value_groups(grid, todo):
+        states = [cell_state(grid, c) for c in group]
+        if states[0] == "done":
+            entries = [kept_entry(group[0], grid, previous, results_path, log)]
         elif deadline is not None and clock() > deadline:
-            log(f"[{cell.label}] not started: the grid's time budget is spent")
+            for cell in group:
+                log(f"[{cell.label}] not started: the grid's time budget is spent")
             break
         else:
-            entry = run_cell(cell, grid, log, deadline, clock)
-            if entry is None:
+            entries = train_cells(group, grid, log, deadline, clock)
+            if entries is None:
                 break
-            log(f"[{cell.label}] done in {entry['wall_time_s']:.0f} s: final {entry['metric']} "
-                f"{entry['final']['mean']:.3g} ± {entry['final']['std']:.3g}")
-        results["metric"] = entry["metric"]
-        results["cells"].append(entry)
-        results["remaining"].remove(cell.label)
+            for entry in entries:
+                log(f"[{entry['label']}] done in {entry['wall_time_s']:.0f} s: final {entry['metric']} "
+                    f"{entry['final']['mean']:.3g} ± {entry['final']['std']:.3g}")
+        for cell, entry in zip(group, entries):
+            results["metric"] = entry["metric"]
+            results["cells"].append(entry)
+            results["remaining"].remove(cell.label)
         results["wall_time_s"] = time.monotonic() - t0
         write_outputs(results, out)
     if results["remaining"]:
         log(f"grid stopped with {len(results['remaining'])} cell(s) remaining: " + "; ".join(results["remaining"]))
     return results
+
+
+def new_results(grid: GridConfig, base: Optional[TrainConfig], todo: List[Cell]) -> Dict[str, Any]:
+    """The grid's results before any cell: its settings, base config, device and every cell remaining."""
+    import jax
+
+    from tqc_jax.config import to_dict
+
+    return {
+        "env": todo[0].cfg.env, "num_seeds": grid.num_seeds, "grid": {k: (str(v) if isinstance(v, Path) else v)
+                                                                    for k, v in dataclasses.asdict(grid).items()},
+        "base_config": to_dict(base_config(grid, base)), "device": f"{jax.default_backend()} ({jax.devices()[0].device_kind})",
+        "jax": jax.__version__, "cells": [], "remaining": [c.label for c in todo],
+    }
+
+
+def kept_entry(cell: Cell, grid: GridConfig, previous: Dict[str, Any], results_path: Path, log) -> Dict[str, Any]:
+    """The results entry of a finished cell, from the grid's earlier results."""
+    if cell.label not in previous:
+        raise ConfigError(f"grid cell {cell.label!r}: {cell_dir(grid, cell)} is finished but {results_path} has no "
+                          "entry for it (another grid's output?); use another --out-dir")
+    log(f"[{cell.label}] already finished in {cell_dir(grid, cell)}: kept")
+    return previous[cell.label]
 
 
 def write_outputs(results: Dict[str, Any], out_dir: Path) -> None:
@@ -392,8 +541,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             loop = todo[0].cfg.loop
             print(f"{len(todo)} cells x {grid.num_seeds} seeds (seeds {grid.seed}..{grid.seed + grid.num_seeds - 1}), "
                   f"{loop.total_steps:,} env steps each, {loop.num_envs} envs per seed:")
-            for c in todo:
-                print("  " + c.label)
+            for group in value_groups(grid, todo):
+                print("  " + (" | ".join(c.label for c in group) + "  (one vmapped program)" if len(group) > 1
+                              else group[0].label))
+            for line in gpu_estimate(grid, todo):
+                print(line)
             return 0
         run_grid(grid)
     except InputError as e:  # anything else is a bug: its traceback stays

@@ -31,6 +31,9 @@ Modes:
   may round differently from un-batched ones: seed i matches the single run with that seed to float
   tolerance over a short run, and in distribution over a long one. Seed i of base seed s uses exactly the
   keys of a single run with seed s + i.
+* `HParamTrainer`: `SeedTrainer`'s program over G K runs, G settings of the agent's hyperparameter values
+  (learning rates, tau, gamma, TQC's d: what changes values, not shapes) x K seeds, the values a mapped
+  argument bound to the agent inside the trace (`ActorCritic.with_hparams`).
 * `DataParallelTrainer`: `jit(shard_map(loop.chunk))` on a 1-D mesh over N devices (the loop built with
   `axis_name`, see `tqc_jax.training.parallel` for the layout); with `num_seeds=K` it also vmaps K seeds inside each
   device (seeds x devices): each device steps its share of every seed's envs.
@@ -222,6 +225,77 @@ class SeedTrainer(Program):
                                               axis_name=SEED_AXIS), donate_argnums=0)
 
 
+class HParamTrainer(Program):
+    """G settings of the agent's hyperparameter values (its `HPARAMS`: learning rates, tau, gamma, TQC's d; the
+    same shapes) x K seeds, as ONE vmapped, jitted program of G K runs: the seed program of `SeedTrainer` whose
+    chunk also maps a pytree of per-run values (`agent.hparam_values(cfg)` of each setting), bound to the agent
+    inside the trace (`agent.with_hparams`). Run j is setting j // K with seed base_seed + j % K (each setting
+    uses the same K seeds, the keys of that setting's own `SeedTrainer`). The values travel as an argument of
+    the chunk program, not in the carry: the carry, and so a checkpoint of any K-run slice of it, is a
+    `SeedTrainer`'s. `settings`: the G agent configs (only their `HPARAMS` are read; `loop.agent` gives
+    everything else)."""
+
+    batched = True
+
+    def __init__(self, loop: Loop, settings, num_seeds: int, base_seed: Optional[int] = None):
+        self.loop = loop
+        self.base_seed = loop.cfg.loop.seed if base_seed is None else int(base_seed)
+        self.num_settings, self.num_seeds = len(settings), num_seeds
+        self.seeds = seed_list(self.base_seed, num_seeds) * self.num_settings
+        values = [loop.agent.hparam_values(a) for a in settings]
+        self.hparams = {k: jnp.asarray(np.repeat(np.stack([v[k] for v in values]), num_seeds)) for k in values[0]}
+        axes = seed_axes()
+        self._init = jax.jit(jax.vmap(loop.init, out_axes=axes))
+
+        def chunk(hparams, carry, do_train, do_eval, key):
+            bound = copy.copy(loop)
+            bound.agent = loop.agent.with_hparams(hparams)
+            return bound.chunk(carry, do_train, do_eval, key, seed_axis=SEED_AXIS)
+
+        program = jax.jit(jax.vmap(chunk, in_axes=(0, axes, None, None, 0), out_axes=(axes, 0, 0),
+                                   axis_name=SEED_AXIS), donate_argnums=1)
+        self.chunk_program = FirstArgBound(program, self.hparams)
+
+    def describe(self) -> str:
+        return (f"{self.num_settings} hyperparameter settings x {self.num_seeds} seeds {self.seeds[:self.num_seeds]} "
+                f"vmapped ({self.num_runs} runs)")
+
+
+class FirstArgBound:
+    """`fn` with its first argument bound to `first`, as a jitted function and through `.lower(...).compile()`
+    (what `Program.compile` calls), so that a program's chunk keeps `Loop.chunk`'s arguments."""
+
+    def __init__(self, fn, first):
+        self.fn, self.first = fn, first
+
+    def __call__(self, *args):
+        return self.fn(self.first, *args)
+
+    def lower(self, *args):
+        lowered = self.fn.lower(self.first, *args)
+        return types.SimpleNamespace(compile=lambda: FirstArgBound(lowered.compile(), self.first))
+
+
+def concat_runs(carries: List[TrainCarry]) -> TrainCarry:
+    """Seed-batched carries (all at the same `vec_step`: the first one's is kept) as one, their runs one after
+    another."""
+    def join(ax, *parts):
+        return parts[0] if ax is None else jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs, ax), *parts)
+
+    return jax.tree_util.tree_map(join, seed_axes(), *carries, is_leaf=lambda x: x is None)
+
+
+def split_runs(carry: TrainCarry, sizes: List[int]) -> List[TrainCarry]:
+    """The inverse of `concat_runs`: consecutive groups of `sizes` runs, each a seed-batched carry."""
+    bounds = np.cumsum([0] + list(sizes))
+    def part(a, b):
+        return jax.tree_util.tree_map(
+            lambda ax, sub: sub if ax is None else jax.tree_util.tree_map(lambda x: x[a:b], sub),
+            seed_axes(), carry, is_leaf=lambda x: x is None)
+
+    return [part(a, b) for a, b in zip(bounds[:-1], bounds[1:])]
+
+
 def describe_buffer(program: Program) -> str:
     """The buffer plan line the CLI prints: global sizes, per seed, and what fits."""
     loop, k = program.loop, program.num_runs
@@ -236,5 +310,5 @@ def describe_buffer(program: Program) -> str:
     return line
 
 
-__all__ = ["Program", "Trainer", "SeedTrainer", "SEED_AXIS", "flags", "seed_list", "select_seed", "seed_axes",
+__all__ = ["Program", "Trainer", "SeedTrainer", "HParamTrainer", "concat_runs", "split_runs", "SEED_AXIS", "flags", "seed_list", "select_seed", "seed_axes",
            "describe_buffer"]
