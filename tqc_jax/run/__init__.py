@@ -5,6 +5,7 @@
 * `build`: which program of `tqc_jax.training` trains a spec;
 * `checkpoint`: checkpoints of the whole training state (orbax);
 * `logger`, `outputs`, `console`: metrics files and TensorBoard, the run directory's files, the console lines;
+* `files`: whole-or-nothing writes with the modes the user's umask gives (every writer of a run dir uses it);
 * `policy`: exported policies (NumPy arrays, and a loader that needs only NumPy);
 * `stats`, `plots`: statistics over seeds and the figures.
 

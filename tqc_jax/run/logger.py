@@ -22,12 +22,11 @@ from __future__ import annotations
 import csv
 import json
 import math
-import os
-import tempfile
 import time
 from pathlib import Path
 from typing import Any, Dict, Iterable, List, Mapping, Optional, Tuple
 
+from tqc_jax.run.files import atomic_write_text, save_png_atomic  # noqa: F401 (also this module's interface)
 from tqc_platform.errors import InputError
 
 RESERVED = ("step", "time", "run_time")
@@ -48,20 +47,6 @@ def check_sinks(tensorboard: bool = True, wandb_project: Optional[str] = None) -
 
 
 # ----------------------------------------------------------------------------------------- helpers
-def atomic_write_text(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", newline="") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
 def _clean(v: Any, key: str) -> Optional[float]:
     """A metric as a JSON number (ints stay ints), None for None/NaN/Inf."""
     if v is None:
@@ -406,18 +391,3 @@ def plot_curve(rows: List[Mapping[str, Any]], path: Path, title: str = "") -> Pa
         fig.suptitle(title)
     fig.tight_layout()
     return save_png_atomic(fig, path)
-
-
-def save_png_atomic(fig, path: Path) -> Path:
-    """Writes a matplotlib figure to `path` as PNG through a temporary file and a rename: a reader never sees
-    a half-written image, and an interrupted write leaves the previous file."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".png", dir=path.parent)
-    os.close(fd)
-    try:
-        fig.savefig(tmp, format="png")
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-    return path

@@ -26,7 +26,6 @@ import json
 import math
 import os
 import shutil
-import tempfile
 import zipfile
 from pathlib import Path
 from typing import Any, Dict, List, Mapping, Optional, Tuple
@@ -133,7 +132,9 @@ def export_policy(loop, agent_state, path, overwrite: bool = False) -> Path:
     }
 
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.tmp-", dir=path.parent))
+    from tqc_jax.run.files import make_temp_dir  # here: the loader below runs as a lone file, without tqc_jax
+
+    tmp = make_temp_dir(path.parent, f".{path.name}.tmp-")  # the umask's mode, not mkdtemp's 0o700
     try:
         np.savez(tmp / "actor.npz", **flat)
         np.savez(tmp / "normalizer.npz", **normalizer)

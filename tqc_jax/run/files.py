@@ -1,0 +1,114 @@
+"""Files and folders a run writes: whole or not at all, and readable as the user's umask allows.
+
+Every writer of a run directory (the logger, the run's summaries and figures, the exported policy, the
+experiment grid's tables) goes through these, so that a file written whole-or-nothing gets the permissions
+any ordinary file of the user gets (``0o666`` / ``0o777`` less the umask: with umask 022 the group and
+others can read a shared ``runs/`` folder, with 077 nobody else can), not the private ``0o600`` / ``0o700``
+that `tempfile.mkstemp` / `tempfile.mkdtemp` give their temporary files:
+
+* `atomic_write_text` / `atomic_write_bytes`: a temporary file in the same folder, flushed to disk and renamed
+  over the target, so a reader sees the old file or the new one, never half of one;
+* `atomic_path`: the same for a writer that wants a file name (matplotlib's ``savefig``, ``np.savez``);
+  `save_png_atomic` writes a matplotlib figure through it;
+* `make_temp_dir`: a fresh temporary folder (to be renamed into place once filled, as `tqc_jax.run.policy`
+  does), with the umask's folder mode;
+* `file_mode` / `dir_mode` / `current_umask`: the modes, with the umask read without changing it (changing it,
+  even for an instant, would change it for every other thread of the process too).
+
+Imports nothing of the project: any layer may use it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import tempfile
+from pathlib import Path
+from typing import Iterator, Union
+
+PathLike = Union[str, "os.PathLike[str]"]
+
+
+def current_umask() -> int:
+    """The process's umask, read from /proc/self/status where the kernel has it (Linux >= 4.7); elsewhere
+    through `os.umask`, set back at once."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def file_mode() -> int:
+    """The mode a file created now with `open(path, "w")` would get: 0o666 less the umask."""
+    return 0o666 & ~current_umask()
+
+
+def dir_mode() -> int:
+    """The mode a folder created now with `os.mkdir` would get: 0o777 less the umask."""
+    return 0o777 & ~current_umask()
+
+
+@contextlib.contextmanager
+def atomic_path(path: PathLike, suffix: str = ".tmp") -> Iterator[Path]:
+    """Yields a temporary path next to `path` to write; when the block ends without an error, the file gets
+    `file_mode()` and is renamed over `path` (atomically); on an error it is removed and `path` is untouched.
+    `suffix`: the temporary name's ending (some writers pick the format from it, e.g. ".png")."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix, dir=path.parent)
+    try:
+        os.fchmod(fd, file_mode())
+        os.close(fd)
+        yield Path(tmp)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def atomic_write_bytes(path: PathLike, data: bytes) -> None:
+    """Writes `data` to `path` whole or not at all (see the module docstring), fsynced before the rename."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        os.fchmod(fd, file_mode())
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def atomic_write_text(path: PathLike, text: str) -> None:
+    """Writes `text` (UTF-8, newlines as given) to `path` whole or not at all."""
+    atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def save_png_atomic(fig, path: PathLike) -> Path:
+    """Writes a matplotlib figure to `path` as PNG through a temporary file and a rename: a reader never sees
+    a half-written image, and an interrupted write leaves the previous file."""
+    path = Path(path)
+    with atomic_path(path, suffix=".png") as tmp:
+        fig.savefig(tmp, format="png")
+    return path
+
+
+def make_temp_dir(parent: PathLike, prefix: str) -> Path:
+    """A new empty folder in `parent` (named `prefix` + random letters) with `dir_mode()`: what
+    `tempfile.mkdtemp` makes, without its private 0o700, for a folder that will be renamed into place."""
+    d = Path(tempfile.mkdtemp(prefix=prefix, dir=parent))
+    os.chmod(d, dir_mode())
+    return d
+
+
+__all__ = ["current_umask", "file_mode", "dir_mode", "atomic_path", "atomic_write_bytes", "atomic_write_text",
+           "save_png_atomic", "make_temp_dir"]
