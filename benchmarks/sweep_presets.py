@@ -73,7 +73,7 @@ def compile_point(cfg) -> dict:
 def run_point(cfg, args) -> dict:
     from tqc_jax.config import CheckpointConfig, LogConfig
     from tqc_jax.training.loop import main_metric
-    from tqc_jax.run.build import build_program
+    from tqc_jax.run.spec import build_program
     from tqc_jax.run.spec import RunSpec
     from tqc_jax.run.training_run import train_spec
 

@@ -105,7 +105,7 @@ def run_here(args, train_args: List[str]) -> dict:
     run_dir = Path(args.run_dir) if args.run_dir else Path(tempfile.mkdtemp(prefix="tts-")) / "run"
     spec = RunSpec(cfg, run_dir=run_dir, max_minutes=left_min, checkpoint=CheckpointConfig(save_buffer=False),
                    log=LogConfig(progress_bar=False))
-    from tqc_jax.run.build import build_program
+    from tqc_jax.run.spec import build_program
 
     program = build_program(spec)
     metric_box["key"] = main_metric(program.loop.goal_env)

@@ -303,35 +303,39 @@ def spec_from_args(args: TrainArgs, argv: Sequence[str] = ()) -> "RunSpec":
                    her_flags_given=any(a.startswith("--her.") for a in argv))
 
 
-def train_from_args(args: TrainArgs, argv: Sequence[str] = ()) -> dict:
-    """Trains parsed `TrainArgs` (`tqc_jax.run.training_run.train_spec`); returns the summary. Raises CLIError & co. for bad input."""
-    from tqc_jax.run.training_run import train_spec
+def start(argv: Sequence[str]) -> "RunSpec":
+    """The CLI's start, everything before the run: `--distributed`'s initialisation (before anything else touches
+    a JAX backend), the command line parsed (`parse_train_args`; in a multi-process run on every process, a
+    failure on one stopping all), the compile cache turned on (before anything compiles) and the run's
+    `RunSpec` (`spec_from_args`)."""
+    if maybe_initialize_distributed(argv):
+        from tqc_jax.training import processes as distributed
 
-    return train_spec(spec_from_args(args, argv)).summary
+        # A command line one process cannot parse (a path only its host lacks, ...) stops every process.
+        args = distributed.agree(lambda: parse_train_args(argv), "parsing its command line")
+    else:
+        args = parse_train_args(argv)
+    setup_compile_cache(args.compile_cache)
+    return spec_from_args(args, argv)
 
 
 def train_main(argv: Optional[Sequence[str]] = None) -> int:
+    """`scripts/train.py` / `tqc-train`: `train_spec(start(argv))` (`tqc_jax.run.training_run`), with the exit
+    statuses of the module docstring."""
+    from tqc_jax.run.training_run import train_spec
     from tqc_jax.training.driver import NonFiniteError
 
     argv = sys.argv[1:] if argv is None else list(argv)
-    multi = False
     try:
-        multi = maybe_initialize_distributed(argv)  # before anything else touches a JAX backend
-        if multi:
-            from tqc_jax.training import processes as distributed
-
-            # A command line one process cannot parse (a path only its host lacks, ...) stops every process.
-            args = distributed.agree(lambda: parse_train_args(argv), "parsing its command line")
-        else:
-            args = parse_train_args(argv)
-        setup_compile_cache(args.compile_cache)
-        train_from_args(args, argv)
+        train_spec(start(argv))
     except NonFiniteError as e:
         print(f"error: {e}; training stopped, the last good checkpoint is kept", file=sys.stderr)
         return EXIT_NON_FINITE
     except InputError as e:  # anything else is a bug: its traceback stays
         status = report_input_error(e)
-        if multi:
+        from tqc_jax.training import processes as distributed
+
+        if distributed.process_count() > 1:
             leave_alone_if_others_go_on(e, status)
         return status
     return 0

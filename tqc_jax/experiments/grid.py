@@ -188,7 +188,7 @@ def run_cell(cell: Cell, grid: GridConfig, log=print, deadline: Optional[float] 
     grid's time budget stopped it first (its checkpoint is kept; the next call resumes it). The budget is checked
     after every chunk: `clock() > deadline` stops the cell there."""
     from tqc_jax.analysis.overestimation import BiasProbe
-    from tqc_jax.run.build import build_program
+    from tqc_jax.run.spec import build_program
     from tqc_jax.run.spec import RunSpec
     from tqc_jax.run.training_run import train_spec
 

@@ -1,8 +1,8 @@
 """One training run and its files, on the host:
 
-* `spec`: `RunSpec`, what one run is (config, seeds, devices, run directory) and its start checks;
+* `spec`: `RunSpec`, what one run is (config, seeds, devices, run directory), its start checks and its program
+  (`build_program`: which program of `tqc_jax.training` trains it; `prepare`: all of it in one call);
 * `training_run`: `TrainingRun` / `train_spec`, a run start to end (check, build, restore, train, export);
-* `build`: which program of `tqc_jax.training` trains a spec;
 * `checkpoint`: checkpoints of the whole training state (orbax);
 * `logger`, `outputs`, `console`: metrics files and TensorBoard, the run directory's files, the console lines;
 * `files`: whole-or-nothing writes with the modes the user's umask gives (every writer of a run dir uses it);

@@ -8,10 +8,10 @@ from __future__ import annotations
 import dataclasses
 import json
 from pathlib import Path
-from typing import Any, Dict, List, Optional, Sequence
+from typing import Any, Dict, List, Optional
 
 from tqc_jax.config import TrainConfig, to_dict
-from tqc_jax.run.spec import RunSpec
+from tqc_jax.run.spec import RunSpec, seed_dirs
 from tqc_jax.run.stats import auc_summary, mean_std, seed_curves
 from tqc_platform import package_versions
 
@@ -21,11 +21,6 @@ def describe_device() -> str:
 
     d = jax.devices()[0]
     return f"{jax.default_backend()} x{jax.device_count()} ({d.device_kind})"
-
-
-def seed_dirs(run_dir: Path, seeds: Sequence[int]) -> List[Path]:
-    """Where each seed's logs go: RUN_DIR itself for one seed, RUN_DIR/seed_<s> for K."""
-    return [Path(run_dir)] if len(seeds) == 1 else [Path(run_dir) / f"seed_{s}" for s in seeds]
 
 
 class NoLogger:

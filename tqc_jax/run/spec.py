@@ -1,9 +1,11 @@
 """What one training run is and where it goes: `RunSpec` (the config, K seeds, devices, the run directory,
 checkpoint and log settings), `RunResult`, and the checks on a spec and its directory that come before
-anything is built or written (`check_spec`, `check_run_dir`, `check_can_create`).
+anything is written (`check_spec`, `check_run_dir`, `check_can_create`, `check_resume`), the program that
+trains it (`build_program`: which compile mode of `tqc_jax.training`), all of it in one call (`prepare`), and
+the agreement of every process of a multi-process run on one spec (`shared_spec`).
 
-Bad input raises `RunError` (a `tqc_platform.errors.InputError`: one line for the user, exit status 2).
-`tqc_jax.run.training_run.train_spec` trains a spec; `tqc_jax.run.build` builds its program.
+Bad input raises `RunError`/`ConfigError` (`tqc_platform.errors.InputError`s: one line for the user, exit
+status 2) before anything compiles. `tqc_jax.run.training_run.train_spec` trains a spec.
 """
 
 from __future__ import annotations
@@ -14,9 +16,9 @@ import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Dict, List, Optional, Union
+from typing import Any, Dict, List, Optional, Tuple, Union
 
-from tqc_jax.config import MAX_SEED, CheckpointConfig, LogConfig, TrainConfig, to_dict
+from tqc_jax.config import MAX_SEED, CheckpointConfig, ConfigError, LogConfig, TrainConfig, to_dict
 from tqc_platform.errors import InputError
 
 
@@ -71,6 +73,18 @@ def default_run_dir(cfg: TrainConfig, num_seeds: int = 1) -> Path:
     return Path("runs") / f"{env}-{cfg.algo}-s{cfg.loop.seed}{k}-{stamp}"
 
 
+def shared_spec(spec: RunSpec) -> RunSpec:
+    """`spec` once every process has the same (else `DistributedError` on all, naming the first difference),
+    with a default run dir of process 0's choosing (its name holds a time stamp)."""
+    from tqc_jax.training import processes as distributed
+
+    settings, default = spec_settings(spec), str(default_run_dir(spec.cfg, spec.num_seeds))
+    distributed.check_same(settings, "run settings")
+    if spec.run_dir is None:
+        spec = dataclasses.replace(spec, run_dir=Path(distributed.allgather_json(default)[0]))
+    return spec
+
+
 def check_spec(spec: RunSpec) -> Path:
     """The checks of `spec` alone (seeds, --max-minutes, the run directory); returns the run directory (the
     default one where `spec` names none)."""
@@ -123,6 +137,69 @@ def check_run_dir(run_dir: Path, resume: bool) -> None:
         )
 
 
+def prepare(spec: RunSpec, program=None) -> Tuple[Path, Any, Optional[str]]:
+    """Every check of `spec` that comes before anything is written, and its program: (the run directory, the
+    program (`program` where given, else `build_program(spec)`), the HER note)."""
+    from tqc_jax.run.logger import check_sinks
+
+    run_dir = check_spec(spec)
+    program = build_program(spec) if program is None else program
+    if spec.resume:
+        check_resume(run_dir, program, spec.cfg.loop.total_steps)
+    check_sinks(spec.log.tensorboard, spec.log.wandb_project)  # the logging packages, before anything compiles
+    return run_dir, program, her_note(spec, program)
+
+
+def build_program(spec: RunSpec):
+    """The program of `spec`: which compile mode trains it (`tqc_jax.training.programs`: one run, vmapped seeds;
+    `tqc_jax.training.parallel`: devices, seeds x devices; `tqc_jax.training.host_loop`: a Gymnasium env on the
+    host), with the checks that choose it (devices, divisibility, what the host-env path supports). Bad input
+    raises `RunError` before anything compiles."""
+    import jax
+
+    from tqc_jax.training.parallel import DataParallelTrainer, check_divisible, parse_devices, resolve_devices
+    from tqc_jax.training.programs import SeedTrainer, Trainer
+
+    cfg = spec.cfg
+    try:
+        n = parse_devices(spec.devices)
+        n_devices = 1 if n == 1 else len(resolve_devices(n))
+    except ValueError as e:
+        raise RunError(str(e)) from None
+    if jax.process_count() > 1 and n_devices != jax.device_count():
+        raise RunError(f"--devices {spec.devices} with --distributed: a multi-process run trains on every process's "
+                       f"devices; pass --devices all ({jax.device_count()} devices over {jax.process_count()} processes)")
+    if spec.host_env:
+        if spec.num_seeds > 1:
+            raise RunError(f"--host-env is not supported with --num-seeds {spec.num_seeds} > 1 (the host env steps one "
+                           "run); train one seed per run instead")
+        if n_devices > 1:
+            raise RunError(f"--host-env is not supported with --devices {spec.devices} (multi-device runs step MJX "
+                           "envs only); use --devices 1 for it")
+        from tqc_jax.training.host_loop import HostTrainer
+
+        return HostTrainer(cfg, spec.host_env)
+    if n == 1:
+        return Trainer(cfg) if spec.num_seeds == 1 else SeedTrainer(cfg, spec.num_seeds)
+    try:
+        check_divisible(cfg, n_devices)
+    except ValueError as e:
+        raise RunError(str(e)) from None
+    return DataParallelTrainer(cfg, devices=n, num_seeds=spec.num_seeds)
+
+
+def her_note(spec: RunSpec, program) -> Optional[str]:
+    """None, or the line saying that HER is off because the env has no goals. Explicit --her.* flags on such
+    an env are refused."""
+    her = spec.cfg.her
+    if program.loop.goal_env or her.strategy == "none":
+        return None
+    if spec.her_flags_given:
+        raise ConfigError(f"--her.strategy {her.strategy}: {spec.cfg.env} is not a goal-conditioned env (no achieved/"
+                          "desired goals to relabel); leave out --her.* for it")
+    return f"HER: off ({spec.cfg.env} has no goals)"
+
+
 def finished_steps(run_dir: Path) -> int:
     """The env steps the run's summary.json reports (0 without one): what a finished run trained."""
     try:
@@ -134,6 +211,21 @@ def finished_steps(run_dir: Path) -> int:
         return int(summary.get("env_steps") or 0)
     except (TypeError, ValueError):
         return 0
+
+
+def seed_dirs(run_dir: Path, seeds) -> List[Path]:
+    """Where each seed's logs go: RUN_DIR itself for one seed, RUN_DIR/seed_<s> for K."""
+    return [Path(run_dir)] if len(seeds) == 1 else [Path(run_dir) / f"seed_{s}" for s in seeds]
+
+
+def check_resume(run_dir: Path, program, total_steps: int) -> None:
+    """What a resume of `run_dir` by `program` needs before anything compiles: env steps left to train
+    (`check_resume_steps`) and metric logs the logger can re-open (a damaged metrics.jsonl is named now)."""
+    from tqc_jax.run.logger import check_logs
+
+    check_resume_steps(run_dir, program.loop.total_env_steps, total_steps, len(program.seeds))
+    for d in seed_dirs(run_dir, program.seeds):
+        check_logs(d)
 
 
 def check_resume_steps(run_dir: Path, total_env_steps: int, total_steps: int, num_seeds: int) -> None:
@@ -155,5 +247,5 @@ def check_resume_steps(run_dir: Path, total_env_steps: int, total_steps: int, nu
                        "pass a larger --total-steps to continue it")
 
 
-__all__ = ["RunSpec", "RunResult", "RunError", "spec_settings", "default_run_dir", "check_spec", "check_can_create",
-           "check_run_dir", "finished_steps", "check_resume_steps"]
+__all__ = ["RunSpec", "RunResult", "RunError", "spec_settings", "default_run_dir", "shared_spec", "check_spec",
+           "prepare", "build_program", "her_note", "check_can_create", "check_run_dir", "finished_steps", "seed_dirs", "check_resume", "check_resume_steps"]

@@ -1,9 +1,10 @@
-"""One training run, start to end: `train_spec(RunSpec(...))` checks the spec, builds its program, restores
-or initialises, trains it with the host driver (`tqc_jax.training.driver`) and writes its run directory; the steps
-are `TrainingRun`'s. It is what `scripts/train.py` (`tqc_jax.cli.main`), `--num-seeds K` and the experiment grid
-(`tqc_jax.experiments.grid`) call. What it uses, one concern each: `tqc_jax.run.spec` (the spec and the
-checks of its directory), `tqc_jax.run.build` (its program), `tqc_jax.run.console` (what it prints),
-`tqc_jax.run.outputs` (the loggers and summaries), `tqc_jax.run.checkpoint`. RUN_DIR holds
+"""One training run, start to end: `train_spec(RunSpec(...))` checks the spec and builds its program
+(`tqc_jax.run.spec.prepare`), restores or initialises, compiles, trains it with the host driver
+(`tqc_jax.training.driver.train_chunks`) and writes its run directory; the steps are `TrainingRun`'s. It is what
+`scripts/train.py` (`tqc_jax.cli.main`), `--num-seeds K` and the experiment grid (`tqc_jax.experiments.grid`)
+call. What it uses, one concern each: `tqc_jax.run.spec` (the spec, the checks of it and its directory, and
+its program), `tqc_jax.run.console` (what it prints), `tqc_jax.run.outputs` (the loggers and
+summaries), `tqc_jax.run.checkpoint`. RUN_DIR holds
 
 * one run: ``config.json``, ``metrics.jsonl/.csv``, ``tb/``, ``checkpoints/``, and at the end ``curve.png``,
   ``summary.json`` and ``policy/`` (the exported actor);
@@ -38,12 +39,10 @@ import time
 from pathlib import Path
 from typing import Any, Callable, Dict, List, Optional, Sequence
 
-from tqc_jax.run.build import build_program, her_note
 from tqc_jax.config import to_dict
 from tqc_jax.run.console import Progress, start_lines, summary_line
-from tqc_jax.run.outputs import describe_device, open_loggers, seed_dirs, seed_summary, write_seed_summary
-from tqc_jax.run.spec import (RunError, RunResult, RunSpec, check_resume_steps, check_spec, default_run_dir,
-                              spec_settings)
+from tqc_jax.run.outputs import describe_device, open_loggers, seed_summary, write_seed_summary
+from tqc_jax.run.spec import RunError, RunResult, RunSpec, prepare, shared_spec
 from tqc_jax.run.stats import final_metrics, mean_std
 from tqc_platform import package_versions
 
@@ -65,8 +64,8 @@ def train_spec(spec: RunSpec, hooks: Sequence[ChunkHook] = (), say: Optional[Cal
 
 
 class TrainingRun:
-    """The steps of `train_spec`: `__init__` checks the spec and its directory and builds the program (nothing
-    written yet), `start` restores or initialises, compiles and opens the logs, `train` runs the driver with
+    """The steps of `train_spec`: `__init__` checks the spec and its directory and builds the program
+    (`tqc_jax.run.spec.prepare`; nothing written yet), `start` restores or initialises, compiles and opens the logs, `train` runs the driver with
     the per-chunk bookkeeping (`on_chunk`), `finish` evaluates a stopped run, checkpoints, exports and writes
     the summaries."""
 
@@ -79,22 +78,9 @@ class TrainingRun:
         self.say = (say or (lambda line: print(line, flush=True))) if self.primary else (lambda line: None)
         if self.multi_process:
             spec = shared_spec(spec)
-        # A failure on one process (a path its host sees differently, ...) stops every process here.
-        distributed.agree(lambda: self.check(spec, program), "checking the run")
-
-    def check(self, spec: RunSpec, program) -> None:
-        """Everything `__init__` checks before anything is written, and the program built."""
-        from tqc_jax.run.logger import check_logs, check_sinks
-
         self.spec, self.cfg, self.k = spec, spec.cfg, spec.num_seeds
-        self.run_dir = check_spec(spec)
-        check_sinks(spec.log.tensorboard, spec.log.wandb_project)  # before anything compiles
-        self.program = build_program(spec) if program is None else program
-        if spec.resume:
-            check_resume_steps(self.run_dir, self.program.loop.total_env_steps, self.cfg.loop.total_steps, self.k)
-            for d in seed_dirs(self.run_dir, self.program.seeds):
-                check_logs(d)  # a damaged metrics.jsonl is named now, not after the compilation
-        self.her_note = her_note(spec, self.program)
+        # A failure on one process (a path its host sees differently, ...) stops every process here.
+        self.run_dir, self.program, self.her_note = distributed.agree(lambda: prepare(spec, program), "checking the run")
         self.histories: List[List[Dict[str, float]]] = [[] for _ in range(self.k)]
         self.versions, self.device = package_versions(), describe_device()  # once per run, for every file
         self.reported: Dict[str, float] = {}
@@ -279,16 +265,4 @@ class TrainingRun:
         return summary
 
 
-def shared_spec(spec: RunSpec) -> RunSpec:
-    """`spec` once every process has the same (else `DistributedError` on all, naming the first difference),
-    with a default run dir of process 0's choosing (its name holds a time stamp)."""
-    from tqc_jax.training import processes as distributed
-
-    distributed.check_same(spec_settings(spec), "run settings")
-    if spec.run_dir is None:
-        chosen = distributed.allgather_json(str(default_run_dir(spec.cfg, spec.num_seeds)))[0]
-        spec = dataclasses.replace(spec, run_dir=Path(chosen))
-    return spec
-
-
-__all__ = ["TrainingRun", "train_spec", "shared_spec", "ChunkHook"]
+__all__ = ["TrainingRun", "train_spec", "ChunkHook"]
