@@ -117,7 +117,7 @@ def test_kill_and_resume(tmp_path):
         (["--agent.drop-per-critic", "5"], "drop_per_critic must be smaller than n_quantiles=5, got 5"),
         (["--loop.batch-size", "0"], "LoopConfig.batch_size must be a positive integer, got 0"),
         (["--buffer.capacity", "100000000000000"], "buffer.capacity="),
-        (["--resume", "/nonexistent/run"], "no config.json there"),
+        (["--resume", "/nonexistent/run"], "no config.json and no checkpoint there"),
     ],
 )
 def test_bad_input_is_one_line_and_nonzero(extra, message, capsys, tmp_path):

@@ -1,18 +1,88 @@
-"""A run directory is safe when two things happen at once (issue 31): files written whole-or-nothing with the
-modes the user's umask gives."""
+"""A run directory stays whole when two things happen at once (issue 31): one writer per run directory (a
+lock, tested with real second processes in both orders), a run that stops when its directory vanishes,
+resumes that record what they changed, and files written whole-or-nothing with the modes of the user's umask.
 
+The second processes are a small Python one that only takes (or tries) a run dir's lock (`HOLD`), or the
+training CLI itself on tests/test_cli.py's tiny run (`cli`)."""
+
+import json
 import os
+import signal
+import socket
 import stat
+import subprocess
+import sys
+import time
+from pathlib import Path
 
 import pytest
 
+from test_cli import TINY, run_cli
 from tqc_jax.run import files
+
+HERE = Path(__file__).resolve().parent
+ENV = dict(os.environ, PYTHONPATH=os.pathsep.join([str(HERE.parent)] + os.environ.get("PYTHONPATH", "").split(os.pathsep)))
+HOLD = """
+import os, sys, time
+from tqc_jax.run.lock import LockError, RunLock
+try:
+    lock = RunLock.take(sys.argv[1])
+except LockError as e:
+    print("refused:", e, flush=True)
+    sys.exit(2)
+print("holding", os.getpid(), flush=True)
+time.sleep(float(sys.argv[2]))
+"""
+CLI = ("import sys; sys.path.insert(0, %r); import conftest; from tqc_jax.cli.main import train_main; "
+       "sys.exit(train_main(sys.argv[1:]))") % str(HERE)
 
 
 def mode(path) -> int:
     return stat.S_IMODE(os.stat(path).st_mode)
 
 
+def hold(path, seconds: float = 300.0) -> subprocess.Popen:
+    """A process holding `path`'s lock (returned once it holds it)."""
+    proc = subprocess.Popen([sys.executable, "-c", HOLD, str(path), str(seconds)], stdout=subprocess.PIPE, text=True,
+                            env=ENV)
+    line = proc.stdout.readline()
+    assert line.startswith("holding"), line
+    return proc
+
+
+def try_lock(path) -> subprocess.CompletedProcess:
+    """Another process trying to take `path`'s lock (and giving it back at once)."""
+    return subprocess.run([sys.executable, "-c", HOLD, str(path), "0"], capture_output=True, text=True, timeout=120,
+                          env=ENV)
+
+
+def cli(*args, wait: bool = True, umask=None):
+    """The training CLI in another process on the tiny run (finished, or started when `wait` is False)."""
+    cmd = [sys.executable, "-c", CLI] + TINY + [str(a) for a in args]
+    kw = dict(stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+              preexec_fn=(lambda: os.umask(umask)) if umask is not None else None)
+    if wait:
+        return subprocess.run(cmd, timeout=900, **kw)
+    return subprocess.Popen(cmd, **kw)
+
+
+def wait_for(condition, proc, what: str, timeout: float = 900):
+    """Waits for `condition()` while `proc` runs (the deadline only guards against a hung run)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and proc.poll() is None and not condition():
+        time.sleep(0.2)
+    if not condition():
+        proc.kill()
+        out, err = proc.communicate()
+        pytest.fail(f"{what} never happened (exit status {proc.returncode}): {err[-2000:]}")
+
+
+def checkpoints(d: Path):
+    ck = d / "checkpoints"
+    return sorted(int(p.name) for p in ck.iterdir() if p.name.isdigit()) if ck.is_dir() else []
+
+
+# ------------------------------------------------------------------------------- file modes (item 5)
 @pytest.fixture(params=[0o022, 0o077, 0o002])
 def umask(request):
     old = os.umask(request.param)
@@ -40,7 +110,7 @@ def test_atomic_files_and_temp_dirs_get_the_umask_modes(umask, tmp_path):
     assert mode(plain) == 0o666 & ~umask
     (tmp_path / "plain_dir").mkdir()
     assert mode(d) == mode(tmp_path / "plain_dir") == 0o777 & ~umask
-    assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith(".") and p != d) == []  # no temp left
+    assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".") and p != d] == []  # no temp file left
 
 
 def test_a_failed_atomic_write_leaves_the_old_file(tmp_path):
@@ -51,3 +121,217 @@ def test_a_failed_atomic_write_leaves_the_old_file(tmp_path):
             tmp.write_text("half")
             raise RuntimeError("killed")
     assert target.read_text() == "old" and [p.name for p in tmp_path.iterdir()] == ["f.txt"]
+
+
+# ------------------------------------------------------------------------------------ one writer (item 1)
+def test_a_second_writer_is_refused_with_the_holders_pid_and_host(tmp_path, capsys):
+    d = tmp_path / "run"
+    holder = hold(d)
+    try:
+        assert run_cli("--total-steps", "100", "--run-dir", str(d)) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and f"pid {holder.pid} on host {socket.gethostname()}" in err[0], err
+        assert "is in use by another run" in err[0]
+        assert sorted(p.name for p in d.iterdir()) == [".tqc-jax.lock"]  # nothing written by the refused run
+    finally:
+        holder.kill()
+        holder.wait()
+
+
+def test_the_run_holds_its_lock_while_it_trains_and_gives_it_back(tmp_path, capsys):
+    from tqc_jax.cli.main import parse_train_args, spec_from_args
+    from tqc_jax.run.training_run import train_spec
+
+    d = tmp_path / "run"
+    seen = []
+
+    def second_writer(carry, step, ms):  # another process tries to take the lock while this run trains
+        if not seen:
+            seen.append(try_lock(d))
+        return False
+
+    spec = spec_from_args(parse_train_args(TINY + ["--total-steps", "200", "--run-dir", str(d)]))
+    train_spec(spec, hooks=[second_writer])
+    (other,) = seen
+    assert other.returncode == 2 and f"pid {os.getpid()} on host" in other.stdout, other.stdout + other.stderr
+    assert not (d / ".tqc-jax.lock").exists()  # given back: the run dir holds what it held before
+    assert try_lock(d).returncode == 0
+
+
+def test_a_stale_lock_is_taken_over_and_said(tmp_path, capsys):
+    d = tmp_path / "run"
+    holder = hold(d)
+    holder.send_signal(signal.SIGKILL)  # its lock file stays, its flock goes with the process
+    holder.wait()
+    assert (d / ".tqc-jax.lock").exists()
+    assert run_cli("--total-steps", "100", "--run-dir", str(d)) == 0
+    out = capsys.readouterr().out
+    assert f"took over the lock of a run that is gone (pid {holder.pid} on host" in out
+    assert (d / "summary.json").is_file() and not (d / ".tqc-jax.lock").exists()
+
+
+def test_a_failed_start_leaves_no_lock_and_no_new_folder(tmp_path, capsys):
+    d = tmp_path / "new" / "run"
+    # The buffer's memory is checked after the lock (in TrainingRun.start): the run stops there with one line.
+    assert run_cli("--total-steps", "100", "--run-dir", str(d), "--buffer.capacity", str(10**13)) == 2
+    assert "buffer.capacity=10,000,000,000,000 needs" in capsys.readouterr().err
+    assert not d.exists() and (tmp_path / "new").is_dir()  # the folder it made goes; the parent it made stays
+
+
+@pytest.mark.slow
+def test_two_training_clis_on_one_run_dir_in_both_orders(tmp_path):
+    d = tmp_path / "run"
+    # A new run holds the dir: a second new run and a resume are refused, naming it.
+    first = cli("--total-steps", 10**7, "--run-dir", d, "--checkpoint.every", 100, wait=False)
+    wait_for(lambda: checkpoints(d), first, "a first checkpoint")
+    for args in (("--total-steps", 400, "--run-dir", d), ("--resume", d, "--total-steps", 10**7)):
+        other = cli(*args)
+        lines = other.stderr.strip().splitlines()
+        assert other.returncode == 2 and len(lines) == 1, other.stderr[-2000:]
+        assert f"is in use by another run (pid {first.pid} on host {socket.gethostname()}" in lines[0]
+    first.send_signal(signal.SIGINT)  # stops after the chunk, checkpointed: the lock is given back
+    assert first.wait(timeout=900) == 0
+    # The other order: a resume holds the dir, a second resume is refused; then it dies and its lock is taken over.
+    resumer = cli("--resume", d, "--total-steps", 10**7, "--checkpoint.every", 100, wait=False)
+    done = checkpoints(d)[-1]
+    wait_for(lambda: checkpoints(d)[-1] > done, resumer, "a checkpoint of the resumed run")
+    other = cli("--resume", d, "--total-steps", 10**7)
+    assert other.returncode == 2 and f"(pid {resumer.pid} on host" in other.stderr, other.stderr[-2000:]
+    resumer.send_signal(signal.SIGKILL)
+    resumer.wait()
+    target = checkpoints(d)[-1] + 100
+    last = cli("--resume", d, "--total-steps", target)
+    assert last.returncode == 0, last.stderr[-2000:]
+    assert f"took over the lock of a run that is gone (pid {resumer.pid} on host" in last.stdout
+    rows = [json.loads(line) for line in (d / "metrics.jsonl").read_text().splitlines()]
+    assert rows[-1]["step"] == target and not (d / ".tqc-jax.lock").exists()
+
+
+def test_a_second_grid_on_one_out_dir_is_refused(tmp_path, capsys):
+    from tqc_jax.experiments.grid import main as grid_main
+
+    out = tmp_path / "grid"
+    holder = hold(out)  # as the first grid holds it
+    try:
+        assert grid_main(["--env", "toy_counting", "--algos", "sac", "--out-dir", str(out)]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and f"--out-dir {out} is in use by another run (pid {holder.pid}" in err[0], err
+        assert sorted(p.name for p in out.iterdir()) == [".tqc-jax.lock"]
+    finally:
+        holder.kill()
+        holder.wait()
+
+
+# --------------------------------------------------------------------------- a vanished run dir (item 3)
+def replace_with_copy(path: Path) -> None:
+    """`path` (a file or folder) replaced by a copy of itself: same content, another inode."""
+    import shutil
+
+    tmp = path.with_name(path.name + ".copy")
+    (shutil.copytree if path.is_dir() else shutil.copy2)(path, tmp)
+    (shutil.rmtree if path.is_dir() else os.unlink)(path)
+    os.rename(tmp, path)
+
+
+@pytest.mark.parametrize("what", ["run dir deleted", "run dir replaced", "config.json", "checkpoints"])
+def test_a_run_whose_dir_vanishes_stops_with_one_line_and_is_not_done(what, tmp_path, capsys):
+    import shutil
+
+    from tqc_jax.cli.main import parse_train_args, spec_from_args
+    from tqc_jax.run.lock import LockError
+    from tqc_jax.run.training_run import train_spec
+
+    d = tmp_path / "run"
+
+    def vandal(carry, step, ms):  # after the first checkpoint (step 100), before the second chunk's writes
+        if step == 200:
+            if what == "run dir deleted":
+                shutil.rmtree(d)
+            elif what == "run dir replaced":
+                replace_with_copy(d)
+            else:
+                replace_with_copy(d / what)
+        return False
+
+    spec = spec_from_args(parse_train_args(TINY + ["--total-steps", "400", "--run-dir", str(d), "--checkpoint.every",
+                                                   "100"]))
+    with pytest.raises(LockError, match="while the run was writing to it; stopped without writing more") as e:
+        train_spec(spec, hooks=[vandal])
+    assert ("was deleted" if what == "run dir deleted" else "was replaced") in str(e.value)
+    assert "done:" not in capsys.readouterr().out
+    if what == "run dir deleted":
+        assert not d.exists()  # not re-created
+    else:
+        rows = [json.loads(line) for line in (d / "metrics.jsonl").read_text().splitlines()]
+        assert [r["step"] for r in rows] == [100] and checkpoints(d) == [100] and not (d / "summary.json").exists()
+
+
+@pytest.mark.slow
+def test_rm_rf_of_the_run_dir_under_the_cli_exits_2_without_done(tmp_path):
+    import shutil
+
+    d = tmp_path / "run"
+    proc = cli("--total-steps", 10**7, "--run-dir", d, "--checkpoint.every", 100, wait=False)
+    wait_for(lambda: checkpoints(d), proc, "a first checkpoint")
+    shutil.rmtree(d, ignore_errors=True)  # what `rm -rf D` does between two saves
+    out, err = proc.communicate(timeout=900)
+    assert proc.returncode == 2, err[-2000:]
+    assert err.strip().splitlines()[-1].startswith(f"error: {d}: the run directory was deleted while the run")
+    assert len(err.strip().splitlines()) == 1 and "done" not in out and not d.exists()
+
+
+# ------------------------------------------------------------------------ resumes record changes (item 4)
+def test_every_resume_writes_its_settings_and_what_changed(tmp_path, capsys):
+    d = tmp_path / "run"
+    assert run_cli("--total-steps", "100", "--run-dir", str(d)) == 0
+    first = json.loads((d / "config.json").read_text())
+    assert run_cli("--resume", str(d), "--total-steps", "200", "--agent.actor-lr", "0.001", "--seed", "7") == 0
+    out = capsys.readouterr().out
+    assert ("resume 1 at env step 100 (config.1.json): seeds: [0] -> [7]; train.agent.actor_lr: 0.0003 -> 0.001; "
+            "train.loop.seed: 0 -> 7; train.loop.total_steps: 100 -> 200") in out
+    one = json.loads((d / "config.1.json").read_text())
+    assert one["train"]["agent"]["actor_lr"] == 0.001 and one["train"]["loop"]["seed"] == 7
+    assert one["resumed"]["number"] == 1 and one["resumed"]["at_env_step"] == 100
+    assert json.loads((d / "config.json").read_text()) == first  # the first settings stay as they were
+    # A second resume continues from the newest settings (lr 0.001, seed 7) and writes config.2.json, also when
+    # nothing changes but --total-steps.
+    assert run_cli("--resume", str(d), "--total-steps", "300") == 0
+    out = capsys.readouterr().out
+    assert "resume 2 at env step 200 (config.2.json): train.loop.total_steps: 200 -> 300\n" in out
+    two = json.loads((d / "config.2.json").read_text())
+    assert two["train"]["agent"]["actor_lr"] == 0.001 and two["resumed"]["changes"] == ["train.loop.total_steps: 200 -> 300"]
+
+
+def test_half_run_dirs_are_refused_with_a_command_that_works(tmp_path, capsys):
+    import shutil
+
+    d = tmp_path / "run"
+    assert run_cli("--total-steps", "200", "--run-dir", str(d), "--checkpoint.every", "100") == 0
+    # Checkpoints but no config.json: the new-run refusal says --resume, and --resume works (settings from the
+    # newest checkpoint; config.json written again).
+    os.unlink(d / "config.json")
+    capsys.readouterr()
+    assert run_cli("--total-steps", "300", "--run-dir", str(d)) == 2
+    err = capsys.readouterr().err
+    assert f"already holds a run's checkpoints (its config.json is gone" in err and f"pass --resume {d}" in err
+    assert run_cli("--resume", str(d), "--total-steps", "300") == 0
+    assert "resume 1 at env step 200 (config.json, restored)" in capsys.readouterr().out
+    assert json.loads((d / "config.json").read_text())["train"]["loop"]["total_steps"] == 300
+    # config.json but no checkpoint (stopped before its first): --resume starts it again from step 0.
+    shutil.rmtree(d / "checkpoints")
+    assert run_cli("--total-steps", "100", "--run-dir", str(d)) == 2
+    err = capsys.readouterr().err
+    assert f"a run stopped before its first checkpoint; pass --resume {d} to start it again from env step 0" in err
+    assert run_cli("--resume", str(d), "--total-steps", "100") == 0
+    assert "it has no checkpoint, so it starts again from env step 0" in capsys.readouterr().out
+    rows = [json.loads(line) for line in (d / "metrics.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in rows] == [100] and (d / "metrics.discarded.jsonl").is_file()
+    # Neither: not a run; the new-run refusal does not point at --resume.
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "notes.txt").write_text("x")
+    assert run_cli("--total-steps", "100", "--run-dir", str(other)) == 2
+    err = capsys.readouterr().err
+    assert "holds other files (not a tqc-jax run); choose another --run-dir" in err and "--resume" not in err
+    assert run_cli("--resume", str(other)) == 2
+    assert "no config.json and no checkpoint there, so it is not a tqc-jax run directory" in capsys.readouterr().err

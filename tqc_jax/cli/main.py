@@ -12,7 +12,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import difflib
-import json
 import os
 import sys
 from dataclasses import dataclass, field
@@ -210,16 +209,16 @@ def resolve_num_devices(devices: str) -> int:
 
 
 def _stored_config(run_dir: Path):
+    """(the config, the stored settings) a resume of `run_dir` continues from (`tqc_jax.run.outputs.stored_settings`:
+    the newest config file, or the newest checkpoint's where the config files are gone)."""
     from tqc_jax.config import from_dict
+    from tqc_jax.run.outputs import stored_settings
 
-    path = run_dir / "config.json"
-    if not path.is_file():
-        raise CLIError(f"--resume {run_dir}: no config.json there, so it is not a tqc-jax run directory")
+    stored = stored_settings(run_dir)
     try:
-        stored = json.loads(path.read_text())
         return from_dict(stored["train"]), stored
     except Exception as e:  # noqa: BLE001 - any parse problem is the same user-facing error
-        raise CLIError(f"--resume {run_dir}: config.json is unreadable ({type(e).__name__}: {e})") from e
+        raise CLIError(f"--resume {run_dir}: its stored config is unreadable ({type(e).__name__}: {e})") from e
 
 
 def parse_train_args(argv: Sequence[str]) -> TrainArgs:
@@ -258,7 +257,7 @@ def parse_train_args(argv: Sequence[str]) -> TrainArgs:
     asked = resolve_num_devices(args.devices)  # checked against the visible devices now, not when the run starts
     if peek.resume:
         _, stored = _stored_config(Path(peek.resume))
-        trained_on = int(stored.get("devices", 1))
+        trained_on = int(stored.get("devices") or asked)  # None: a checkpoint's settings that do not say
         if trained_on != asked:
             raise CLIError(f"--resume {peek.resume}: the run was trained on {trained_on} device(s), not {asked}; "
                            f"pass --devices {trained_on}")

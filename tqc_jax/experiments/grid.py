@@ -272,7 +272,17 @@ def run_grid(grid: GridConfig, base: Optional[TrainConfig] = None, log=print,
     results and figures after each; returns the results. With `max_minutes`, the cell running when the
     budget ends is checkpointed and the grid stops; the next call continues it. `clock` (seconds) is what the
     budget is measured with: the budget starts at the first `clock()` and is checked before each cell and after
-    each chunk (tests pass a clock they advance themselves)."""
+    each chunk (tests pass a clock they advance themselves). OUT_DIR has one writer: the grid holds its lock
+    (`tqc_jax.run.lock`; a second grid there is refused with one line naming the holder) and each cell's run
+    its cell directory's."""
+    from tqc_jax.run.lock import RunLock
+
+    with RunLock.take(Path(grid.out_dir), "--out-dir"):
+        return train_cells(grid, base, log, clock)
+
+
+def train_cells(grid: GridConfig, base: Optional[TrainConfig], log, clock: Callable[[], float]) -> Dict[str, Any]:
+    """`run_grid`'s work, under OUT_DIR's lock."""
     import jax
 
     from tqc_jax.config import to_dict

@@ -2,7 +2,8 @@
 
 Files under `run_dir`:
 
-* ``config.json``: the run's config (written once; a resumed run with a different config adds
+* ``config.json``: the run's config (written once; a config that differs from it, as every resume's does,
+  its ``resumed`` record saying what changed (`tqc_jax.run.outputs.resume_record`), goes to the first free
   ``config.<n>.json`` instead of overwriting it);
 * ``metrics.jsonl``: one JSON object per `log` call: ``step``, ``time`` (Unix seconds), ``run_time``
   (seconds of logging sessions so far, summed over resumes) and the metrics; non-finite values are null;

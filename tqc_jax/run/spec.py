@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any, Dict, List, Optional, Tuple, Union
 
 from tqc_jax.config import MAX_SEED, CheckpointConfig, ConfigError, LogConfig, TrainConfig, to_dict
+from tqc_jax.run.lock import LOCK_NAME, holder, in_use
 from tqc_platform.errors import InputError
 
 
@@ -125,16 +126,35 @@ def check_can_create(path: Path, flag: str, is_file: bool = False) -> None:
             return
 
 
-def check_run_dir(run_dir: Path, resume: bool) -> None:
-    """A new run needs an empty or absent directory it can create; a resumed one an existing directory."""
+def check_run_dir(run_dir: Path, resume: bool, locked: bool = False) -> None:
+    """A new run needs an empty or absent directory it can create; a resumed one an existing directory; neither
+    one that another run holds (`tqc_jax.run.lock`; `locked`: this run holds it, the checks again under it)."""
     check_can_create(run_dir, "--run-dir")
+    held_by = None if locked else holder(run_dir)
+    if held_by is not None:
+        raise RunError(in_use(run_dir, held_by, "--resume" if resume else "--run-dir"))
     if resume:
         return
-    if run_dir.exists() and any(run_dir.iterdir()):
-        what = "a different run" if (run_dir / "config.json").exists() else "other files"
-        raise RunError(
-            f"--run-dir {run_dir} already holds {what}; pass --resume {run_dir} to continue it or choose another --run-dir"
-        )
+    if run_dir.exists() and any(p.name != LOCK_NAME for p in run_dir.iterdir()):
+        raise RunError(f"--run-dir {run_dir} already holds {what_it_holds(run_dir)}")
+
+
+def has_checkpoints(run_dir: Path) -> bool:
+    """Whether RUN_DIR/checkpoints holds a step folder (finished or not: `tqc_jax.run.checkpoint` says which)."""
+    d = Path(run_dir) / "checkpoints"
+    return d.is_dir() and any(p.name.isdigit() for p in d.iterdir())
+
+
+def what_it_holds(run_dir: Path) -> str:
+    """What a non-empty folder that a new run was pointed at holds, and the command that works for it."""
+    again = f"; pass --resume {run_dir} to continue it or choose another --run-dir"
+    if has_checkpoints(run_dir):
+        return ("a different run" if (run_dir / "config.json").exists() else
+                "a run's checkpoints (its config.json is gone; a resume takes the settings from the newest checkpoint)") + again
+    if (run_dir / "config.json").exists():
+        return (f"a run stopped before its first checkpoint; pass --resume {run_dir} to start it again from env step 0 "
+                "with its settings (its logged rows move to metrics.discarded.jsonl) or choose another --run-dir")
+    return "other files (not a tqc-jax run); choose another --run-dir, or empty that one"
 
 
 def prepare(spec: RunSpec, program=None) -> Tuple[Path, Any, Optional[str]]:
@@ -248,4 +268,5 @@ def check_resume_steps(run_dir: Path, total_env_steps: int, total_steps: int, nu
 
 
 __all__ = ["RunSpec", "RunResult", "RunError", "spec_settings", "default_run_dir", "shared_spec", "check_spec",
-           "prepare", "build_program", "her_note", "check_can_create", "check_run_dir", "finished_steps", "seed_dirs", "check_resume", "check_resume_steps"]
+           "prepare", "build_program", "her_note", "check_can_create", "check_run_dir", "has_checkpoints",
+           "what_it_holds", "finished_steps", "seed_dirs", "check_resume", "check_resume_steps"]

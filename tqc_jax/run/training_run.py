@@ -41,8 +41,10 @@ from typing import Any, Callable, Dict, List, Optional, Sequence
 
 from tqc_jax.config import to_dict
 from tqc_jax.run.console import Progress, start_lines, summary_line
-from tqc_jax.run.outputs import describe_device, open_loggers, seed_summary, write_seed_summary
-from tqc_jax.run.spec import RunError, RunResult, RunSpec, prepare, shared_spec
+from tqc_jax.run.outputs import (describe_device, open_loggers, resume_record, run_settings, seed_summary,
+                                  write_seed_summary)
+from tqc_jax.run.lock import RunLock
+from tqc_jax.run.spec import RunError, RunResult, RunSpec, check_resume, check_run_dir, prepare, shared_spec
 from tqc_jax.run.stats import final_metrics, mean_std
 from tqc_platform import package_versions
 
@@ -54,20 +56,25 @@ def train_spec(spec: RunSpec, hooks: Sequence[ChunkHook] = (), say: Optional[Cal
     """Trains `spec` and writes its run directory (see the module docstring). `hooks(carry, step, ms)` run
     after every chunk, before its metrics are logged (`ms`: one dict per seed, which a hook may add metrics
     to); one returning True stops the run. `program`: the one `build_program(spec)` returns, if already built."""
-    run = TrainingRun(spec, program=program, say=say)
+    run = TrainingRun(spec, program=program, say=say)  # checked, built and locked (or raised, unlocked)
     try:
         carry = run.start()
         carry = run.train(carry, hooks)
         return run.finish(carry)
+    except Exception:
+        if run.lock is not None:  # a write that failed because the run dir went away under it (between two
+            run.lock.check()  # checks) ends as that: one line, not the write's traceback
+        raise
     finally:
-        run.close_checkpoints()  # also on an error: no checkpoint manager outlives the run
+        run.close()  # also on an error: no checkpoint manager outlives the run, and the lock is given back
 
 
 class TrainingRun:
-    """The steps of `train_spec`: `__init__` checks the spec and its directory and builds the program
-    (`tqc_jax.run.spec.prepare`; nothing written yet), `start` restores or initialises, compiles and opens the logs, `train` runs the driver with
-    the per-chunk bookkeeping (`on_chunk`), `finish` evaluates a stopped run, checkpoints, exports and writes
-    the summaries."""
+    """The steps of `train_spec`: `__init__` checks the spec and its directory, builds the program
+    (`tqc_jax.run.spec.prepare`) and locks the directory (`lock_run_dir`; nothing else written yet), `start`
+    restores or initialises, compiles and opens the logs, `train` runs the driver with the per-chunk
+    bookkeeping (`on_chunk`), `finish` evaluates a stopped run, checkpoints, exports and writes the summaries;
+    `close` closes the checkpointer and gives the lock back."""
 
     def __init__(self, spec: RunSpec, program=None, say: Optional[Callable[[str], None]] = None):
         from tqc_jax.training import processes as distributed
@@ -86,11 +93,37 @@ class TrainingRun:
         self.reported: Dict[str, float] = {}
         self.stop_requested = False
         self.sigterm_received = False  # a multi-process run's SIGTERM (a preemption notice): stop after the chunk
-        self.ckpt = None
+        self.ckpt, self.lock = None, None
+        self.lock = distributed.agree(self.lock_run_dir, "locking its run directory")  # the last step: nothing after
+        # it can fail and leave the lock taken
 
-    def close_checkpoints(self) -> None:
-        if self.ckpt is not None:
-            self.ckpt.close()
+    def lock_run_dir(self) -> Optional[RunLock]:
+        """Process 0's lock of the run directory (`tqc_jax.run.lock`; the other processes of a multi-process run
+        take none), and the directory's checks again under it: what another writer may have changed between
+        the first checks and the lock (a run that finished, a new run's files) is seen now."""
+        if not self.primary:
+            return None
+        lock = RunLock.take(self.run_dir)
+        try:
+            check_run_dir(self.run_dir, self.spec.resume, locked=True)
+            if self.spec.resume:
+                check_resume(self.run_dir, self.program, self.cfg.loop.total_steps)
+        except BaseException:
+            lock.release()
+            raise
+        line = lock.describe_takeover()
+        if line:
+            self.say(line)
+        return lock
+
+    def close(self) -> None:
+        """Closes the checkpointer and gives the run directory's lock back (every way out of `train_spec`)."""
+        try:
+            if self.ckpt is not None:
+                self.ckpt.close()
+        finally:
+            if self.lock is not None:
+                self.lock.release()
 
     # ------------------------------------------------------------------------------------------- start
     def start(self):
@@ -104,20 +137,34 @@ class TrainingRun:
         distributed.agree(program.check_fits, "checking that the replay buffer fits")  # memory is per process
         self.ckpt = Checkpointer(self.run_dir / "checkpoints", keep=spec.checkpoint.keep,
                                  save_buffer=spec.checkpoint.save_buffer, algo=spec.cfg.algo)
-        if spec.resume:
+        resume_from = spec.resume and distributed.agree(self.ckpt.latest_step, "listing its checkpoints") is not None
+        if resume_from:
             carry = distributed.agree(self.restore, "restoring the checkpoint")  # each process checks its shards
             self.say(f"resumed {self.run_dir} at env step {program.env_steps(carry):,}")
         else:
-            if self.primary:
-                self.run_dir.mkdir(parents=True, exist_ok=True)
-            carry = program.init()
+            carry = program.init()  # the run dir exists: `lock_run_dir` made it
+            if spec.resume:  # stopped before its first checkpoint: again from the start, with its settings
+                self.say(f"resumed {self.run_dir}: it has no checkpoint, so it starts again from env step 0")
         self.program = program = program.compile(carry)  # the compiled copy: what trains and evaluates
         times = program.compile_times
         if "chunk" in times:
             self.say(f"compiled the training chunk (its evaluation inside) in {times['chunk']:.1f} s")
-        self.loggers = open_loggers(spec, program, self.run_dir, self.versions, self.device,
+        self.check_still_there()  # the compilation may have taken minutes
+        self.loggers = open_loggers(spec, program, self.run_dir, self.settings(program.env_steps(carry)),
                                     program.env_steps(carry) if spec.resume else None, writes=self.primary)
+        if self.lock is not None:
+            for name in ("config.json", "checkpoints"):
+                self.lock.watch(self.run_dir / name)
         return carry
+
+    def settings(self, step: int) -> dict:
+        """What the loggers write as the run's config file: a new run's settings (config.json), or a resume's
+        with what changed since the run's previous settings (config.<n>.json, and one line saying what)."""
+        settings = run_settings(self.spec, self.program, self.versions, self.device)
+        if self.spec.resume and self.primary:
+            settings, line = resume_record(self.run_dir, settings, step)
+            self.say(line)
+        return settings
 
     def restore(self):
         """The carry of the newest checkpoint (and the histories it holds)."""
@@ -133,8 +180,12 @@ class TrainingRun:
 
     # ------------------------------------------------------------------------------------------- train
     def meta(self) -> dict:
+        spec = self.spec
         m = {"config": to_dict(self.cfg), "versions": self.versions,
-             "buffer_saved": self.spec.checkpoint.save_buffer, "seeds": self.program.seeds}
+             "buffer_saved": spec.checkpoint.save_buffer, "seeds": self.program.seeds,
+             "settings": {"algo": self.cfg.algo, "host_env": spec.host_env, "num_seeds": self.k,  # a resume whose
+                          "devices": self.program.num_devices, "checkpoint": dataclasses.asdict(spec.checkpoint),
+                          "log": dataclasses.asdict(spec.log)}}  # config files are gone takes them from here
         if self.k == 1:
             m["history"] = self.histories[0]
         else:
@@ -189,6 +240,7 @@ class TrainingRun:
             self.reported["first_chunk_s"] = time.monotonic() - self.t_run
             self.say(f"first chunk done {self.reported['first_chunk_s']:.1f} s after the run started")
         stop = any([bool(h(carry, step, ms)) for h in self.hooks])
+        self.check_still_there()  # before this chunk's writes
         for i, (m, logger) in enumerate(zip(ms, self.loggers)):
             self.histories[i].append(dict(m))
             logger.log(step, {key: v for key, v in m.items() if key != "seed"})
@@ -197,25 +249,47 @@ class TrainingRun:
              if any(key in m for m in ms)}, total_updates=self.totals[0])
         self.progress.update(step, shown)
         if self.next_ckpt is not None and self.next_ckpt <= step < program.loop.total_env_steps:
-            self.ckpt.save(step, carry, self.meta())  # every process (its shards) in a multi-process run
+            self.save(step, carry)
             while self.next_ckpt <= step:
                 self.next_ckpt += self.spec.checkpoint.every
         time_up = self.spec.max_minutes is not None and time.monotonic() - self.t_run > 60 * self.spec.max_minutes
         if time_up:
             self.say(f"stopping at env step {step:,}: --max-minutes {self.spec.max_minutes} reached")
-        stop = stop or self.stop_requested or time_up
-        if self.multi_process:  # clocks, signals and hooks may differ between processes: all stop, or none
-            from tqc_jax.training import processes as distributed
+        return self.agreed_stop(step, stop or self.stop_requested or time_up)
 
-            here = stop
-            if distributed.any_process(self.sigterm_received):  # a SIGTERM to any process: all stop here
-                self.say(f"stopping at env step {step:,}: a process got SIGTERM (a preemption?)")
-                here = stop = True
-            stop = distributed.any_process(stop)
-            if stop and not here:
-                self.say(f"stopping at env step {step:,}: another process stopped the run (Ctrl-C, --max-minutes "
-                         "or a hook there)")
+    def agreed_stop(self, step: int, stop: bool) -> bool:
+        """Whether the run stops after this chunk: in a multi-process run, when any process stops (clocks, signals
+        and hooks may differ between processes: all stop, or none) or got a SIGTERM."""
+        if not self.multi_process:
+            return stop
+        from tqc_jax.training import processes as distributed
+
+        here = stop
+        if distributed.any_process(self.sigterm_received):  # a SIGTERM to any process: all stop here
+            self.say(f"stopping at env step {step:,}: a process got SIGTERM (a preemption?)")
+            here = stop = True
+        stop = distributed.any_process(stop)
+        if stop and not here:
+            self.say(f"stopping at env step {step:,}: another process stopped the run (Ctrl-C, --max-minutes "
+                     "or a hook there)")
         return stop
+
+    def save(self, step: int, carry) -> None:
+        """A checkpoint of `carry` at `step` (every process writes its shards in a multi-process run), once the
+        run dir is seen to be still there; its checkpoints/ folder is then watched too."""
+        self.check_still_there()
+        self.ckpt.save(step, carry, self.meta())
+        if self.lock is not None:
+            self.lock.watch(self.run_dir / "checkpoints")
+
+    def check_still_there(self) -> None:
+        """Before each write: the run stops with one line (`tqc_jax.run.lock.LockError`, exit status 2 at the
+        CLI) when its directory was deleted or replaced since it was locked, or its config.json or checkpoints/
+        were (`RunLock.check`), instead of re-creating them and calling the run done. Process 0 looks; in a
+        multi-process run its finding stops every process."""
+        from tqc_jax.training import processes as distributed
+
+        distributed.agree(lambda: self.lock.check() if self.lock is not None else None, "checking its run directory")
 
     # ------------------------------------------------------------------------------------------ finish
     def finish(self, carry) -> RunResult:
@@ -223,6 +297,7 @@ class TrainingRun:
 
         program, histories = self.program, self.histories
         final_step = program.env_steps(carry)
+        self.check_still_there()
         if histories[0] and not has_eval(histories[0][-1]):
             # Stopped early (--max-minutes, Ctrl-C, a hook): evaluate the final policy too, so the summary reports it.
             carry, evs = program.evaluate(carry, final_step)  # the carry is donated: use the returned one
@@ -230,8 +305,9 @@ class TrainingRun:
                 hist[-1].update(ev)
                 logger.amend(final_step, ev)  # joins the last chunk's row (logged at final_step)
         if self.ckpt.latest_step() != final_step:
-            self.ckpt.save(final_step, carry, self.meta())
+            self.save(final_step, carry)
         self.ckpt.close()
+        self.check_still_there()  # before the summaries and the export
         finals = final_metrics(histories)
         per_seed = [self.close_seed(i, carry, final_step, finals[i]) for i in range(self.k)]
         if self.k == 1:
