@@ -4,7 +4,9 @@
 * `import_mjx`: imports `mujoco.mjx` without its "Failed to import warp" lines (MJX then uses its JAX
   implementation, which is what we want; every other line it prints is kept);
 * `enable_compile_cache`: JAX's persistent compilation cache in a directory, so a second run of the same
-  program on the same machine loads its executables instead of compiling them;
+  program on the same machine loads its executables instead of compiling them; an entry JAX cannot read
+  (truncated, torn) is deleted and written again by the compilation that follows, with one warning line
+  (`repair_unreadable_cache_entries`);
 * `configure_cpu_collectives`: cross-process collectives for the CPU backend (gloo), which a multi-process
   run on CPUs needs (`tqc_jax.training.processes`; GPUs reduce through NCCL regardless);
 * `package_versions`: the installed versions of what a run depends on (written into checkpoints, exported
@@ -166,7 +168,100 @@ def enable_compile_cache(path: str) -> str:
     jax.config.update("jax_compilation_cache_dir", path)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    repair_unreadable_cache_entries(path)
     return path
+
+
+# An entry JAX cannot read (truncated by a run that hit a file-size limit or a full disk, or torn by a kill:
+# JAX writes entries in place, not atomically) is warned about on every later read and never replaced (JAX's
+# cache skips writing a key whose file exists). So the entry is deleted when JAX says it could not read it;
+# the compilation that follows writes it again.
+CACHE_READ_WARNING = "Error reading persistent compilation cache entry for '"
+_REPAIRED_DIRS: Dict[str, bool] = {}
+
+
+def repair_unreadable_cache_entries(path: str) -> None:
+    """From now on, an entry of the compilation cache in `path` that JAX warns it could not read is deleted
+    (so that the compilation JAX then does writes it again), with one warning line on stderr in place of
+    JAX's; other warnings are shown as before. Idempotent."""
+    import warnings
+
+    _REPAIRED_DIRS[path] = True
+    warnings.filterwarnings("always", message=re.escape(CACHE_READ_WARNING))  # each one reaches the hook
+    if getattr(warnings.showwarning, "_tqc_cache_repair", False):
+        return
+    shown = warnings.showwarning
+
+    def showwarning(message, category, filename, lineno, file=None, line=None):
+        text = str(message)
+        if not text.startswith(CACHE_READ_WARNING) or not _REPAIRED_DIRS:
+            return shown(message, category, filename, lineno, file, line)
+        name = text[len(CACHE_READ_WARNING):].split("'", 1)[0]
+        why = text.split("': ", 1)[1] if "': " in text else "unreadable"
+        for cache_dir in list(_REPAIRED_DIRS):
+            removed = remove_cache_entries(cache_dir, name)
+            if removed:
+                print(f"warning: compilation cache {cache_dir}: could not read {', '.join(removed)} ({why[:200]}); "
+                      "deleted it, so this compilation writes it again", file=sys.stderr, flush=True)
+                return None
+        return shown(message, category, filename, lineno, file, line)
+
+    showwarning._tqc_cache_repair = True  # type: ignore[attr-defined]
+    warnings.showwarning = showwarning
+
+
+def cache_entry_readable(data: bytes) -> bool:
+    """Whether a cache entry's bytes decompress as JAX compresses them (zstandard where installed, else zlib)."""
+    try:
+        from jax._src import compilation_cache  # the function JAX reads its entries with
+
+        compilation_cache.decompress_executable(data)
+        return True
+    except ImportError:
+        pass
+    except Exception:  # noqa: BLE001 - any failure to decompress is an unreadable entry
+        return False
+    import zlib
+
+    try:
+        zlib.decompress(data)
+        return True
+    except zlib.error:
+        return False
+
+
+def remove_cache_entries(cache_dir: str, name: str) -> list:
+    """Deletes the unreadable entries JAX's warning names: the entry of key `name`, or (a module name) those of
+    that module that do not decompress, or all of that module's when each decompresses (the failure came
+    later, in deserialising: which of them failed cannot be told). Returns the file names deleted."""
+    try:
+        files = os.listdir(cache_dir)
+    except OSError:
+        return []
+    if f"{name}-cache" in files:
+        candidates = [f"{name}-cache"]
+    else:
+        candidates = [f for f in files if f.startswith(f"{name}-") and f.endswith("-cache")]
+    bad = []
+    for f in candidates:
+        try:
+            with open(os.path.join(cache_dir, f), "rb") as fh:
+                if not cache_entry_readable(fh.read()):
+                    bad.append(f)
+        except OSError:
+            pass
+    removed = []
+    for f in bad or candidates:
+        for victim in (f, f[: -len("-cache")] + "-atime"):
+            try:
+                os.unlink(os.path.join(cache_dir, victim))
+                if victim == f:
+                    removed.append(f)
+            except FileNotFoundError:
+                pass
+            except OSError:
+                break
+    return removed
 
 
 # ------------------------------------------------------------------------------------ CPU collectives
