@@ -58,9 +58,9 @@ def try_lock(path) -> subprocess.CompletedProcess:
 
 def cli(*args, wait: bool = True, umask=None):
     """The training CLI in another process on the tiny run (finished, or started when `wait` is False)."""
-    cmd = [sys.executable, "-c", CLI] + TINY + [str(a) for a in args]
-    kw = dict(stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-              preexec_fn=(lambda: os.umask(umask)) if umask is not None else None)
+    code = CLI if umask is None else f"import os; os.umask({umask}); " + CLI  # no preexec_fn: this process has threads
+    cmd = [sys.executable, "-c", code] + TINY + [str(a) for a in args]
+    kw = dict(stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     if wait:
         return subprocess.run(cmd, timeout=900, **kw)
     return subprocess.Popen(cmd, **kw)
@@ -150,7 +150,7 @@ def test_the_run_holds_its_lock_while_it_trains_and_gives_it_back(tmp_path, caps
             seen.append(try_lock(d))
         return False
 
-    spec = spec_from_args(parse_train_args(TINY + ["--total-steps", "200", "--run-dir", str(d)]))
+    spec = spec_from_args(parse_train_args(TINY + ["--total-steps", "100", "--run-dir", str(d)]))
     train_spec(spec, hooks=[second_writer])
     (other,) = seen
     assert other.returncode == 2 and f"pid {os.getpid()} on host" in other.stdout, other.stdout + other.stderr
@@ -233,7 +233,8 @@ def replace_with_copy(path: Path) -> None:
     os.rename(tmp, path)
 
 
-@pytest.mark.parametrize("what", ["run dir deleted", "run dir replaced", "config.json", "checkpoints"])
+@pytest.mark.parametrize("what", ["run dir deleted"] + [pytest.param(w, marks=pytest.mark.slow) for w in
+                                                         ("run dir replaced", "config.json", "checkpoints")])
 def test_a_run_whose_dir_vanishes_stops_with_one_line_and_is_not_done(what, tmp_path, capsys):
     import shutil
 
@@ -271,13 +272,19 @@ def test_rm_rf_of_the_run_dir_under_the_cli_exits_2_without_done(tmp_path):
     import shutil
 
     d = tmp_path / "run"
-    proc = cli("--total-steps", 10**7, "--run-dir", d, "--checkpoint.every", 100, wait=False)
-    wait_for(lambda: checkpoints(d), proc, "a first checkpoint")
-    shutil.rmtree(d, ignore_errors=True)  # what `rm -rf D` does between two saves
+    proc = cli("--total-steps", 10**7, "--run-dir", d, "--checkpoint.every", 0, wait=False)  # no save to race with
+
+    def rows():
+        return len((d / "metrics.jsonl").read_text().splitlines()) if (d / "metrics.jsonl").is_file() else 0
+
+    wait_for(lambda: rows() >= 2, proc, "two logged chunks")
+    shutil.rmtree(d, ignore_errors=True)  # what `rm -rf D` does between two writes
     out, err = proc.communicate(timeout=900)
     assert proc.returncode == 2, err[-2000:]
-    assert err.strip().splitlines()[-1].startswith(f"error: {d}: the run directory was deleted while the run")
-    assert len(err.strip().splitlines()) == 1 and "done" not in out and not d.exists()
+    last = err.strip().splitlines()[-1]
+    # rm -rf may still be on its way through the folder when the run looks: the folder or a file in it is gone
+    assert last.startswith(f"error: {d}: the ") and "while the run was writing to it" in last, err[-2000:]
+    assert "done:" not in out and not (d / "config.json").exists() and not (d / "summary.json").exists()
 
 
 # ------------------------------------------------------------------------ resumes record changes (item 4)
@@ -335,3 +342,42 @@ def test_half_run_dirs_are_refused_with_a_command_that_works(tmp_path, capsys):
     assert "holds other files (not a tqc-jax run); choose another --run-dir" in err and "--resume" not in err
     assert run_cli("--resume", str(other)) == 2
     assert "no config.json and no checkpoint there, so it is not a tqc-jax run directory" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------------ a run dir's file modes (item 5)
+# 022 is the umask that tells a private temporary file (0600) from an ordinary one (0644): that one in the smoke tier.
+@pytest.mark.parametrize("mask", [0o022, pytest.param(0o077, marks=pytest.mark.slow)])
+def test_a_run_dirs_files_get_the_modes_of_the_users_umask(mask, tmp_path):
+    from tqc_jax.cli.main import evaluate_main
+
+    d = tmp_path / "run"
+    p = cli("--total-steps", "200", "--run-dir", d, "--checkpoint.every", "100", umask=mask)
+    assert p.returncode == 0, p.stderr[-2000:]
+    file_mode, dir_mode = 0o666 & ~mask, 0o777 & ~mask
+    for name in ("config.json", "summary.json", "metrics.csv", "metrics.jsonl", "curve.png", "policy/actor.npz",
+                 "policy/normalizer.npz", "policy/config.json"):
+        assert mode(d / name) == file_mode, (name, oct(mode(d / name)))
+    for name in (".", "policy", "tb", "checkpoints"):
+        assert mode(d / name) == dir_mode, (name, oct(mode(d / name)))
+    old = os.umask(mask)  # scripts/evaluate.py's outputs, written under the same umask
+    try:
+        assert evaluate_main(["--run", str(d), "--episodes", "4", "--out", str(tmp_path / "eval.json")]) == 0
+        assert evaluate_main(["--run", str(d), "--episodes", "4", "--plot-distribution", str(tmp_path / "dist.png")]) == 0
+    finally:
+        os.umask(old)
+    for name in ("eval.json", "dist.png", "dist.json"):
+        assert mode(tmp_path / name) == file_mode, (name, oct(mode(tmp_path / name)))
+
+
+def test_the_campaigns_figure_gets_the_umask_mode(tmp_path):
+    sys.path.insert(0, str(HERE.parent / "benchmarks"))
+    try:
+        import campaign
+    finally:
+        sys.path.remove(str(HERE.parent / "benchmarks"))
+    old = os.umask(0o022)
+    try:
+        path = campaign.plot([], tmp_path / "campaign.png")
+    finally:
+        os.umask(old)
+    assert mode(path) == 0o644

@@ -18,7 +18,11 @@ logging sink that is not installed, a corrupt checkpoint, a resume on another de
 than the run has done) raises `RunError`/`ConfigError`/`CheckpointError`/`LoggerError` (all
 `tqc_platform.errors.InputError`) before anything is written; a NaN/Inf loss raises `NonFiniteError` after
 the last good checkpoint. Nothing already written is overwritten: a resumed run appends (see
-`tqc_jax.run.logger`), and the final evaluation of a stopped run joins the last chunk's row.
+`tqc_jax.run.logger`) and writes its settings to config.<n>.json with what changed (`tqc_jax.run.outputs`), and
+the final evaluation of a stopped run joins the last chunk's row. A run dir has one writer: the run locks it
+(`tqc_jax.run.lock`) after the checks and checks it again under the lock; another run's lock is one line naming
+its pid and host. A run whose directory (or config.json, checkpoints/) is deleted or replaced under it stops
+before its next write with one line (`LockError`), not "done".
 
 Multi-process runs (`--distributed`, `tqc_jax.training.processes`): every process runs `train_spec` with the same
 spec (compared at the start: one line naming the first difference; a default run dir is process 0's) and
