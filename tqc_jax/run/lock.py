@@ -57,10 +57,12 @@ def _describe(holder: Dict) -> str:
     return f"pid {pid} on host {host}{when}"
 
 
-def in_use(run_dir: Path, holder: Dict, flag: str = "--run-dir") -> str:
-    """The line for a run dir another run holds."""
+def in_use(run_dir: Path, holder: Dict, flag: Optional[str] = None) -> str:
+    """The line for a run dir another run holds (`flag`: the option that named it, if one did)."""
     who = _describe(holder) if holder else "another process (starting up)"
-    return f"{flag} {run_dir} is in use by another run ({who}); wait for it to end, stop it, or choose another {flag}"
+    named = f"{flag} {run_dir}" if flag else f"{run_dir}"
+    return (f"{named} is in use by another run ({who}); wait for it to end, stop it, or choose another "
+            f"{flag or 'run directory'}")
 
 
 def holder(run_dir) -> Optional[Dict]:

@@ -132,7 +132,7 @@ def check_run_dir(run_dir: Path, resume: bool, locked: bool = False) -> None:
     check_can_create(run_dir, "--run-dir")
     held_by = None if locked else holder(run_dir)
     if held_by is not None:
-        raise RunError(in_use(run_dir, held_by, "--resume" if resume else "--run-dir"))
+        raise RunError(in_use(run_dir, held_by))
     if resume:
         return
     if run_dir.exists() and any(p.name != LOCK_NAME for p in run_dir.iterdir()):
