@@ -12,7 +12,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import difflib
-import json
 import os
 import sys
 from dataclasses import dataclass, field
@@ -213,20 +212,20 @@ def resolve_num_devices(devices: str) -> int:
 
 
 def _stored_config(run_dir: Path):
+    """(the config, the stored settings) a resume of `run_dir` continues from (`tqc_jax.run.outputs.stored_settings`:
+    the newest config file, or the newest checkpoint's where the config files are gone)."""
     from tqc_jax.config import from_dict
+    from tqc_jax.run.outputs import stored_settings
 
     from tqc_platform.preflight import path_problem
 
     if path_problem(run_dir):  # a name too long for the filesystem: OSError from any look at it
         raise CLIError(f"--resume {run_dir}: {path_problem(run_dir)}")
-    path = run_dir / "config.json"
-    if not path.is_file():
-        raise CLIError(f"--resume {run_dir}: no config.json there, so it is not a tqc-jax run directory")
+    stored = stored_settings(run_dir)
     try:
-        stored = json.loads(path.read_text())
         return from_dict(stored["train"]), stored
     except Exception as e:  # noqa: BLE001 - any parse problem is the same user-facing error
-        raise CLIError(f"--resume {run_dir}: config.json is unreadable ({type(e).__name__}: {e})") from e
+        raise CLIError(f"--resume {run_dir}: its stored config is unreadable ({type(e).__name__}: {e})") from e
 
 
 def parse_train_args(argv: Sequence[str]) -> TrainArgs:
@@ -265,7 +264,7 @@ def parse_train_args(argv: Sequence[str]) -> TrainArgs:
     asked = resolve_num_devices(args.devices)  # checked against the visible devices now, not when the run starts
     if peek.resume:
         _, stored = _stored_config(Path(peek.resume))
-        trained_on = int(stored.get("devices", 1))
+        trained_on = int(stored.get("devices") or asked)  # None: a checkpoint's settings that do not say
         if trained_on != asked:
             raise CLIError(f"--resume {peek.resume}: the run was trained on {trained_on} device(s), not {asked}; "
                            f"pass --devices {trained_on}")
@@ -310,43 +309,47 @@ def spec_from_args(args: TrainArgs, argv: Sequence[str] = ()) -> "RunSpec":
                    her_flags_given=any(a.startswith("--her.") for a in argv))
 
 
-def train_from_args(args: TrainArgs, argv: Sequence[str] = ()) -> dict:
-    """Trains parsed `TrainArgs` (`tqc_jax.run.training_run.train_spec`); returns the summary. Raises CLIError & co. for bad input."""
-    from tqc_jax.run.training_run import train_spec
+def start(argv: Sequence[str]) -> "RunSpec":
+    """The CLI's start, everything before the run: $XLA_FLAGS checked, `--distributed`'s initialisation (before
+    anything else touches a JAX backend) and the backend started (`cli.common.start_platform`), the command line
+    parsed (`parse_train_args`; in a multi-process run on every process, a
+    failure on one stopping all), the compile cache turned on (before anything compiles) and the run's
+    `RunSpec` (`spec_from_args`)."""
+    multi = start_platform(argv, lambda: maybe_initialize_distributed(argv))  # before anything else uses JAX
+    startup.CLOCK.mark("backend")  # $XLA_FLAGS checked, --distributed initialised, the backend started
+    if multi:
+        from tqc_jax.training import processes as distributed
 
-    return train_spec(spec_from_args(args, argv)).summary
+        # A command line one process cannot parse (a path only its host lacks, ...) stops every process.
+        args = distributed.agree(lambda: parse_train_args(argv), "parsing its command line")
+    else:
+        args = parse_train_args(argv)
+    setup_compile_cache(args.compile_cache)
+    startup.CLOCK.mark("arguments")
+    return spec_from_args(args, argv)
 
 
 def train_main(argv: Optional[Sequence[str]] = None) -> int:
+    """`scripts/train.py` / `tqc-train`: `train_spec(start(argv))` (`tqc_jax.run.training_run`), with the exit
+    statuses of the module docstring."""
+    from tqc_jax.run.training_run import train_spec
     from tqc_jax.training.driver import NonFiniteError
 
     startup.CLOCK.mark("imports")  # the run's start lines list the startup phases (tqc_platform.startup)
     argv = sys.argv[1:] if argv is None else list(argv)
-    multi, args = False, None
+    spec = None
     try:
-        multi = start_platform(argv, lambda: maybe_initialize_distributed(argv))  # before anything else uses JAX
-        startup.CLOCK.mark("backend")  # $XLA_FLAGS checked, --distributed initialised, the backend started
-        if multi:
-            from tqc_jax.training import processes as distributed
-
-            # A command line one process cannot parse (a path only its host lacks, ...) stops every process.
-            args = distributed.agree(lambda: parse_train_args(argv), "parsing its command line")
-        else:
-            args = parse_train_args(argv)
-        setup_compile_cache(args.compile_cache)
-        startup.CLOCK.mark("arguments")
-        train_from_args(args, argv)
+        spec = start(argv)
+        train_spec(spec)
     except NonFiniteError as e:
         print(f"error: {e}; training stopped, the last good checkpoint is kept", file=sys.stderr)
         return EXIT_NON_FINITE
-    except InputError as e:  # anything else is a bug: its traceback stays
-        status = report_input_error(e)
-        if multi:
-            leave_alone_if_others_go_on(e, status)
-        return status
-    except KeyboardInterrupt as e:  # while compiling, or the second Ctrl-C: one line saying what the run dir holds
-        status = report_interrupt(args)
-        if multi:
+    except (InputError, KeyboardInterrupt) as e:  # anything else is a bug: its traceback stays
+        # Ctrl-C while compiling, or the second one: one line saying what the run dir holds.
+        status = report_interrupt(spec) if isinstance(e, KeyboardInterrupt) else report_input_error(e)
+        from tqc_jax.training import processes as distributed
+
+        if distributed.process_count() > 1:
             leave_alone_if_others_go_on(e, status)
         return status
     return 0

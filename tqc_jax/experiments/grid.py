@@ -241,7 +241,7 @@ def run_cell(cell: Cell, grid: GridConfig, log=print, deadline: Optional[float] 
     """Trains (or resumes) one cell's K seeds in its run directory; returns its results entry, or None when the
     grid's time budget stopped it first (its checkpoint is kept; the next call resumes it). The budget is checked
     after every chunk: `clock() > deadline` stops the cell there."""
-    from tqc_jax.run.build import build_program
+    from tqc_jax.run.spec import build_program
     from tqc_jax.run.training_run import train_spec
 
     t0 = time.monotonic()
@@ -431,7 +431,17 @@ def run_grid(grid: GridConfig, base: Optional[TrainConfig] = None, log=print,
     results and figures after each; returns the results. With `max_minutes`, the cell running when the
     budget ends is checkpointed and the grid stops; the next call continues it. `clock` (seconds) is what the
     budget is measured with: the budget starts at the first `clock()` and is checked before each cell and after
-    each chunk (tests pass a clock they advance themselves)."""
+    each chunk (tests pass a clock they advance themselves). OUT_DIR has one writer: the grid holds its lock
+    (`tqc_jax.run.lock`; a second grid there is refused with one line naming the holder) and each cell's run
+    its cell directory's."""
+    from tqc_jax.run.lock import RunLock
+
+    with RunLock.take(Path(grid.out_dir), "--out-dir"):
+        return grid_under_lock(grid, base, log, clock)
+
+
+def grid_under_lock(grid: GridConfig, base: Optional[TrainConfig], log, clock: Callable[[], float]) -> Dict[str, Any]:
+    """`run_grid`'s work, under OUT_DIR's lock."""
     todo = cells(grid, base)  # validates every cell first
     cfg0 = todo[0].cfg
     out = Path(grid.out_dir)
