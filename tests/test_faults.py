@@ -223,8 +223,9 @@ def test_ctrl_c_while_compiling_a_new_run_leaves_it_empty(tmp_path, capsys, monk
     d = tmp_path / "r"
     assert train_main(TINY + ["--run-dir", str(d)]) == EXIT_INTERRUPTED == 130
     err = capsys.readouterr().err.strip().splitlines()
-    assert err == [f"interrupted: nothing was trained; {d} is empty (run the command again to start over)"]
-    assert not any(d.iterdir())
+    # The run removes the folder it created and left empty (tqc_jax.run.lock), so nothing of it stays.
+    assert err == [f"interrupted: nothing was trained; {d} does not exist (run the command again to start over)"]
+    assert not d.exists()
 
 
 def listening_socket():
@@ -281,7 +282,7 @@ def test_ctrl_c_in_a_grid_says_what_its_cells_hold_and_an_empty_cell_starts_agai
     assert err == [f"interrupted: 0 of 2 cells finished (kept in {out}); the same command continues the grid"], err
     g = grid_mod.GridConfig(env="toy_counting", algos=("tqc", "sac"), num_seeds=2, out_dir=out)
     first = grid_mod.cells(g)[0]
-    assert grid_mod.cell_dir(g, first).is_dir() and grid_mod.cell_state(g, first) == "new"  # empty: not "broken"
+    assert grid_mod.cell_state(g, first) == "new"  # removed (or empty): not "broken"
 
 
 def test_risk_experiment_bad_input_is_one_line(tmp_path, capsys, monkeypatch):
@@ -349,5 +350,5 @@ def test_a_real_sigint_while_compiling_exits_130_with_one_line(tmp_path):
                        timeout=600)
     assert p.returncode == 130, p.stderr[-3000:]
     assert p.stderr.strip().splitlines() == [
-        f"interrupted: nothing was trained; {d} is empty (run the command again to start over)"], p.stderr[-3000:]
-    assert d.is_dir() and not any(d.iterdir())
+        f"interrupted: nothing was trained; {d} does not exist (run the command again to start over)"], p.stderr[-3000:]
+    assert not d.exists()  # the run removes the folder it created and left empty (tqc_jax.run.lock)

@@ -10,7 +10,6 @@ LIMIT = 50
 # Functions over the limit in modules other sessions are rewriting now (run/, agents/): each entry must
 # still be over the limit (so the list only shrinks), and none may be added.
 KNOWN_LONG = {
-    "agents/gaussian.py::update",
     "run/checkpoint.py::save",
     "run/checkpoint.py::_restore",
 }

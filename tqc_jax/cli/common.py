@@ -142,8 +142,10 @@ def check_coordinator_port(address: Optional[str], process_id: Optional[int]) ->
 # ----------------------------------------------------------------------------------------------- Ctrl-C
 def run_dir_state(run_dir: Optional[Path]) -> str:
     """What an interrupted run leaves in `run_dir`, and what to do with it, as the end of one line."""
-    if run_dir is None or not Path(run_dir).is_dir():
+    if run_dir is None:
         return "nothing was written"
+    if not Path(run_dir).is_dir():  # never created, or created and left empty: the run removes it (run.lock)
+        return f"nothing was trained; {run_dir} does not exist (run the command again to start over)"
     run_dir = Path(run_dir)
     from tqc_jax.run.checkpoint import list_steps
 

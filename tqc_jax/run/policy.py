@@ -560,7 +560,10 @@ def load_policy(path) -> Policy:
     cfg_file = path / "config.json"
     try:
         config = json.loads(blobs["config.json"])
-        check_actor_kind(cfg_file, config)
+    except ValueError as e:
+        raise PolicyError(f"{cfg_file} is damaged: {type(e).__name__}: {e}") from None
+    check_actor_kind(cfg_file, config)
+    try:
         layout = config["obs_layout"]
         actor = config["actor"]
         action_size = int(config["action_size"])
