@@ -1,7 +1,7 @@
 """Runs a script with the tests' toy envs registered: `python tests/run_with_toys.py SCRIPT [ARGS...]`.
 
-The benchmark smoke tests (tests/test_benchmarks.py) use it to run the benchmark scripts end to end on envs
-that compile in seconds on a CPU."""
+The benchmark smoke tests (tests/test_benchmarks.py) and the multi-process tests (tests/test_multihost.py) use it
+to run the benchmark scripts and scripts/train.py end to end on envs that compile in seconds on a CPU."""
 
 import runpy
 import sys

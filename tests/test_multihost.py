@@ -15,7 +15,6 @@ import os
 import signal
 import subprocess
 import sys
-import textwrap
 import threading
 import zlib
 from pathlib import Path
@@ -23,24 +22,22 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import tiny
 from tqc_jax.run.checkpoint import checksum_ok, list_steps
-from tqc_jax.config import BufferConfig, LoopConfig, NormalizerConfig, TD3Config, TQCConfig, TrainConfig
+from tqc_jax.config import TD3Config, TrainConfig
 from tqc_jax.training.loop import Loop
 from tqc_jax.training.parallel import allreduce_volume
 
 TESTS = Path(__file__).resolve().parent
 ROOT = TESTS.parent
+SCRIPTS = TESTS / "scripts"
 HANG_S = 900
 TOYS = [sys.executable, str(TESTS / "run_with_toys.py")]
 TRAIN = str(ROOT / "scripts" / "train.py")
 LAUNCH = [sys.executable, str(ROOT / "scripts" / "launch_local.py")]
 TIMING = {"time", "run_time", "wall_time", "sps"}  # the only metrics that may differ between two runs
 
-TINY = ["--agent.n-quantiles", "5", "--agent.n-critics", "2", "--agent.drop-per-critic", "1",
-        "--agent.actor-hidden", "16", "--agent.critic-hidden", "16", "--buffer.capacity", "4000",
-        "--loop.num-envs", "4", "--loop.batch-size", "32", "--loop.grad-updates-per-step", "2",
-        "--loop.steps-per-chunk", "25", "--loop.learning-starts", "40", "--loop.num-eval-envs", "4",
-        "--log.no-progress-bar", "--compile-cache", "off", "--devices", "all"]
+TINY = tiny.args(None, "--compile-cache", "off", "--devices", "all")
 # The goal env: HER relabelling inside each device's buffer slice, the normaliser merged over the processes.
 GOAL = ["--env", "toy_point_goal", "--normalizer.enabled", "--loop.eval-every", "200", "--total-steps", "300",
         "--checkpoint.every", "100"] + TINY
@@ -224,35 +221,12 @@ def test_an_mjx_env_in_two_processes(tmp_path):
     assert list_steps(run_dir / "checkpoints") == [40, 80] and [r["step"] for r in rows(run_dir)] == [40, 80]
 
 
-BLOCK_AFTER_CHECKPOINT = r'''
-import sys
-import time
-
-from tqc_jax.run import checkpoint
-from tqc_jax.cli.main import train_main
-
-save = checkpoint.Checkpointer.save
-
-
-def save_then_wait(self, step, carry, meta=None):
-    path = save(self, step, carry, meta)
-    print(f"checkpoint {step} written", flush=True)
-    while True:  # every process stops here after its first checkpoint, until the test kills it
-        time.sleep(1)
-
-
-checkpoint.Checkpointer.save = save_then_wait
-sys.exit(train_main(sys.argv[1:]))
-'''
-
-
 @pytest.mark.slow
 def test_killed_after_a_checkpoint_and_resumed_equals_the_uninterrupted_run(goal_runs, tmp_path):
     """A 2-process run killed (SIGKILL, both processes) once its first checkpoint is written, resumed by 2
     processes, ends exactly where the uninterrupted 2-process run ends."""
     multi, _, _ = goal_runs
-    script = tmp_path / "block_after_checkpoint.py"
-    script.write_text(textwrap.dedent(BLOCK_AFTER_CHECKPOINT))
+    script = SCRIPTS / "block_after_checkpoint.py"
     run_dir = tmp_path / "run"
     cmd = LAUNCH + ["-n", "2", "--cpu-devices", "1", "--"] + TOYS + [str(script)] + GOAL + ["--run-dir", str(run_dir)]
     proc = subprocess.Popen(cmd, env=env_vars(), cwd=str(ROOT), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
@@ -283,37 +257,12 @@ def test_killed_after_a_checkpoint_and_resumed_equals_the_uninterrupted_run(goal
     assert list_steps(run_dir / "checkpoints") == [100, 200, 300]
 
 
-SIGTERM_AFTER_CHECKPOINT = r'''
-import os
-import signal
-import sys
-
-from tqc_jax.run import checkpoint
-from tqc_jax.cli.main import train_main
-
-save = checkpoint.Checkpointer.save
-me = sys.argv[sys.argv.index("--process-id") + 1]
-
-
-def save_then_term(self, step, carry, meta=None):
-    path = save(self, step, carry, meta)
-    if step == 100 and me == "1":  # a preemption notice to process 1 only
-        os.kill(os.getpid(), signal.SIGTERM)
-    return path
-
-
-checkpoint.Checkpointer.save = save_then_term
-sys.exit(train_main(sys.argv[1:]))
-'''
-
-
 @pytest.mark.slow
 def test_a_sigterm_to_one_process_stops_both_with_a_checkpoint(tmp_path):
     """SIGTERM to process 1 after its first checkpoint (at env step 100, inside that chunk's bookkeeping): both
     processes stop after that same chunk, with the final evaluation, checkpoint, summary and policy, and exit 0.
     The chunk is determined: the flag the handler sets is reduced over the processes at the end of each chunk."""
-    script = tmp_path / "sigterm_after_checkpoint.py"
-    script.write_text(textwrap.dedent(SIGTERM_AFTER_CHECKPOINT))
+    script = SCRIPTS / "sigterm_after_checkpoint.py"
     run_dir = tmp_path / "run"
     args = GOAL + ["--run-dir", str(run_dir), "--total-steps", "20000", "--checkpoint.every", "100",
                    "--checkpoint.keep", "1"]
@@ -397,25 +346,10 @@ def test_processes_with_different_settings_or_devices_stop_with_one_line(tmp_pat
 
 
 # ---------------------------------------------------------------------------------------- launcher
-LAUNCHED = r'''
-import sys
-import time
-
-i = int(sys.argv[sys.argv.index("--process-id") + 1])
-print(" ".join(sys.argv[1:]), flush=True)
-print(f"to stderr {i}", file=sys.stderr, flush=True)
-if i == 1:
-    sys.exit(7)
-while True:  # process 0 runs until the launcher stops it
-    time.sleep(1)
-'''
-
-
 def test_launch_local_prefixes_output_and_stops_all_on_the_first_failure(tmp_path):
     """Process 1 fails (status 7) while process 0 would run forever: the launcher stops process 0 and exits 7;
     every process got the --distributed flags of its index; output lines carry the process prefix."""
-    script = tmp_path / "launched.py"
-    script.write_text(textwrap.dedent(LAUNCHED))
+    script = SCRIPTS / "launched.py"
     rc, out, err = run(LAUNCH + ["-n", "2", "--grace-s", "1", "--", sys.executable, str(script), "--x"], env_vars())
     assert rc == 7, (rc, out, err)
     lines = sorted(out.splitlines())
@@ -439,10 +373,7 @@ def test_allreduce_volume_counted_from_param_shapes():
     (2 * 436 + 7) * 4 = 3,516 bytes."""
     import toy_envs
 
-    agent = TQCConfig(n_quantiles=5, n_critics=2, drop_per_critic=1, actor_hidden=(16,), critic_hidden=(16,))
-    cfg = TrainConfig(env="point_goal", agent=agent, buffer=BufferConfig(capacity=800),
-                      normalizer=NormalizerConfig(enabled=True),
-                      loop=LoopConfig(num_envs=4, batch_size=32, grad_updates_per_step=2, total_steps=100))
+    cfg = tiny.goal_cfg(total_steps=100)
     v = allreduce_volume(Loop(cfg, env=toy_envs.PointGoalEnv()))
     assert (v.actor, v.critics, v.alpha, v.metrics, v.normaliser) == (98, 330, 1, 7, 7)
     assert v.bytes_per_update == 1744 and v.bytes_per_vector_step == 3516
