@@ -12,21 +12,14 @@ from pathlib import Path
 
 import pytest
 
+import tiny
 from tqc_jax.cli.main import EXIT_BAD_INPUT, evaluate_main, parse_train_args, spec_from_args, train_main
 from tqc_jax.cli.common import tyro_message
 from tqc_platform.errors import InputError, InputValueError
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
-TINY = [
-    "--env", "toy_point_goal",
-    "--agent.n-quantiles", "5", "--agent.n-critics", "2", "--agent.drop-per-critic", "1",
-    "--agent.actor-hidden", "16", "--agent.critic-hidden", "16",
-    "--buffer.capacity", "4000",
-    "--loop.num-envs", "4", "--loop.batch-size", "32", "--loop.grad-updates-per-step", "2",
-    "--loop.steps-per-chunk", "25", "--loop.learning-starts", "40",
-    "--loop.num-eval-envs", "4", "--log.no-progress-bar",
-]
+TINY = tiny.args()
 
 
 def snapshot(d: Path) -> dict:
@@ -155,10 +148,8 @@ def test_truncated_checkpoint_is_one_line_without_event_loop_tracebacks(stopped_
         with open(f, "r+b") as fh:
             fh.truncate(f.stat().st_size // 2)
     before = snapshot(d)
-    code = (f"import sys; sys.path.insert(0, {str(HERE)!r}); import conftest; from tqc_jax.cli.main import train_main; "
-            "sys.exit(train_main(sys.argv[1:]))")
-    proc = subprocess.run([sys.executable, "-c", code, "--resume", str(d), "--total-steps", "300", "--log.no-progress-bar"],
-                          capture_output=True, text=True, timeout=300)
+    proc = subprocess.run([sys.executable, str(HERE / "scripts" / "train_cli.py"), "--resume", str(d), "--total-steps",
+                           "300", "--log.no-progress-bar"], capture_output=True, text=True, timeout=300)
     assert proc.returncode == EXIT_BAD_INPUT, proc.stderr[-3000:]
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1, proc.stderr[-3000:]

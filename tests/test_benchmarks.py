@@ -12,10 +12,12 @@ from pathlib import Path
 
 import pytest
 
+import tiny
+
 ROOT = Path(__file__).resolve().parents[1]
 BENCH = ROOT / "benchmarks"
-TINY_AGENT = ["--agent.actor-hidden", "16", "--agent.critic-hidden", "16", "--agent.n-quantiles", "5"]
-TINY_LOOP = ["--loop.steps-per-chunk", "25", "--loop.learning-starts", "40", "--loop.num-eval-envs", "4",
+TINY_AGENT = tiny.flags("--agent.actor-hidden", "--agent.critic-hidden", "--agent.n-quantiles")
+TINY_LOOP = [*tiny.flags("--loop.steps-per-chunk", "--loop.learning-starts", "--loop.num-eval-envs"),
              "--buffer.capacity", "2000"]
 
 
@@ -122,13 +124,11 @@ def test_time_to_solve_here_and_other_checkout(tmp_path):
     # against a hung run (it is counted from the start, compilation included, and a slow machine must not hit it).
     run("time_to_solve.py", "--env", "toy_point_goal", "--threshold", 0.0, "--max-minutes", 9,
         "--run-dir", tmp_path / "new", "--out", out, *train)
-    # An "older checkout": a scripts/train.py of its own (here this one's CLI with the toy envs registered).
+    # An "older checkout": a scripts/train.py of its own (here a link to tests/scripts/train_cli.py, this one's CLI
+    # with the toy envs registered).
     old = tmp_path / "oldrev"
     (old / "scripts").mkdir(parents=True)
-    (old / "scripts" / "train.py").write_text(
-        f"import sys\nsys.path[:0] = [{str(ROOT)!r}, {str(ROOT / 'tests')!r}]\n"
-        "from envs.registry import register\nregister('toy_point_goal', 'toy_envs', 'PointGoalEnv')\n"
-        "from tqc_jax.cli.main import train_main\nsys.exit(train_main())\n")
+    (old / "scripts" / "train.py").symlink_to(ROOT / "tests" / "scripts" / "train_cli.py")
     (old / "REVISION").write_text("fake0001\n")
     run("time_to_solve.py", "--env", "toy_point_goal", "--threshold", 0.0, "--max-minutes", 9, "--code", old,
         "--run-dir", tmp_path / "old", "--out", out, *train)

@@ -11,17 +11,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import tiny
 from tqc_jax.cli.main import EXIT_BAD_INPUT, train_main
 
-TINY = [
-    "--env", "toy_point_goal",
-    "--agent.n-quantiles", "5", "--agent.n-critics", "2", "--agent.drop-per-critic", "1",
-    "--agent.actor-hidden", "16", "--agent.critic-hidden", "16",
-    "--buffer.capacity", "4000",
-    "--loop.num-envs", "4", "--loop.batch-size", "32", "--loop.grad-updates-per-step", "2",
-    "--loop.steps-per-chunk", "25", "--loop.learning-starts", "40", "--loop.eval-every", "200",
-    "--loop.num-eval-envs", "4", "--log.no-progress-bar",
-]
+SCRIPTS = Path(__file__).parent / "scripts"
+TINY = tiny.args("toy_point_goal", "--loop.eval-every", "200")
 
 
 def run_cli(*args):
@@ -78,9 +72,8 @@ def test_kill_and_resume(tmp_path):
     from tqc_jax.run.checkpoint import Checkpointer
 
     d = tmp_path / "killed"
-    code = ("import sys; sys.path.insert(0, %r); import conftest; from tqc_jax.cli.main import train_main; "
-            "sys.exit(train_main(sys.argv[1:]))") % str(Path(__file__).parent)
-    cmd = [sys.executable, "-c", code] + TINY + ["--total-steps", "10000000", "--run-dir", str(d), "--checkpoint.every", "100"]
+    cmd = [sys.executable, str(SCRIPTS / "train_cli.py")] + TINY + ["--total-steps", "10000000", "--run-dir", str(d),
+                                                                    "--checkpoint.every", "100"]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         deadline = time.monotonic() + 900  # only a guard against a hung run: the test waits for the files
@@ -141,10 +134,7 @@ def test_unknown_algo_is_rejected(capsys, tmp_path):
 @pytest.mark.parametrize("algo", ["sac", "td3", "ddpg"])
 def test_baselines_train_through_the_cli(algo, tmp_path):
     d = tmp_path / algo
-    args = ["--env", "toy_point_goal", "--algo", algo, "--agent.actor-hidden", "16", "--agent.critic-hidden", "16",
-            "--buffer.capacity", "4000", "--loop.num-envs", "4", "--loop.batch-size", "32",
-            "--loop.steps-per-chunk", "25", "--loop.learning-starts", "40", "--loop.num-eval-envs", "4",
-            "--log.no-progress-bar"]
+    args = tiny.args("toy_point_goal", "--algo", algo, drop=tiny.TQC_FLAGS + ("--loop.grad-updates-per-step",))
     assert train_main(args + ["--total-steps", "200", "--run-dir", str(d)]) == 0
     stored = json.loads((d / "config.json").read_text())
     assert stored["train"]["algo"] == algo
@@ -188,19 +178,15 @@ def test_max_minutes_stops_cleanly_with_a_final_evaluation(tmp_path):
 
 
 def test_exported_policy_loads_without_jax(finished_run):
-    code = ("import sys, numpy as np, tqc_jax; p = tqc_jax.load_policy(sys.argv[1]); "
-            "a = p({'observation': np.zeros(2), 'desired_goal': np.zeros(1), 'achieved_goal': np.zeros(1)}); "
-            "assert 'jax' not in sys.modules, 'jax was imported'; print(a.shape)")
-    out = subprocess.run([sys.executable, "-c", code, str(finished_run / "policy")], capture_output=True, text=True)
+    out = subprocess.run([sys.executable, str(SCRIPTS / "load_policy_without_jax.py"), str(finished_run / "policy")],
+                         capture_output=True, text=True)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "(1,)"
 
 
 def test_ctrl_c_stops_after_the_chunk_and_saves(tmp_path):
     d = tmp_path / "int"
-    code = ("import sys; sys.path.insert(0, %r); import conftest; from tqc_jax.cli.main import train_main; "
-            "sys.exit(train_main(sys.argv[1:]))") % str(Path(__file__).parent)
-    cmd = [sys.executable, "-c", code] + TINY + ["--total-steps", "10000000", "--run-dir", str(d)]
+    cmd = [sys.executable, str(SCRIPTS / "train_cli.py")] + TINY + ["--total-steps", "10000000", "--run-dir", str(d)]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     # SIGINT once the first chunk is logged (the handler is in place from the first chunk on), whatever the
     # time that takes; the deadlines only guard against a hung run.
@@ -226,10 +212,9 @@ def test_non_finite_loss_stops_training_and_keeps_the_last_good_checkpoint(tmp_p
     from tqc_jax.cli.main import EXIT_NON_FINITE
 
     d = tmp_path / "nan"
-    rc = train_main(["--env", "toy_nan", "--agent.actor-hidden", "16", "--agent.critic-hidden", "16",
-                     "--buffer.capacity", "4000", "--loop.num-envs", "4", "--loop.batch-size", "32",
-                     "--loop.steps-per-chunk", "25", "--loop.learning-starts", "200", "--loop.eval-every", "0",
-                     "--checkpoint.every", "100", "--total-steps", "1000", "--run-dir", str(d), "--log.no-progress-bar"])
+    rc = train_main(tiny.args("toy_nan", "--loop.learning-starts", "200", "--loop.eval-every", "0",
+                              "--checkpoint.every", "100", "--total-steps", "1000", "--run-dir", str(d),
+                              drop=tiny.TQC_FLAGS + ("--loop.grad-updates-per-step", "--loop.num-eval-envs")))
     err = capsys.readouterr().err
     assert rc == EXIT_NON_FINITE
     assert "non-finite critic_loss = nan in the chunk ending at env step 200" in err
@@ -280,8 +265,7 @@ def test_compile_times_are_logged(finished_run):
 
 
 def test_importing_mjx_prints_no_warp_lines():
-    code = "import envs; envs.make('inverted_pendulum'); import mujoco.mjx; print('ok')"
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=900,
+    out = subprocess.run([sys.executable, str(SCRIPTS / "import_mjx.py")], capture_output=True, text=True, timeout=900,
                          env=dict(os.environ, PYTHONPATH=str(Path(__file__).parents[1])))
     assert out.returncode == 0, out.stderr[-2000:]
     assert "warp" not in (out.stdout + out.stderr).lower() and out.stdout.strip().endswith("ok")
