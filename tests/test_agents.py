@@ -19,6 +19,7 @@ import optax
 import pytest
 from flax import struct
 
+import tiny
 from tqc_jax.agents import Agent, registry
 from tqc_jax.agents.common import ActorCritic, Batch, mean_over_devices, optimiser_step, scalar_q
 from tqc_jax.run.checkpoint import Checkpointer, CheckpointError
@@ -95,10 +96,9 @@ def toy_registered():
     registry.unregister("toy")
 
 
-TINY = ["--env", "toy_point_goal", "--agent.actor-hidden", "16", "--agent.critic-hidden", "16",
-        "--buffer.capacity", "400", "--loop.num-envs", "4", "--loop.batch-size", "16", "--loop.steps-per-chunk", "10",
-        "--loop.learning-starts", "20", "--loop.grad-updates-per-step", "1", "--loop.eval-every", "40",
-        "--loop.num-eval-envs", "2", "--log.no-progress-bar", "--log.no-tensorboard"]
+TINY = tiny.args("toy_point_goal", "--buffer.capacity", "400", "--loop.batch-size", "16", "--loop.steps-per-chunk", "10",
+                 "--loop.learning-starts", "20", "--loop.grad-updates-per-step", "1", "--loop.eval-every", "40",
+                 "--loop.num-eval-envs", "2", "--log.no-tensorboard", drop=tiny.TQC_FLAGS)
 
 
 def test_a_registered_agent_trains_through_the_cli_and_resumes(toy_registered, tmp_path, capsys):
@@ -170,9 +170,8 @@ def test_builtin_registry_and_protocol():
 def test_registry_and_config_import_without_jax():
     import subprocess
 
-    code = ("import sys; import tqc_jax.agents, tqc_jax.config; from tqc_jax.agents import registry; "
-            "registry.config_class('td3'); print(registry.names()); assert 'jax' not in sys.modules, 'jax imported'")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    script = Path(__file__).parent / "scripts" / "registry_without_jax.py"
+    out = subprocess.run([sys.executable, str(script)], capture_output=True, text=True)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "('tqc', 'sac', 'td3', 'ddpg')"
 
@@ -180,8 +179,8 @@ def test_registry_and_config_import_without_jax():
 # ------------------------------------------------------------------------------- old checkpoints
 @pytest.mark.parametrize("algo", ["tqc", "td3"])
 def test_checkpoints_of_the_code_before_agents_restore_and_resume(algo, tmp_path):
-    """tests/fixtures/ckpt_v1/<algo> was written by commit 7236418 (state classes in tqc_jax.tqc / baselines,
-    format 1 with the tree structure as a string)."""
+    """tests/fixtures/ckpt_v1/<algo> was written by commit 7236418, before tqc_jax/agents/ (its state classes lived
+    in tqc_jax/tqc.py and tqc_jax/baselines.py, both gone; format 1 with the tree structure as a string)."""
     from tqc_jax.training.programs import Trainer
 
     run = tmp_path / algo

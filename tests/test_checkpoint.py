@@ -7,7 +7,6 @@ import shutil
 import signal
 import subprocess
 import sys
-import textwrap
 import time
 from pathlib import Path
 
@@ -16,14 +15,15 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import tiny
 import toy_envs
 from tqc_jax.run.checkpoint import Checkpointer, CheckpointError
-from tqc_jax.config import LoopConfig, NormalizerConfig, TQCConfig, TrainConfig, from_dict, to_dict
+from tqc_jax.config import LoopConfig, NormalizerConfig, TrainConfig, from_dict, to_dict
 from tqc_jax.agents.tqc import TQC
 from tqc_jax.training.loop import TrainCarry
 from tqc_jax.training.programs import Trainer
 
-AGENT = TQCConfig(n_quantiles=5, n_critics=2, drop_per_critic=1, actor_hidden=(16, 16), critic_hidden=(16, 16))
+AGENT = tiny.TQC_TWO_LAYERS
 CHUNK = 25 * 4  # env steps per chunk
 N_CHUNKS = 4
 TIMING_KEYS = ("wall_time", "sps")
@@ -258,23 +258,6 @@ def test_damaged_checkpoint_raises_checkpoint_error(run_a, tmp_path, how):
         assert "agent/log_alpha is damaged (checksum mismatch)" in msg
 
 
-KILL_SCRIPT = textwrap.dedent("""
-    import sys
-    import jax, numpy as np
-    from tqc_jax.run.checkpoint import Checkpointer
-    from tqc_jax.training.loop import TrainCarry
-
-    def carry(k, n):
-        return TrainCarry(agent={"w": np.full((4, 4), k, np.float32)}, env={"t": np.arange(3) + k},
-                          buffer={"big": np.random.default_rng(k).random(n, np.float32)}, key=jax.random.PRNGKey(k),
-                          vec_step=np.asarray(k, np.int32))
-
-    ckpt = Checkpointer(sys.argv[1], keep=2)
-    ckpt.save(1, carry(1, BIG), {"k": 1})
-    print("saved 1", flush=True)
-    ckpt.save(2, carry(2, BIG), {"k": 2})
-    print("saved 2", flush=True)
-""")
 BIG = 30_000_000  # random float32 (incompressible): 120 MB, long enough to be caught mid-write
 
 
@@ -297,11 +280,10 @@ def test_sigkill_mid_write_leaves_the_last_checkpoint_usable(tmp_path):
     """A writer saving step 2 (120 MB) is SIGKILLed once its tmp folder holds 40 MB: step 1 stays the latest
     and restores exactly; the resumed run saves step 2 and the unfinished folder is removed."""
     kill_after_bytes = 40_000_000
-    script = tmp_path / "writer.py"
-    script.write_text(KILL_SCRIPT.replace("BIG", str(BIG)))
+    script = Path(__file__).parent / "scripts" / "checkpoint_writer.py"
     d = tmp_path / "ckpt"
-    proc = subprocess.Popen([sys.executable, str(script), str(d)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            env=dict(os.environ, JAX_PLATFORMS="cpu"))
+    proc = subprocess.Popen([sys.executable, str(script), str(d), str(BIG)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, env=dict(os.environ, JAX_PLATFORMS="cpu"))
     try:
         assert proc.stdout.readline() == b"saved 1\n", proc.stderr.read().decode()[-2000:]
         # Driven by the bytes the writer has put on disk, polled every millisecond (the 80 MB left to write take

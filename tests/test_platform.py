@@ -3,6 +3,7 @@
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -44,7 +45,7 @@ def test_configure_sets_flag_only_when_allowed():
 
 
 def test_import_in_fresh_process_respects_user_flags():
-    code = "import os, envs; print(os.environ.get('XLA_FLAGS'))"
+    script = Path(__file__).parent / "scripts" / "print_xla_flags.py"
     env = dict(os.environ, XLA_FLAGS="--xla_cpu_enable_fast_math=false")
-    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    out = subprocess.run([sys.executable, str(script)], env=env, capture_output=True, text=True, check=True)
     assert out.stdout.strip().splitlines()[-1] == "--xla_cpu_enable_fast_math=false"

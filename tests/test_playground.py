@@ -7,6 +7,7 @@ missing-package error is tested everywhere by hiding the package.
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -14,6 +15,7 @@ import numpy as np
 import pytest
 
 import envs
+import tiny
 from envs import playground
 from tqc_jax.cli.main import EXIT_BAD_INPUT, train_main
 
@@ -47,8 +49,8 @@ def test_missing_package_on_the_cli(hide_playground, capsys):
 
 
 def test_import_envs_and_list_envs_do_not_import_playground():
-    code = "import sys, envs; envs.list_envs(); print('mujoco_playground' in sys.modules)"
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    script = Path(__file__).parent / "scripts" / "list_envs.py"
+    out = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, check=True).stdout
     assert out.strip().splitlines()[-1] == "False"
 
 
@@ -222,15 +224,9 @@ def test_presets_resolve_on_the_cli(suite):
 @pytest.mark.slow  # compiles the training chunk and evaluation over MJX CartpoleBalance
 def test_tiny_training_run_on_the_cli(suite, tmp_path):
     d = tmp_path / "run"
-    argv = [
-        "--env", "playground:CartpoleBalance", "--algo", "tqc", "--episode-length", "50",
-        "--agent.n-quantiles", "5", "--agent.n-critics", "2", "--agent.drop-per-critic", "1",
-        "--agent.actor-hidden", "16", "--agent.critic-hidden", "16", "--buffer.capacity", "4000",
-        "--loop.num-envs", "4", "--loop.batch-size", "32", "--loop.grad-updates-per-step", "1",
-        "--loop.steps-per-chunk", "25", "--loop.learning-starts", "40", "--loop.eval-every", "200",
-        "--loop.num-eval-envs", "2", "--total-steps", "200", "--log.no-progress-bar", "--log.no-tensorboard",
-        "--run-dir", str(d),
-    ]
+    argv = tiny.args("playground:CartpoleBalance", "--algo", "tqc", "--episode-length", "50",
+                     "--loop.grad-updates-per-step", "1", "--loop.eval-every", "200", "--loop.num-eval-envs", "2",
+                     "--total-steps", "200", "--log.no-tensorboard", "--run-dir", str(d))
     assert train_main(argv) == 0
     summary = json.loads((d / "summary.json").read_text())["summary"]
     assert summary["env"] == "playground:CartpoleBalance" and summary["env_steps"] == 200

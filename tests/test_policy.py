@@ -163,19 +163,10 @@ def test_runs_without_jax_or_this_package(exported, tmp_path):
     loop, state, path = exported["goal_norm"]
     obs = random_obs(loop, 5)
     np.savez(tmp_path / "obs.npz", **obs)
-    code = f"""
-import sys, importlib.util, json
-import numpy as np
-for name in ("jax", "jaxlib", "flax", "optax", "orbax", "tqc_jax", "envs"):
-    sys.modules[name] = None  # any import of them raises ImportError
-spec = importlib.util.spec_from_file_location("standalone_policy", {str(Path(tqc_jax.__file__).parent / "run" / "policy.py")!r})
-mod = importlib.util.module_from_spec(spec)
-spec.loader.exec_module(mod)
-policy = mod.load_policy({str(path)!r})
-obs = dict(np.load({str(tmp_path / "obs.npz")!r}))
-print(json.dumps(policy(obs).tolist()))
-"""
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    script = Path(__file__).parent / "scripts" / "standalone_policy.py"
+    policy_py = Path(tqc_jax.__file__).parent / "run" / "policy.py"
+    out = subprocess.run([sys.executable, str(script), str(policy_py), str(path), str(tmp_path / "obs.npz")],
+                         capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-2000:]
     np.testing.assert_allclose(np.array(json.loads(out.stdout)), agent_action(loop, state, obs), atol=1e-5, rtol=0)
 
