@@ -6,15 +6,14 @@ import shutil
 import numpy as np
 import pytest
 
+import tiny
 from tqc_jax.cli.main import EXIT_BAD_INPUT, evaluate_main, train_main
 
 # toy_counting: reward 1 every step, never terminates, a 5-step time limit. So every Monte-Carlo return from
 # the start state is exactly 1 + g + g^2 + g^3 + g^4 whatever the policy does (g = gamma = 0.99: 4.9010).
-AGENT = ["--agent.n-quantiles", "5", "--agent.n-critics", "2", "--agent.drop-per-critic", "1"]
-TINY = ["--env", "toy_counting", "--agent.actor-hidden", "16", "--agent.critic-hidden", "16", "--buffer.capacity", "2000",
-        "--loop.num-envs", "4", "--loop.batch-size", "32", "--loop.grad-updates-per-step", "2",
-        "--loop.steps-per-chunk", "25", "--loop.learning-starts", "40", "--loop.eval-every", "0",
-        "--loop.num-eval-envs", "2", "--log.no-progress-bar", "--log.no-tensorboard", "--total-steps", "200"]
+AGENT = tiny.flags(*tiny.TQC_FLAGS)
+TINY = tiny.args("toy_counting", "--buffer.capacity", "2000", "--loop.eval-every", "0", "--loop.num-eval-envs", "2",
+                 "--log.no-tensorboard", "--total-steps", "200", drop=tiny.TQC_FLAGS)
 
 
 @pytest.fixture(scope="module")

@@ -4,7 +4,8 @@ import jax
 import numpy as np
 import pytest
 
-from tqc_jax.config import BufferConfig, HerConfig, LoopConfig, NormalizerConfig, TQCConfig, TrainConfig
+import tiny
+from tqc_jax.config import BufferConfig, HerConfig, LoopConfig, NormalizerConfig, TrainConfig
 
 
 @pytest.fixture(scope="module")
@@ -13,7 +14,7 @@ def reach_run():
 
     cfg = TrainConfig(
         env="FetchReach-v4",
-        agent=TQCConfig(n_quantiles=5, n_critics=2, drop_per_critic=1, actor_hidden=(16,), critic_hidden=(16,)),
+        agent=tiny.TQC,
         her=HerConfig("future", 4), normalizer=NormalizerConfig(enabled=True), buffer=BufferConfig(capacity=1000),
         loop=LoopConfig(num_envs=2, total_steps=240, learning_starts=40, batch_size=32, grad_updates_per_step=2,
                         steps_per_chunk=60, eval_every=120, num_eval_envs=2),
@@ -76,7 +77,7 @@ def test_resume_ends_the_open_episodes_and_does_not_replay_them(tmp_path):
 
     cfg = TrainConfig(
         env="FetchReach-v4",
-        agent=TQCConfig(n_quantiles=5, n_critics=2, drop_per_critic=1, actor_hidden=(16,), critic_hidden=(16,)),
+        agent=tiny.TQC,
         her=HerConfig("future", 4), buffer=BufferConfig(capacity=1000),
         loop=LoopConfig(num_envs=2, total_steps=120, learning_starts=20, batch_size=16, grad_updates_per_step=1,
                         steps_per_chunk=30, eval_every=0, num_eval_envs=2, seed=4),

@@ -7,9 +7,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import tiny
 import tqc_jax
 from tqc_jax.training import driver
-from tqc_jax.config import BufferConfig, HerConfig, LoopConfig, NormalizerConfig, SACConfig, TQCConfig, TrainConfig
 from tqc_jax.training.programs import Trainer
 from tqc_jax.training.make_train import eval_key, eval_schedule
 
@@ -18,15 +18,11 @@ TIMING = ("wall_time", "sps")
 
 
 def toy_cfg(algo):
-    agent = (TQCConfig(n_quantiles=5, n_critics=2, drop_per_critic=1, actor_hidden=(16,), critic_hidden=(16,))
-             if algo == "tqc" else SACConfig(actor_hidden=(16,), critic_hidden=(16,)))
+    agent = tiny.TQC if algo == "tqc" else tiny.SAC
     # 4 chunks of 100 env steps, warm-up for the first (no updates) and part of the second, evaluations after
     # chunks 2 and 4
-    return TrainConfig(env="toy_point_goal", algo=algo, agent=agent, her=HerConfig("future", 4),
-                       normalizer=NormalizerConfig(enabled=True), buffer=BufferConfig(capacity=800),
-                       loop=LoopConfig(num_envs=4, total_steps=400, learning_starts=120, batch_size=32,
-                                       grad_updates_per_step=2, steps_per_chunk=25, eval_every=200, num_eval_envs=4,
-                                       seed=SEED))
+    return tiny.goal_cfg("toy_point_goal", agent, algo, total_steps=400, learning_starts=120, eval_every=200,
+                         seed=SEED)
 
 
 def leaves(tree):

@@ -9,20 +9,18 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import tiny
 from tqc_jax.core import losses
 from tqc_jax.cli.main import EXIT_BAD_INPUT, train_main
-from tqc_jax.config import BufferConfig, ConfigError, LoopConfig, NormalizerConfig, TQCConfig, TrainConfig
+from tqc_jax.config import ConfigError, NormalizerConfig, TQCConfig, TrainConfig
 from tqc_jax.training.programs import Trainer
 
-AGENT = TQCConfig(n_quantiles=5, n_critics=2, drop_per_critic=1, actor_hidden=(16,), critic_hidden=(16,))
-LOOP = LoopConfig(num_envs=4, total_steps=300, learning_starts=40, batch_size=32, grad_updates_per_step=2,
-                  steps_per_chunk=25, eval_every=0, num_eval_envs=4, seed=1)
+AGENT = tiny.TQC
 
 
 def cfg(risk_alpha=None, env="toy_point_goal", **loop) -> TrainConfig:
     agent = AGENT if risk_alpha is None else dataclasses.replace(AGENT, risk_alpha=risk_alpha)
-    return TrainConfig(env=env, agent=agent, buffer=BufferConfig(capacity=800),
-                       normalizer=NormalizerConfig(enabled=True), loop=dataclasses.replace(LOOP, **loop))
+    return tiny.goal_cfg(env, agent, **{"seed": 1, **loop})
 
 
 def leaves(tree):

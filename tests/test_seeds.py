@@ -9,16 +9,16 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import tiny
 import toy_envs
 from envs import VectorEnv
 from tqc_jax.cli.main import EXIT_BAD_INPUT, train_main
-from tqc_jax.config import LoopConfig, TQCConfig, TrainConfig
+from tqc_jax.config import TrainConfig
 from tqc_jax.training.loop import eval_key
 from tqc_jax.training.programs import SEED_AXIS, SeedTrainer, Trainer, select_seed
 
-AGENT = TQCConfig(n_quantiles=5, n_critics=2, drop_per_critic=1, actor_hidden=(16, 16), critic_hidden=(16, 16))
-LOOP = LoopConfig(num_envs=4, total_steps=400, learning_starts=40, batch_size=32, grad_updates_per_step=2,
-                  steps_per_chunk=25, eval_every=200, num_eval_envs=4, seed=3)
+AGENT = tiny.TQC_TWO_LAYERS
+LOOP = tiny.loop_cfg(total_steps=400, eval_every=200, seed=3)
 CFG = TrainConfig(env="toy_point_goal", agent=AGENT, loop=LOOP)
 K = 3
 
@@ -87,9 +87,7 @@ def test_each_seeds_evaluation_is_its_separate_rollout():
     and its key eval_key(seed, step). The vmapped program traces the env's step once (`CountingEnv`'s
     counter: see tests/test_train_loop.py)."""
     env = toy_envs.PointGoalEnv(episode_length=9, terminate_on_success=True)
-    cfg = CFG.replace(loop=LoopConfig(num_envs=4, total_steps=300, learning_starts=40, batch_size=32,
-                                      grad_updates_per_step=2, steps_per_chunk=25, eval_every=100, num_eval_envs=6,
-                                      seed=2))
+    cfg = CFG.replace(loop=tiny.loop_cfg(eval_every=100, num_eval_envs=6, seed=2))
     st = SeedTrainer(Trainer(cfg, env=env), 2)
     reference = jax.jit(st.loop.evaluate)
     want = {}
@@ -150,12 +148,9 @@ def test_auto_reset_stays_a_branch_under_vmapped_seeds():
 
 def test_num_seeds_through_the_cli(tmp_path, capsys):
     d = tmp_path / "k2"
-    args = ["--env", "toy_counting", "--agent.n-quantiles", "5", "--agent.n-critics", "2", "--agent.drop-per-critic", "1",
-            "--agent.actor-hidden", "8", "--agent.critic-hidden", "8", "--buffer.capacity", "2000",
-            "--loop.num-envs", "4", "--loop.batch-size", "16", "--loop.grad-updates-per-step", "1",
-            "--loop.steps-per-chunk", "25", "--loop.learning-starts", "40", "--loop.eval-every", "100",
-            "--loop.num-eval-envs", "2", "--log.no-progress-bar", "--log.no-tensorboard", "--total-steps", "200",
-            "--seed", "7"]
+    args = tiny.args("toy_counting", "--agent.actor-hidden", "8", "--agent.critic-hidden", "8", "--buffer.capacity", "2000",
+                     "--loop.batch-size", "16", "--loop.grad-updates-per-step", "1", "--loop.eval-every", "100",
+                     "--loop.num-eval-envs", "2", "--log.no-tensorboard", "--total-steps", "200", "--seed", "7")
     assert train_main(args + ["--num-seeds", "2", "--run-dir", str(d)]) == 0
     summary = json.loads((d / "summary.json").read_text())
     assert summary["seeds"] == [7, 8] and summary["env_steps"] == 200

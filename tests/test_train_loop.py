@@ -6,24 +6,14 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import tiny
 import toy_envs
-from tqc_jax.config import BufferConfig, LoopConfig, NormalizerConfig, TQCConfig, TrainConfig
 from tqc_jax.training.loop import eval_key
 from tqc_jax.training.programs import Trainer
 
 EVAL_KEYS = ("eval_return", "eval_return_std", "eval_length", "eval_success")
 
-TOY_AGENT = TQCConfig(
-    n_quantiles=5, n_critics=2, drop_per_critic=0, actor_hidden=(32, 32), critic_hidden=(32, 32),
-    gamma=0.9, tau=0.05, critic_lr=1e-3, actor_lr=1e-3, alpha_lr=1e-9, init_alpha=1e-4,
-)
-
-
-def toy_cfg(**loop):
-    base = dict(num_envs=4, total_steps=4 * 100 * 6, learning_starts=40, batch_size=64, grad_updates_per_step=4,
-                steps_per_chunk=100, eval_every=0, num_eval_envs=2, seed=0)
-    base.update(loop)
-    return TrainConfig(env="counting", agent=TOY_AGENT, loop=LoopConfig(**base))
+toy_cfg = tiny.counting_cfg  # the counting env with an agent that learns its known Q values
 
 
 def test_no_recompilation_across_chunks():
@@ -71,14 +61,8 @@ def test_the_training_program_traces_the_physics_once():
     assert toy_envs.TRACES == compiled
 
 
-def goal_cfg(**loop) -> TrainConfig:
-    base = dict(num_envs=4, total_steps=300, learning_starts=40, batch_size=32, grad_updates_per_step=2,
-                steps_per_chunk=25, eval_every=100, num_eval_envs=4, seed=2)
-    base.update(loop)
-    return TrainConfig(env="point_goal", agent=TQCConfig(n_quantiles=5, n_critics=2, drop_per_critic=1,
-                                                         actor_hidden=(16,), critic_hidden=(16,)),
-                       buffer=BufferConfig(capacity=800), normalizer=NormalizerConfig(enabled=True),
-                       loop=LoopConfig(**base))
+def goal_cfg(**loop):
+    return tiny.goal_cfg(**{"eval_every": 100, "seed": 2, **loop})
 
 
 @pytest.mark.parametrize("num_eval_envs", [3, 10])
