@@ -68,7 +68,7 @@ def run_mode(mode: str, algo: str):
         from tqc_jax.training.programs import SeedTrainer, Trainer
     except ImportError:  # the layout before the one-loop restructure
         from tqc_jax.seeds import SeedTrainer
-        from tqc_jax.training.make_train import Trainer
+        from tqc_jax.train import Trainer
 
     cfgs = configs()
     if mode == "single":
