@@ -8,23 +8,13 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-# A process that turns the cache on in DIR and compiles one small function (the cache's one-second threshold set
-# to 0 so that it is written); it prints the result.
-COMPILE = """
-import sys
-import jax, jax.numpy as jnp
-from tqc_platform import enable_compile_cache
-enable_compile_cache(sys.argv[1])
-jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
-f = jax.jit(lambda x: jnp.tanh(x) * 3.0 + jnp.cos(x))
-print(float(f(jnp.arange(4.0)).sum()))
-"""
+COMPILE = Path(__file__).resolve().parent / "scripts" / "compile_once.py"  # the cache on, one small compile
 
 
 def compile_once(cache: Path) -> subprocess.CompletedProcess:
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT)] + os.environ.get("PYTHONPATH", "").split(os.pathsep)))
     env.pop("JAX_COMPILATION_CACHE_DIR", None)
-    p = subprocess.run([sys.executable, "-c", COMPILE, str(cache)], capture_output=True, text=True, timeout=300, env=env)
+    p = subprocess.run([sys.executable, str(COMPILE), str(cache)], capture_output=True, text=True, timeout=300, env=env)
     assert p.returncode == 0, p.stderr[-2000:]
     return p
 

@@ -322,31 +322,13 @@ def test_benchmarks_refuse_platform_faults_in_one_line(monkeypatch, capsys):
         assert one_error_line(capsys.readouterr().err).startswith("error: JAX found no CUDA device")
 
 
-SIGINT_WHILE_COMPILING = """
-import os, signal, sys
-sys.path[:0] = [{tests!r}, {root!r}]
-import run_with_toys  # noqa: F401  - registers the toy envs
-from tqc_jax.cli.main import train_main
-from tqc_jax.training.programs import Program
-
-compile_ = Program.compile
-
-
-def compile_with_sigint(self, carry):
-    os.kill(os.getpid(), signal.SIGINT)  # a real Ctrl-C, delivered while the run compiles
-    return compile_(self, carry)
-
-
-Program.compile = compile_with_sigint
-sys.exit(train_main(sys.argv[1:]))
-"""
+SIGINT_WHILE_COMPILING = HERE / "scripts" / "sigint_while_compiling.py"  # Ctrl-C once the run compiles
 
 
 @pytest.mark.slow  # a fresh process (JAX imported, the program built): the smoke tier tests the same path in process
 def test_a_real_sigint_while_compiling_exits_130_with_one_line(tmp_path):
-    code = SIGINT_WHILE_COMPILING.format(tests=str(HERE), root=str(ROOT))
     d = tmp_path / "r"
-    p = subprocess.run([sys.executable, "-c", code, *TINY, "--run-dir", str(d)], capture_output=True, text=True,
+    p = subprocess.run([sys.executable, str(SIGINT_WHILE_COMPILING), *TINY, "--run-dir", str(d)], capture_output=True, text=True,
                        timeout=600)
     assert p.returncode == 130, p.stderr[-3000:]
     assert p.stderr.strip().splitlines() == [

@@ -243,27 +243,7 @@ def drop_checksums(d: Path) -> None:
 
 
 # ------------------------------------------------------------------------- whole or absent to every reader
-READER = r"""
-import importlib.util, json, sys
-spec = importlib.util.spec_from_file_location("standalone_policy", sys.argv[1])
-mod = importlib.util.module_from_spec(spec)
-spec.loader.exec_module(mod)
-path, min_reads, min_versions = sys.argv[2], int(sys.argv[3]), int(sys.argv[4])
-reads = torn = 0
-seen, errors = set(), []
-print("ready", flush=True)
-while reads < min_reads or len(seen) < min_versions:
-    reads += 1
-    try:
-        p = mod.load_policy(path)
-    except mod.PolicyError as e:
-        errors.append(str(e))
-        continue
-    step = p.config["agent_step"]  # export i has step i, first bias i and normaliser mean[0] i
-    seen.add(step)
-    torn += not (p.layers[0][1][0] == step and p.normalizer["mean"][0] == step)
-print(json.dumps({"reads": reads, "torn": torn, "errors": errors[:3], "n_errors": len(errors), "versions": len(seen)}))
-"""
+READER = Path(__file__).resolve().parent / "scripts" / "hammer_reader.py"  # loads the export again and again
 
 
 def version(loop, state, i):
@@ -281,7 +261,7 @@ def hammer(tmp_path, min_reads: int, min_versions: int) -> dict:
     loop, state = make(toy_envs.CountingEnv())
     path = export_policy(loop, version(loop, state, 0), tmp_path / "policy")
     module = str(Path(tqc_jax.__file__).parent / "run" / "policy.py")
-    reader = subprocess.Popen([sys.executable, "-c", READER, module, str(path), str(min_reads), str(min_versions)],
+    reader = subprocess.Popen([sys.executable, str(READER), module, str(path), str(min_reads), str(min_versions)],
                               stdout=subprocess.PIPE, text=True)
     assert reader.stdout.readline().strip() == "ready"
     i = 0

@@ -2,7 +2,7 @@
 lock, tested with real second processes in both orders), a run that stops when its directory vanishes,
 resumes that record what they changed, and files written whole-or-nothing with the modes of the user's umask.
 
-The second processes are a small Python one that only takes (or tries) a run dir's lock (`HOLD`), or the
+The second processes are a small Python one that only takes (or tries) a run dir's lock (`tests/scripts/hold_lock.py`), or the
 training CLI itself on tests/test_cli.py's tiny run (`cli`)."""
 
 import json
@@ -22,19 +22,10 @@ from tqc_jax.run import files
 
 HERE = Path(__file__).resolve().parent
 ENV = dict(os.environ, PYTHONPATH=os.pathsep.join([str(HERE.parent)] + os.environ.get("PYTHONPATH", "").split(os.pathsep)))
-HOLD = """
-import os, sys, time
-from tqc_jax.run.lock import LockError, RunLock
-try:
-    lock = RunLock.take(sys.argv[1])
-except LockError as e:
-    print("refused:", e, flush=True)
-    sys.exit(2)
-print("holding", os.getpid(), flush=True)
-time.sleep(float(sys.argv[2]))
-"""
-CLI = ("import sys; sys.path.insert(0, %r); import conftest; from tqc_jax.cli.main import train_main; "
-       "sys.exit(train_main(sys.argv[1:]))") % str(HERE)
+SCRIPTS = HERE / "scripts"
+HOLD = SCRIPTS / "hold_lock.py"  # takes a run dir's lock and holds it
+CLI = SCRIPTS / "train_cli.py"  # the training CLI with the tests' set-up
+CLI_UMASK = SCRIPTS / "train_cli_umask.py"  # the same under a given umask
 
 
 def mode(path) -> int:
@@ -43,7 +34,7 @@ def mode(path) -> int:
 
 def hold(path, seconds: float = 300.0) -> subprocess.Popen:
     """A process holding `path`'s lock (returned once it holds it)."""
-    proc = subprocess.Popen([sys.executable, "-c", HOLD, str(path), str(seconds)], stdout=subprocess.PIPE, text=True,
+    proc = subprocess.Popen([sys.executable, str(HOLD), str(path), str(seconds)], stdout=subprocess.PIPE, text=True,
                             env=ENV)
     line = proc.stdout.readline()
     assert line.startswith("holding"), line
@@ -52,14 +43,14 @@ def hold(path, seconds: float = 300.0) -> subprocess.Popen:
 
 def try_lock(path) -> subprocess.CompletedProcess:
     """Another process trying to take `path`'s lock (and giving it back at once)."""
-    return subprocess.run([sys.executable, "-c", HOLD, str(path), "0"], capture_output=True, text=True, timeout=120,
+    return subprocess.run([sys.executable, str(HOLD), str(path), "0"], capture_output=True, text=True, timeout=120,
                           env=ENV)
 
 
 def cli(*args, wait: bool = True, umask=None):
     """The training CLI in another process on the tiny run (finished, or started when `wait` is False)."""
-    code = CLI if umask is None else f"import os; os.umask({umask}); " + CLI  # no preexec_fn: this process has threads
-    cmd = [sys.executable, "-c", code] + TINY + [str(a) for a in args]
+    script = [str(CLI)] if umask is None else [str(CLI_UMASK), format(umask, "o")]  # no preexec_fn: threads here
+    cmd = [sys.executable] + script + TINY + [str(a) for a in args]
     kw = dict(stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     if wait:
         return subprocess.run(cmd, timeout=900, **kw)
