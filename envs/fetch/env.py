@@ -179,9 +179,9 @@ class FetchEnv(GoalEnv):
         self.mjx_model = mjx.put_model(m)
         # mjx.step plus C MuJoCo's weld Jdot*v term (envs.fetch.physics).
         fixes = [BoxBoxContacts(m)]
-        gate = fm.table_top_gate(m)
-        if gate is not None:
-            fixes.append(gate)
+        for fix in (fm.table_top_gate(m), fm.puck_hand_cylinder(m)):
+            if fix is not None:
+                fixes.append(fix)
         island = ObjectIsland(m, fm.OBJECT_JOINT) if task == "Slide" else None
         self.substep = make_step(m, self.mjx_model, contact_fixes=fixes, island=island)  # one physics substep
         # The control period, the original's 20 x 0.002 s whatever the substeps (obs velocities are x dt).

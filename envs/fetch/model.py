@@ -59,7 +59,9 @@ TABLE_BODY = "table0"
 TABLE_TOP_GEOM = "table0_top_for_puck"
 PUCK_FOOT_GEOM = "object0_foot"
 PUCK_FOOT_HALF_HEIGHT = 0.002
-PUCK_HAND_GEOM = "object0_hand_sphere"
+PUCK_HAND_GEOM = "object0_hand_cylinder"
+PUCK_HAND_COPY = "_for_puck"
+"""Suffix of the margin-free copies of the finger and palm boxes that Slide's hand-puck pairs use."""
 
 # Slide's puck as a convex prism (MJX has no cylinder-box or cylinder-mesh collision).
 PUCK_SIDES = 16
@@ -151,8 +153,8 @@ MJX_EDITS = (
     f"a box '{PALM_GEOM}' on {GRIPPER_BODY}: the bounding box of the gripper_link mesh, with the mesh's contact "
     "parameters (margin 0.001, solref 0.01 1, solimp 0.99 0.99 0.01)",
     f"Slide only: the cylinder puck (MJX has no cylinder-box collision) rests on a square foot (corners on the "
-    "cylinder's rim) standing on a table-top plane limited to the table's footprint; the hand touches a sphere of "
-    f"the cylinder's radius (explicit pairs); a {PUCK_SIDES}-sided prism mesh touches the floor; the cylinder's mass "
+    "cylinder's rim) standing on a table-top plane limited to the table's footprint; the hand (margin-free copies of "
+    f"the finger and palm boxes) touches the cylinder as a capsule with flat ends (explicit pairs); a {PUCK_SIDES}-sided prism mesh touches the floor; the cylinder's mass "
     "and inertia are kept",
     "the mocap weld's eq_data[:7] = (0,0,0, 0,0,0, 1) is applied to the model (the original's reset_mocap_welds)",
     "solver iterations / line-search iterations lowered (overridable)",
@@ -241,6 +243,20 @@ def table_top_gate(model: mujoco.MjModel):
         centre_xy=tuple(float(x) for x in plane.pos[:2]),
         half_xy=tuple(float(x) for x in plane.size[:2]),
     )
+
+
+def puck_hand_cylinder(model: mujoco.MjModel):
+    """The `physics.CapsuleAsCylinder` that makes Slide's hand-puck capsule the cylinder, or None."""
+    from envs.fetch.physics import CapsuleAsCylinder
+
+    if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, PUCK_HAND_GEOM) < 0:
+        return None
+    geom = int(model.geom(PUCK_HAND_GEOM).id)
+    margins = {float(model.pair_margin[i]) for i in range(model.npair)
+               if geom in (int(model.pair_geom1[i]), int(model.pair_geom2[i]))}
+    if len(margins) != 1:
+        raise RuntimeError(f"the hand-puck pairs are expected to share one margin, got {sorted(margins)}")
+    return CapsuleAsCylinder(model, geom, margins.pop())
 
 
 def _contact_params(model: mujoco.MjModel, g1: int, g2: int) -> dict:
@@ -341,7 +357,7 @@ def mjx_spec(task: str) -> mujoco.MjSpec:
 
 
 def _edit_slide_puck(spec: mujoco.MjSpec, original: mujoco.MjModel) -> None:
-    """Slide's puck for MJX: a square foot on a table-top plane, a sphere for the hand, a prism for the rest.
+    """Slide's puck for MJX: a square foot on a table-top plane, the cylinder for the hand, a prism for the rest.
 
     MJX (JAX) has no cylinder-box or cylinder-mesh collision, so the cylinder becomes a prism mesh. A flat
     prism face resting on a box or plane is fragile in MJX: box-mesh picks a single edge contact, and
@@ -349,8 +365,9 @@ def _edit_slide_puck(spec: mujoco.MjSpec, original: mujoco.MjModel) -> None:
     bounce. So the puck's weight is carried by a thin box "foot" whose bottom face is the square inscribed in
     the cylinder's bottom disc (4 fixed contacts on the rim, like C MuJoCo's cylinder-box contacts), standing
     on a plane at the table top that exists only over the table (`table_top_gate`). The fingers and the palm
-    touch a sphere of the cylinder's radius at its centre (explicit pairs, the original's 1 mm margin): its
-    normal is radial like the cylinder side's, where a prism's facets would deflect a strike. The prism
+    (margin-free copies of their boxes) touch the cylinder (explicit pairs, the original's 1 mm margin), as a
+    capsule whose caps `puck_hand_cylinder` flattens: its side's normal is radial like the cylinder's, where
+    a prism's facets would deflect a strike, and a side strike gets the cylinder's two rim contacts. The prism
     collides with the floor only (after a fall) and is what is drawn; the table box ignores the puck.
     """
     cyl = original.geom(OBJECT_GEOM)
@@ -416,33 +433,63 @@ def _edit_slide_puck(spec: mujoco.MjSpec, original: mujoco.MjModel) -> None:
     )
     spec.add_exclude(bodyname1=TABLE_BODY, bodyname2=body.name)
 
-    # Hand-puck contacts: a sphere of the cylinder's radius at its centre, through explicit pairs with the
-    # original's margin (finger/palm 0.001 + puck 0). A prism's facets would turn the contact normal of a
-    # strike by up to pi/n (16 sides: ~11 deg; measured in C MuJoCo: the struck puck ends 5 cm (median) from
-    # where the cylinder ends after a 0.7 m slide); the sphere's normal is radial like the cylinder's side.
+    # Hand-puck contacts: the cylinder itself, as a capsule of its radius and half-height that
+    # `physics.CapsuleAsCylinder` turns into the cylinder (MJX has box-capsule, not box-cylinder), through
+    # explicit pairs with the original's margin (finger/palm 0.001 + puck 0). A prism's facets would turn the
+    # contact normal of a strike by up to pi/n (16 sides: ~11 deg; measured in C MuJoCo: the struck puck ends
+    # 5 cm (median) from where the cylinder ends after a 0.7 m slide). A sphere (before 2026-12: one contact
+    # at the centre's height) launched the puck 3 % slower than the cylinder's two rim contacts and turned it
+    # by 1.4 deg (median) more (docs/ENV_FETCH.md, "Slide transfer").
     sbody.add_geom(
         name=PUCK_HAND_GEOM,
-        type=mujoco.mjtGeom.mjGEOM_SPHERE,
+        type=mujoco.mjtGeom.mjGEOM_CAPSULE,
         pos=np.asarray(cyl.pos).tolist(),
-        size=[radius, 0.0, 0.0],
+        quat=cyl.quat.tolist(),
+        size=[radius, half_height, 0.0],
         contype=0,
         conaffinity=0,
         rgba=[0.0, 0.0, 0.0, 0.0],
         group=3,
         **contact,
     )
+    # The pairs' hand side: a margin-free copy of each finger / palm box (`PUCK_HAND_COPY`). The boxes
+    # themselves carry a 1 mm margin, and `physics.BoxBoxContacts` grows every margin-carrying box by its
+    # margin for collision detection (MJX's box-box test ignores margins). A grown box is not the box plus
+    # a 1 mm shell: its edges sit 1.4 mm further out, which turned the normal of an edge strike on the
+    # puck, and the struck puck's direction, by 3-4 degrees (docs/ENV_FETCH.md, "Slide transfer"). The
+    # copy is not grown; the pair keeps the original's margin.
+    for name in FINGER_GEOMS + (PALM_GEOM,):
+        hand = spec.geom(name)
+        hand.parent.add_geom(
+            name=name + PUCK_HAND_COPY,
+            type=hand.type,
+            pos=list(hand.pos),
+            quat=list(hand.quat),
+            size=list(hand.size),
+            contype=0,
+            conaffinity=0,
+            condim=int(hand.condim),
+            friction=list(hand.friction),
+            solref=list(hand.solref),
+            solimp=list(hand.solimp),
+            solmix=float(hand.solmix),
+            margin=0.0,
+            gap=0.0,
+            rgba=[0.0, 0.0, 0.0, 0.0],
+            group=3,
+        )
     compiled = spec.compile()
-    sphere = compiled.geom(PUCK_HAND_GEOM).id
+    puck_hand = compiled.geom(PUCK_HAND_GEOM).id
     for name in FINGER_GEOMS + (PALM_GEOM,):
         g_hand = compiled.geom(name).id
         spec.add_pair(
             name=f"{name}-puck",
-            geomname1=name,
+            geomname1=name + PUCK_HAND_COPY,
             geomname2=PUCK_HAND_GEOM,
-            margin=float(compiled.geom_margin[g_hand] + compiled.geom_margin[sphere]),
+            margin=float(compiled.geom_margin[g_hand] + compiled.geom_margin[puck_hand]),
             gap=0.0,
             solreffriction=[0.0, 0.0],
-            **_contact_params(compiled, g_hand, sphere),
+            **_contact_params(compiled, g_hand, puck_hand),
         )
         spec.add_exclude(bodyname1=compiled.body(compiled.geom_bodyid[g_hand]).name, bodyname2=body.name)
 

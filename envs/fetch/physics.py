@@ -109,6 +109,110 @@ class FootprintGate:
         return d.tree_replace({"_impl.contact.dist": dist})
 
 
+class CapsuleAsCylinder:
+    """Contacts of boxes with a capsule geom turned into contacts with the cylinder of the same radius and
+    half-length (MJX 3.11 has box-capsule, `capsule_convex`, but no box-cylinder).
+
+    The signed distance of two convex shapes is the largest separation over all directions, and along a
+    direction u a box and the cylinder are separated by ``(c_box - c_cyl).u - support_box(u) -
+    support_cyl(u)``. `capsule_convex` gives one direction per contact, its normal n; the capsule's support
+    along n exceeds the cylinder's by ``radius * (1 - |n_perp|)`` (|n_perp|: n's part across the axis, the
+    cap point versus the rim or flat end), so the separation along n is the contact's distance plus that.
+    The axis gives a second direction, the flat end facing the box, where the separation is exact and
+    cheap. Each contact takes the larger of the two: a side contact is unchanged (n across the axis; the two
+    rim points of `capsule_convex` are the cylinder's line contact), a box over the flat end touches it
+    where the end is, not `radius` higher on the cap, and a box beside and above the end does not touch the
+    cap at all. The end is used for a pair when the box's footprint reaches over the disc and the end's
+    separation exceeds every slot's (also when `capsule_convex` found nothing: it misses a box whose face
+    dips below the end while the axis is outside that face); its normal is the axis, its point above the
+    box's centre (clipped to the disc) midway across the gap, in the pair's first slot (a second would
+    double the row). Beside the disc a slot keeps its normal and takes the larger of the two separations.
+    The result is a lower bound of the true distance that equals it for side and end contacts
+    (``tests/test_fetch_slide_contacts.py``); near the rim, diagonally, a contact can start early.
+
+    `capsule_convex` also finds contacts only between overlapping shapes (the pairs' margin ignored, as
+    MJX's box-box test), so for collision detection the capsule's radius is grown by `margin`
+    (`collision_model`; exact for a capsule, a segment's Minkowski shell) and `margin` added back.
+    """
+
+    def __init__(self, model: mujoco.MjModel, geom: int, margin: float):
+        if model.geom_type[geom] != mujoco.mjtGeom.mjGEOM_CAPSULE:
+            raise NotImplementedError("CapsuleAsCylinder needs a capsule geom")
+        partners = {int(g) for i in range(model.npair) for g in (model.pair_geom1[i], model.pair_geom2[i])
+                    if geom in (int(model.pair_geom1[i]), int(model.pair_geom2[i])) and int(g) != geom}
+        if any(model.geom_type[g] != mujoco.mjtGeom.mjGEOM_BOX for g in partners):
+            raise NotImplementedError("CapsuleAsCylinder handles box partners only")
+        if np.any(model.geom_contype[geom] | model.geom_conaffinity[geom]):
+            raise NotImplementedError("the capsule must collide through explicit pairs only")
+        self.geom = int(geom)
+        self.radius = float(model.geom_size[geom, 0])
+        self.half_length = float(model.geom_size[geom, 1])
+        self.margin = float(margin)
+        self.box_size = np.asarray(model.geom_size, np.float64)
+
+    def collision_model(self, mx: mjx.Model) -> mjx.Model:
+        return mx.replace(geom_size=mx.geom_size.at[self.geom, 0].add(self.margin))
+
+    def apply(self, d: mjx.Data) -> mjx.Data:
+        c = d._impl.contact
+        ncon = c.dist.shape[0]
+        if ncon == 0:
+            return d
+        mine = (c.geom1 == self.geom) | (c.geom2 == self.geom)
+        other = jnp.where(c.geom1 == self.geom, c.geom2, c.geom1)
+        n = c.frame[:, 0, :]
+        centre = d.geom_xpos[self.geom]
+        axis = d.geom_xmat[self.geom][:, 2]
+        r, h = self.radius, self.half_length
+
+        # along the contact normal: the capsule's distance (margin added back) plus the cap-to-rim difference;
+        # a slot `capsule_convex` filled reports an overlap of the grown capsule (dist <= 0)
+        found = mine & (c.dist <= 0.0)
+        along = jnp.clip(jnp.abs(n @ axis), 0.0, 1.0)
+        across = jnp.sqrt(jnp.maximum(1.0 - along * along, 0.0))
+        sep_n = c.dist + self.margin + r * (1.0 - across)
+
+        # along the axis: the flat end that faces the box
+        box_c = d.geom_xpos[other]
+        box_m = d.geom_xmat[other]  # (ncon, 3, 3), columns = box axes
+        size = jnp.asarray(self.box_size, c.dist.dtype)[other]
+        rel = box_c - centre
+        height = rel @ axis
+        side = jnp.where(height >= 0, 1.0, -1.0)
+        cosines = jnp.einsum("cji,j->ci", box_m, axis)  # the box axes' components along the cylinder's axis
+        sep_end = jnp.abs(height) - jnp.sum(jnp.abs(cosines) * size, axis=-1) - h
+        # over the disc: the box's footprint (its two axes most across the cylinder's, a rectangle) reaches
+        # within `radius` of the axis
+        up = jnp.argmax(jnp.abs(cosines), axis=-1)
+        local = jnp.einsum("cji,cj->ci", box_m, rel)  # the cylinder centre's offset in box coordinates (negated)
+        outside = jnp.maximum(jnp.abs(local) - size, 0.0) * (jnp.arange(3)[None, :] != up[:, None])
+        over = jnp.linalg.norm(outside, axis=-1) < r
+
+        # per pair (its slots are consecutive): the best separation its found slots give
+        same_pair = (c.geom1[:, None] == c.geom1[None, :]) & (c.geom2[:, None] == c.geom2[None, :])
+        earlier = jnp.tril(jnp.ones((ncon, ncon), bool), k=-1)
+        first = ~jnp.any(same_pair & earlier, axis=1)
+        pair_best = jnp.max(jnp.where(same_pair & found[None, :], sep_n[None, :], -jnp.inf), axis=1)
+        end = mine & over & (sep_end > pair_best)
+
+        flat = rel - height[:, None] * axis
+        flat_len = jnp.linalg.norm(flat, axis=-1, keepdims=True)
+        flat = flat * jnp.minimum(1.0, r / jnp.maximum(flat_len, 1e-9))
+        end_pos = centre + flat + (side * (h + 0.5 * sep_end))[:, None] * axis
+        sign = jnp.where(jnp.sum(n * rel, axis=-1) >= 0, 1.0, -1.0)  # keeps which geom the normal points from
+        end_frame = jax.vmap(mjx_math.make_frame)((sign * side)[:, None] * axis).astype(c.frame.dtype)
+
+        # a side contact beside (not over) the disc: the better of the two lower bounds
+        side_dist = jnp.where(over, sep_n, jnp.maximum(sep_n, sep_end))
+        toward = jnp.where(jnp.sum((centre - c.pos) * n, axis=-1) >= 0, 1.0, -1.0)  # n's sign towards the axis
+        side_pos = c.pos + (0.5 * (side_dist - c.dist) * toward)[:, None] * n
+
+        dist = jnp.where(end, jnp.where(first, sep_end, 1.0), jnp.where(found, side_dist, c.dist))
+        pos = jnp.where(end[:, None], end_pos, jnp.where(found[:, None], side_pos, c.pos))
+        frame = jnp.where(end[:, None, None], end_frame, c.frame)
+        return d.tree_replace({"_impl.contact.pos": pos, "_impl.contact.dist": dist, "_impl.contact.frame": frame})
+
+
 class ObjectIsland:
     """Solves a free object's contacts as their own constraint island when nothing else touches it.
 
