@@ -1,9 +1,9 @@
-"""FetchSlide's hand-puck contact is the original's finger-box / cylinder contact (docs/ENV_FETCH.md, "Slide
-transfer").
+"""FetchSlide with ``puck_hand="cylinder"``: the hand-puck contact is the original's finger-box / cylinder contact
+(docs/ENV_FETCH.md, "Slide transfer").
 
-MJX has no box-cylinder collision. Our model lets the fingers touch the puck through margin-free copies of
-their boxes (`fm.PUCK_HAND_COPY`) and a capsule of the cylinder's radius and half-height, whose caps
-`physics.CapsuleAsCylinder` flattens. These tests put the puck at chosen places around the closed hand of the
+MJX has no box-cylinder collision. This option lets the fingers touch the puck through margin-free copies of
+their boxes (`fm.PUCK_HAND_COPY`, as the default sphere does) and a capsule of the cylinder's radius and
+half-height, whose caps `physics.CapsuleAsCylinder` flattens. These tests put the puck at chosen places around the closed hand of the
 setup state (beside a finger face, at a finger's vertical edge, under a finger's bottom face, under it near
 the rim, just out of reach) and compare, per finger, the signed distance of our env's contacts (after every
 contact fix of the env's own substep) with C MuJoCo's distance between the original finger box and the
@@ -57,6 +57,9 @@ def _placements(orig, setup):
         edge = centre + [half[2], half[1], 0.0]
         d = np.array([np.cos(np.radians(30)), np.sin(np.radians(30)), 0.0])
         out.append(("vertical edge", s, edge + (radius + s) * d + [0.0, 0.0, -0.01]))
+        if s < 0:
+            continue  # the flat end is taken within `CapsuleAsCylinder.END_DEPTH` (1 mm) of it: the tilted
+            # finger's corner already dips 0.66 mm below its centre, so s = -0.4 mm would be 1.06 mm deep
         # under the finger's bottom face: the puck's top face s below it, the finger over the disc's middle
         out.append(("under, middle", s, np.array([centre[0], centre[1], bottom - half_h - s])))
         # the same with the finger over the disc's rim (the capsule's cap would be 2.5 cm higher there)
@@ -66,7 +69,7 @@ def _placements(orig, setup):
 
 @pytest.fixture(scope="module")
 def measured():
-    env = make_fetch("Slide")
+    env = make_fetch("Slide", puck_hand="cylinder")
     orig = fm.original_model("Slide")
     setup = fm.env_setup(orig, "Slide")
     places = _placements(orig, setup)
@@ -133,6 +136,15 @@ def test_hand_puck_contact_distance_is_the_cylinders(measured):
                 assert abs(ours - c) <= bound, (what, s, finger, ours, c)
             checked += 1
     assert checked >= 8
+    assert any(w.startswith("under") and c < 0 for w, _, _, _, c in measured)  # an end penetrated
+
+
+def test_puck_hand_option_is_checked():
+    with pytest.raises(ValueError, match="puck_hand"):
+        fm.check_puck_hand("cube")
+    with pytest.raises(ValueError, match="only FetchSlide"):
+        fm.check_puck_hand("cylinder", "Push")
+    assert fm.puck_hand_cylinder(fm.mjx_model("Slide", 4, 8)) is None  # the default sphere needs no fix
 
 
 def test_no_contact_where_the_cylinder_is_out_of_reach(measured):
@@ -141,3 +153,26 @@ def test_no_contact_where_the_cylinder_is_out_of_reach(measured):
     for what, s, finger, ours, c in measured:
         if c > MARGIN + DIST_TOL:
             assert ours > MARGIN, (what, s, finger, ours, c)
+
+
+@pytest.mark.parametrize("shape", fm.PUCK_HAND_SHAPES)
+def test_hand_puck_pairs_use_margin_free_copies_of_the_hand_boxes(shape):
+    """The default too: the pairs' hand side is a copy of each finger / palm box without margin, so that
+    `BoxBoxContacts` (which grows margin-carrying boxes for detection) leaves it alone; the pair keeps the
+    original's 1 mm margin. Found in issue 30: the grown boxes' edges turned edge strikes by 3-4 degrees."""
+    m = fm.mjx_model("Slide", 4, 8, puck_hand=shape)
+    puck = m.geom(fm.PUCK_HAND_GEOM).id
+    hands = set()
+    for i in range(m.npair):
+        g1, g2 = int(m.pair_geom1[i]), int(m.pair_geom2[i])
+        assert puck in (g1, g2)
+        hand = g1 if g2 == puck else g2
+        name = m.geom(hand).name
+        assert name.endswith(fm.PUCK_HAND_COPY), name
+        box = m.geom(name[: -len(fm.PUCK_HAND_COPY)])
+        assert m.geom_margin[hand] == 0 and m.pair_margin[i] == box.margin[0] == MARGIN
+        np.testing.assert_array_equal(m.geom_size[hand], box.size)
+        np.testing.assert_array_equal(m.geom_pos[hand], box.pos)
+        assert m.geom_bodyid[hand] == box.bodyid[0] and m.geom_contype[hand] == m.geom_conaffinity[hand] == 0
+        hands.add(name)
+    assert hands == {n + fm.PUCK_HAND_COPY for n in fm.FINGER_GEOMS + (fm.PALM_GEOM,)}

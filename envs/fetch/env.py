@@ -153,6 +153,7 @@ class FetchEnv(GoalEnv):
         distance_threshold: float | None = None,
         episode_length: int = fm.EPISODE_LENGTH,
         substeps: int = fm.N_SUBSTEPS,
+        puck_hand: str = fm.PUCK_HAND_SHAPES[0],
     ):
         self.spec = fm.task_spec(task)
         if reward_type not in ("sparse", "dense"):
@@ -166,6 +167,7 @@ class FetchEnv(GoalEnv):
         self.distance_threshold = _check_positive_float("distance_threshold", threshold)
         self.episode_length = _check_int("episode_length", episode_length, 1)
         self.n_substeps = fm.check_substeps(substeps)
+        self.puck_hand = fm.check_puck_hand(puck_hand, task)
 
         # Reset state: the original _env_setup, run on the original (unedited) model.
         original = fm.original_model(task)
@@ -174,7 +176,7 @@ class FetchEnv(GoalEnv):
         self.height_offset = setup.height_offset
 
         # The edited model MJX steps.
-        self.mj_model = fm.mjx_model(task, self.solver_iterations, self.ls_iterations, self.n_substeps)
+        self.mj_model = fm.mjx_model(task, self.solver_iterations, self.ls_iterations, self.n_substeps, self.puck_hand)
         m = self.mj_model
         self.mjx_model = mjx.put_model(m)
         # mjx.step plus C MuJoCo's weld Jdot*v term (envs.fetch.physics).
@@ -401,6 +403,7 @@ def make_fetch(
     distance_threshold: float | None = None,
     episode_length: int = fm.EPISODE_LENGTH,
     substeps: int = fm.N_SUBSTEPS,
+    puck_hand: str = fm.PUCK_HAND_SHAPES[0],
 ) -> FetchEnv:
     """Builds ``Fetch<task>`` (``Fetch<task>Dense`` with ``reward_type="dense"``).
 
@@ -411,6 +414,8 @@ def make_fetch(
       episode_length: the time limit `TimeLimit` applies (50).
       substeps: physics substeps per env step (20, the original's); one of 1, 2, 4, 5, 10, 20, each substep
         then 0.04 s / substeps long, so the env step stays 0.04 s (fidelity per value: docs/ENV_FETCH.md).
+      puck_hand: FetchSlide only: what the hand touches, "sphere" (default) or "cylinder" (the puck's own
+        shape; docs/ENV_FETCH.md, "Slide transfer").
     """
     return FetchEnv(
         task,
@@ -420,4 +425,5 @@ def make_fetch(
         distance_threshold=distance_threshold,
         episode_length=episode_length,
         substeps=substeps,
+        puck_hand=puck_hand,
     )

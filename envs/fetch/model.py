@@ -59,8 +59,11 @@ TABLE_BODY = "table0"
 TABLE_TOP_GEOM = "table0_top_for_puck"
 PUCK_FOOT_GEOM = "object0_foot"
 PUCK_FOOT_HALF_HEIGHT = 0.002
-PUCK_HAND_GEOM = "object0_hand_cylinder"
+PUCK_HAND_GEOM = "object0_hand"
 PUCK_HAND_COPY = "_for_puck"
+PUCK_HAND_SHAPES = ("sphere", "cylinder")
+"""What Slide's hand touches (`mjx_model(..., puck_hand=)`): a sphere of the puck's radius (the default), or the
+cylinder itself as a capsule whose caps `physics.CapsuleAsCylinder` flattens (docs/ENV_FETCH.md, "Slide transfer")."""
 """Suffix of the margin-free copies of the finger and palm boxes that Slide's hand-puck pairs use."""
 
 # Slide's puck as a convex prism (MJX has no cylinder-box or cylinder-mesh collision).
@@ -154,7 +157,8 @@ MJX_EDITS = (
     "parameters (margin 0.001, solref 0.01 1, solimp 0.99 0.99 0.01)",
     f"Slide only: the cylinder puck (MJX has no cylinder-box collision) rests on a square foot (corners on the "
     "cylinder's rim) standing on a table-top plane limited to the table's footprint; the hand (margin-free copies of "
-    f"the finger and palm boxes) touches the cylinder as a capsule with flat ends (explicit pairs); a {PUCK_SIDES}-sided prism mesh touches the floor; the cylinder's mass "
+    f"the finger and palm boxes) touches a sphere of the cylinder's radius, or (puck_hand='cylinder') the cylinder as "
+    f"a capsule with flat ends (explicit pairs); a {PUCK_SIDES}-sided prism mesh touches the floor; the cylinder's mass "
     "and inertia are kept",
     "the mocap weld's eq_data[:7] = (0,0,0, 0,0,0, 1) is applied to the model (the original's reset_mocap_welds)",
     "solver iterations / line-search iterations lowered (overridable)",
@@ -246,12 +250,15 @@ def table_top_gate(model: mujoco.MjModel):
 
 
 def puck_hand_cylinder(model: mujoco.MjModel):
-    """The `physics.CapsuleAsCylinder` that makes Slide's hand-puck capsule the cylinder, or None."""
+    """The `physics.CapsuleAsCylinder` that makes Slide's hand-puck capsule the cylinder (``puck_hand="cylinder"``),
+    or None."""
     from envs.fetch.physics import CapsuleAsCylinder
 
     if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, PUCK_HAND_GEOM) < 0:
         return None
     geom = int(model.geom(PUCK_HAND_GEOM).id)
+    if model.geom_type[geom] != mujoco.mjtGeom.mjGEOM_CAPSULE:
+        return None
     margins = {float(model.pair_margin[i]) for i in range(model.npair)
                if geom in (int(model.pair_geom1[i]), int(model.pair_geom2[i]))}
     if len(margins) != 1:
@@ -300,9 +307,20 @@ def puck_prism_vertices(radius: float, half_height: float, sides: int = PUCK_SID
     return np.concatenate([top, bottom], axis=0)
 
 
-def mjx_spec(task: str) -> mujoco.MjSpec:
+def check_puck_hand(value, task: str = "Slide") -> str:
+    """`value` if it is one of `PUCK_HAND_SHAPES` (and the task is Slide, or it is the default), else a one-line
+    ValueError naming it."""
+    if not isinstance(value, str) or value not in PUCK_HAND_SHAPES:
+        raise ValueError(f"puck_hand must be one of {', '.join(PUCK_HAND_SHAPES)}, got {value!r}")
+    if task != "Slide" and value != PUCK_HAND_SHAPES[0]:
+        raise ValueError(f"puck_hand={value!r}: only FetchSlide has a puck")
+    return value
+
+
+def mjx_spec(task: str, puck_hand: str = PUCK_HAND_SHAPES[0]) -> mujoco.MjSpec:
     """The task's MJCF as an `MjSpec` with the collision edits of `MJX_EDITS` applied (no solver settings)."""
     task_spec(task)
+    puck_hand = check_puck_hand(puck_hand, task)
     original = original_model(task)
     spec = mujoco.MjSpec.from_file(xml_path(task))
 
@@ -352,12 +370,12 @@ def mjx_spec(task: str) -> mujoco.MjSpec:
     )
 
     if task == "Slide":
-        _edit_slide_puck(spec, original)
+        _edit_slide_puck(spec, original, puck_hand)
     return spec
 
 
-def _edit_slide_puck(spec: mujoco.MjSpec, original: mujoco.MjModel) -> None:
-    """Slide's puck for MJX: a square foot on a table-top plane, the cylinder for the hand, a prism for the rest.
+def _edit_slide_puck(spec: mujoco.MjSpec, original: mujoco.MjModel, puck_hand: str) -> None:
+    """Slide's puck for MJX: a square foot on a table-top plane, a sphere or the cylinder for the hand, a prism.
 
     MJX (JAX) has no cylinder-box or cylinder-mesh collision, so the cylinder becomes a prism mesh. A flat
     prism face resting on a box or plane is fragile in MJX: box-mesh picks a single edge contact, and
@@ -365,9 +383,10 @@ def _edit_slide_puck(spec: mujoco.MjSpec, original: mujoco.MjModel) -> None:
     bounce. So the puck's weight is carried by a thin box "foot" whose bottom face is the square inscribed in
     the cylinder's bottom disc (4 fixed contacts on the rim, like C MuJoCo's cylinder-box contacts), standing
     on a plane at the table top that exists only over the table (`table_top_gate`). The fingers and the palm
-    (margin-free copies of their boxes) touch the cylinder (explicit pairs, the original's 1 mm margin), as a
-    capsule whose caps `puck_hand_cylinder` flattens: its side's normal is radial like the cylinder's, where
-    a prism's facets would deflect a strike, and a side strike gets the cylinder's two rim contacts. The prism
+    (margin-free copies of their boxes) touch a sphere of the cylinder's radius at its centre, or with
+    ``puck_hand="cylinder"`` the cylinder, as a capsule whose caps `puck_hand_cylinder` flattens (explicit
+    pairs, the original's 1 mm margin): the normal is radial like the cylinder side's, where a prism's facets
+    would deflect a strike; the capsule gives a side strike the cylinder's two rim contacts. The prism
     collides with the floor only (after a fall) and is what is drawn; the table box ignores the puck.
     """
     cyl = original.geom(OBJECT_GEOM)
@@ -433,19 +452,23 @@ def _edit_slide_puck(spec: mujoco.MjSpec, original: mujoco.MjModel) -> None:
     )
     spec.add_exclude(bodyname1=TABLE_BODY, bodyname2=body.name)
 
-    # Hand-puck contacts: the cylinder itself, as a capsule of its radius and half-height that
-    # `physics.CapsuleAsCylinder` turns into the cylinder (MJX has box-capsule, not box-cylinder), through
-    # explicit pairs with the original's margin (finger/palm 0.001 + puck 0). A prism's facets would turn the
-    # contact normal of a strike by up to pi/n (16 sides: ~11 deg; measured in C MuJoCo: the struck puck ends
-    # 5 cm (median) from where the cylinder ends after a 0.7 m slide). A sphere (before 2026-12: one contact
-    # at the centre's height) launched the puck 3 % slower than the cylinder's two rim contacts and turned it
-    # by 1.4 deg (median) more (docs/ENV_FETCH.md, "Slide transfer").
+    # Hand-puck contacts, through explicit pairs with the original's margin (finger/palm 0.001 + puck 0):
+    # "sphere": a sphere of the cylinder's radius at its centre; its normal is radial like the cylinder
+    # side's, where a prism's facets would turn the contact normal of a strike by up to pi/n (16 sides:
+    # ~11 deg; measured in C MuJoCo: the struck puck ends 5 cm (median) from where the cylinder ends after a
+    # 0.7 m slide). It meets a side strike in one point at the centre's height, where the cylinder has a line
+    # contact at its rims: in C MuJoCo, with the policy's strikes, the puck then turns 1.4 deg (median) from
+    # the original's direction and its end point moves 4.5 cm; with the cylinder 0.4 deg and 1.4 cm (C's own
+    # 1 mm sensitivity: 0.7 deg, 2.6 cm; docs/ENV_FETCH.md, "Slide transfer").
+    # "cylinder": the cylinder, as a capsule of its radius and half-height (MJX has box-capsule, not
+    # box-cylinder) whose caps `physics.CapsuleAsCylinder` flattens (`puck_hand_cylinder`).
+    capsule = puck_hand == "cylinder"
     sbody.add_geom(
         name=PUCK_HAND_GEOM,
-        type=mujoco.mjtGeom.mjGEOM_CAPSULE,
+        type=mujoco.mjtGeom.mjGEOM_CAPSULE if capsule else mujoco.mjtGeom.mjGEOM_SPHERE,
         pos=np.asarray(cyl.pos).tolist(),
         quat=cyl.quat.tolist(),
-        size=[radius, half_height, 0.0],
+        size=[radius, half_height if capsule else 0.0, 0.0],
         contype=0,
         conaffinity=0,
         rgba=[0.0, 0.0, 0.0, 0.0],
@@ -516,14 +539,15 @@ def check_substeps(value) -> int:
     return int(value)
 
 
-def mjx_model(task: str, solver_iterations: int, ls_iterations: int, substeps: int = N_SUBSTEPS) -> mujoco.MjModel:
+def mjx_model(task: str, solver_iterations: int, ls_iterations: int, substeps: int = N_SUBSTEPS,
+              puck_hand: str = PUCK_HAND_SHAPES[0]) -> mujoco.MjModel:
     """The compiled, edited C model that `mjx.put_model` receives.
 
     `substeps` (a divisor of `N_SUBSTEPS`): physics steps per env step; the timestep becomes the original's
     x ``N_SUBSTEPS / substeps``, so that substeps x timestep stays the original's control period (0.04 s).
     The default leaves the model's timestep untouched."""
     substeps = check_substeps(substeps)
-    model = mjx_spec(task).compile()
+    model = mjx_spec(task, puck_hand).compile()
     reset_mocap_welds(model)
     model.opt.iterations = int(solver_iterations)
     model.opt.ls_iterations = int(ls_iterations)

@@ -135,6 +135,9 @@ class CapsuleAsCylinder:
     (`collision_model`; exact for a capsule, a segment's Minkowski shell) and `margin` added back.
     """
 
+    END_DEPTH = 1e-3
+    """m: the end is used only for boxes whose lowest point is at most this far below it (a contact's depth)."""
+
     def __init__(self, model: mujoco.MjModel, geom: int, margin: float):
         if model.geom_type[geom] != mujoco.mjtGeom.mjGEOM_CAPSULE:
             raise NotImplementedError("CapsuleAsCylinder needs a capsule geom")
@@ -193,17 +196,20 @@ class CapsuleAsCylinder:
         earlier = jnp.tril(jnp.ones((ncon, ncon), bool), k=-1)
         first = ~jnp.any(same_pair & earlier, axis=1)
         pair_best = jnp.max(jnp.where(same_pair & found[None, :], sep_n[None, :], -jnp.inf), axis=1)
-        end = mine & over & (sep_end > pair_best)
+        # only a box that is at most `END_DEPTH` below the end: deeper, a side hit (the hand is fast, its
+        # penetration a few mm) would turn into a vertical push
+        shallow = sep_end > -self.END_DEPTH
+        end = mine & over & shallow & (sep_end > pair_best)
 
         flat = rel - height[:, None] * axis
         flat_len = jnp.linalg.norm(flat, axis=-1, keepdims=True)
         flat = flat * jnp.minimum(1.0, r / jnp.maximum(flat_len, 1e-9))
         end_pos = centre + flat + (side * (h + 0.5 * sep_end))[:, None] * axis
-        sign = jnp.where(jnp.sum(n * rel, axis=-1) >= 0, 1.0, -1.0)  # keeps which geom the normal points from
+        sign = jnp.where(c.geom1 == self.geom, 1.0, -1.0)  # MuJoCo's normal points from geom1 to geom2
         end_frame = jax.vmap(mjx_math.make_frame)((sign * side)[:, None] * axis).astype(c.frame.dtype)
 
         # a side contact beside (not over) the disc: the better of the two lower bounds
-        side_dist = jnp.where(over, sep_n, jnp.maximum(sep_n, sep_end))
+        side_dist = jnp.where(over | ~shallow, sep_n, jnp.maximum(sep_n, sep_end))
         toward = jnp.where(jnp.sum((centre - c.pos) * n, axis=-1) >= 0, 1.0, -1.0)  # n's sign towards the axis
         side_pos = c.pos + (0.5 * (side_dist - c.dist) * toward)[:, None] * n
 
