@@ -30,9 +30,9 @@ def main(argv=None) -> int:
 
     import envs
     from envs.fetch import model as fm
-    from tqc_jax.cli import CLIError, parse_train_args, setup_compile_cache, spec_from_args
-    from tqc_jax.programs import Trainer
-    from tqc_jax.runs import train_spec
+    from tqc_jax.cli.main import CLIError, parse_train_args, setup_compile_cache, spec_from_args
+    from tqc_jax.training.programs import Trainer
+    from tqc_jax.run.training_run import train_spec
 
     try:
         fm.check_puck_hand(args.puck_hand)

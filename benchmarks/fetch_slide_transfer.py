@@ -34,8 +34,8 @@ import numpy as np  # noqa: E402
 
 import envs  # noqa: E402
 from envs.fetch.original import load_state, original_env  # noqa: E402
-from tqc_jax.evaluate_cli import jax_policy  # noqa: E402
-from tqc_jax.policy import load_policy  # noqa: E402
+from tqc_jax.cli.evaluate import jax_policy  # noqa: E402
+from tqc_jax.run.policy import load_policy  # noqa: E402
 
 T = 50
 TABLE_TOP_Z = 0.4  # the table box's top face (pos z 0.2 + half-height 0.2)
