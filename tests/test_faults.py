@@ -26,6 +26,17 @@ def test_make_train_checks_its_argument_types(args, kwargs, message):
     assert isinstance(e.value, TypeError) and "\n" not in str(e.value)
 
 
+def test_the_loop_and_the_programs_check_their_argument_types():
+    from tqc_jax.training.loop import Loop
+    from tqc_jax.training.programs import SeedTrainer, Trainer
+
+    for build in (Loop, Trainer, lambda cfg: SeedTrainer(cfg, num_seeds=2)):
+        with pytest.raises(InputTypeError, match=r"Loop: cfg must be a tqc_jax.TrainConfig, .*got a dict"):
+            build({"env": "toy_counting"})
+    with pytest.raises(InputTypeError, match=r"Loop: env must be None .*got the str 'FetchPush'"):
+        Loop(TrainConfig(env="toy_counting"), env="FetchPush")
+
+
 def test_train_spec_checks_its_spec_and_config_types():
     from tqc_jax.run.spec import RunSpec
     from tqc_jax.run.training_run import train_spec

@@ -589,7 +589,10 @@ def test_compute_reward_and_success_match_original(task, reward_type):
 
 
 def test_registry_overrides_and_validation():
-    assert envs.override_names("FetchPush") == ["distance_threshold", "episode_length", "ls_iterations", "solver_iterations", "substeps"]
+    assert envs.override_names("FetchPush") == ["distance_threshold", "episode_length", "ls_iterations", "puck_hand",
+                                                "solver_iterations", "substeps"]
+    with pytest.raises(ValueError, match="puck_hand"):  # FetchSlide's option only
+        envs.make("FetchPush", puck_hand="cylinder")
     env = envs.make("FetchReach", solver_iterations=6, ls_iterations=10, distance_threshold=0.02, episode_length=80)
     assert env.mj_model.opt.iterations == 6 and env.mj_model.opt.ls_iterations == 10
     assert env.distance_threshold == 0.02 and env.episode_length == 80

@@ -7,12 +7,6 @@ from pathlib import Path
 
 PACKAGE = Path(__file__).resolve().parent.parent / "tqc_jax"
 LIMIT = 50
-# Functions over the limit in modules other sessions are rewriting now (run/, agents/): each entry must
-# still be over the limit (so the list only shrinks), and none may be added.
-KNOWN_LONG = {
-    "run/checkpoint.py::save",
-    "run/checkpoint.py::_restore",
-}
 
 
 def long_functions(root: Path = PACKAGE, limit: int = LIMIT) -> dict:
@@ -29,10 +23,7 @@ def long_functions(root: Path = PACKAGE, limit: int = LIMIT) -> dict:
 
 def test_no_function_over_50_lines():
     found = long_functions()
-    new = {k: v for k, v in found.items() if k not in KNOWN_LONG}
-    assert not new, f"functions over {LIMIT} lines: {new}"
-    fixed = KNOWN_LONG - set(found)
-    assert not fixed, f"now within {LIMIT} lines: remove {sorted(fixed)} from KNOWN_LONG"
+    assert not found, f"functions over {LIMIT} lines: {found}"
 
 
 def test_the_counter_counts_lines_from_def_to_end(tmp_path):

@@ -282,7 +282,25 @@ class Checkpointer:
             json.dumps(meta)
         except (TypeError, ValueError) as e:
             raise CheckpointError(f"{self.directory}: meta for step {step} is not JSON-serialisable: {e}") from None
+        state, manifest = self._state_and_manifest(step, carry)
+        manager = self._write_manager()
+        manager.save(
+            step,
+            args=ocp.args.Composite(
+                state=ocp.args.StandardSave(state),
+                manifest=ocp.args.JsonSave(manifest),
+                meta=ocp.args.JsonSave(meta),
+            ),
+        )
+        manager.wait_until_finished()
+        if step not in self.all_steps():
+            raise CheckpointError(f"{self.directory}: orbax did not write checkpoint step {step}")
+        return self.directory / str(step)
 
+    def _state_and_manifest(self, step: int, carry: "TrainCarry") -> Tuple[Dict[str, Any], Dict[str, Any]]:
+        """What `save` writes of `carry`: the nested arrays orbax stores (zero-size leaves left out: orbax refuses
+        them, and the manifest alone describes them) and the manifest (format, step, algo, the agent's static
+        fields, each leaf's shape, dtype and checksum)."""
         tree = carry if self.save_buffer else carry.replace(buffer=None)
         paths, leaves, _ = _flatten(tree)
         specs = [_leaf_spec(x) for x in leaves]
@@ -304,22 +322,8 @@ class Checkpointer:
                 for p, (s, d), c, leaf in zip(paths, specs, checksums, leaves)
             },
         }
-        # orbax refuses zero-size arrays; they carry no data, so the manifest alone describes them.
         stored = [(p, x) for p, x in zip(paths, host) if np.prod(np.shape(x)) > 0]
-        state = _nest([p for p, _ in stored], [x for _, x in stored])
-        manager = self._write_manager()
-        manager.save(
-            step,
-            args=ocp.args.Composite(
-                state=ocp.args.StandardSave(state),
-                manifest=ocp.args.JsonSave(manifest),
-                meta=ocp.args.JsonSave(meta),
-            ),
-        )
-        manager.wait_until_finished()
-        if step not in self.all_steps():
-            raise CheckpointError(f"{self.directory}: orbax did not write checkpoint step {step}")
-        return self.directory / str(step)
+        return _nest([p for p, _ in stored], [x for _, x in stored]), manifest
 
     # ---------------------------------------------------------------------------------------- restore
     def _resolve(self, step: Optional[int]) -> Tuple[int, Path, str]:
@@ -377,17 +381,8 @@ class Checkpointer:
 
     def _restore(self, template, step: int, where: Path):
         manager = self._read_manager()
-        try:
-            head = manager.restore(
-                step, args=ocp.args.Composite(manifest=ocp.args.JsonRestore(), meta=ocp.args.JsonRestore())
-            )
-        except Exception as e:
-            raise CheckpointError(f"{where}: cannot read the manifest/meta: {_first_line(e)}") from None
-        manifest, meta = head["manifest"], head["meta"]
-        if not isinstance(manifest, dict) or manifest.get("format") not in READABLE_FORMATS:
-            raise CheckpointError(f"{where}: unknown checkpoint format {manifest.get('format') if isinstance(manifest, dict) else manifest!r}")
+        manifest, meta = self._read_head(manager, step, where)
         has_buffer = bool(manifest["has_buffer"])
-
         tree = template if has_buffer else template.replace(buffer=None)
         paths, leaves, treedef = _flatten(tree)
         stored = manifest["leaves"]
@@ -398,32 +393,9 @@ class Checkpointer:
         if "agent_static" in manifest:
             _check_static(where, manifest["agent_static"], static_fields(template.agent))
 
-        to_read = [(p, x) for p, x in zip(paths, leaves) if int(np.prod(stored[_path_str(p)]["shape"])) > 0]
         multi = _spans_processes(leaves)  # read straight into the template's shardings, each process its shards
-        targets = [_restore_target(stored[_path_str(p)], x, multi) for p, x in to_read]
-        restored = {}
-        if to_read:
-            out = manager.restore(
-                step,
-                args=ocp.args.Composite(state=ocp.args.StandardRestore(_nest([p for p, _ in to_read], targets))),
-            )
-            restored = out["state"]
-
-        new_leaves = []
-        for p, x in zip(paths, leaves):
-            spec = stored[_path_str(p)]
-            shape, dtype = tuple(spec["shape"]), np.dtype(_storage_dtype(spec["dtype"]))
-            if int(np.prod(shape)) == 0:
-                value = np.zeros(shape, dtype)
-            else:
-                value = _get(restored, p)
-                value = value if multi else np.asarray(value)
-                if tuple(value.shape) != shape or np.dtype(value.dtype) != dtype:
-                    raise CheckpointError(f"{where}: {_path_str(p)} was read as {value.dtype}{list(value.shape)}, "
-                                          f"the manifest says {dtype}{list(shape)}")
-            if not checksum_ok(value, spec):
-                raise CheckpointError(f"{where}: {_path_str(p)} is damaged (checksum mismatch)")
-            new_leaves.append(_to_device(value, x, spec))
+        restored = _read_state(manager, step, paths, leaves, stored, multi)
+        new_leaves = [_restored_leaf(where, restored, p, x, stored[_path_str(p)], multi) for p, x in zip(paths, leaves)]
         carry = jax.tree_util.tree_unflatten(treedef, new_leaves)
         if not has_buffer:
             if any(isinstance(x, jax.ShapeDtypeStruct) for x in jax.tree_util.tree_leaves(template.buffer)):
@@ -432,6 +404,50 @@ class Checkpointer:
             carry = carry.replace(buffer=template.buffer)
         return carry, meta
 
+    @staticmethod
+    def _read_head(manager, step: int, where: Path) -> Tuple[Dict[str, Any], Dict[str, Any]]:
+        """The manifest and meta of checkpoint `step`, the manifest's format checked."""
+        try:
+            head = manager.restore(
+                step, args=ocp.args.Composite(manifest=ocp.args.JsonRestore(), meta=ocp.args.JsonRestore())
+            )
+        except Exception as e:
+            raise CheckpointError(f"{where}: cannot read the manifest/meta: {_first_line(e)}") from None
+        manifest, meta = head["manifest"], head["meta"]
+        if not isinstance(manifest, dict) or manifest.get("format") not in READABLE_FORMATS:
+            raise CheckpointError(f"{where}: unknown checkpoint format {manifest.get('format') if isinstance(manifest, dict) else manifest!r}")
+        return manifest, meta
+
+
+def _read_state(manager, step: int, paths, leaves, stored, multi: bool) -> Dict[str, Any]:
+    """The stored arrays of checkpoint `step` (the nested dict orbax wrote), read into the template's targets;
+    zero-size leaves are not stored (`Checkpointer._state_and_manifest`)."""
+    to_read = [(p, x) for p, x in zip(paths, leaves) if int(np.prod(stored[_path_str(p)]["shape"])) > 0]
+    if not to_read:
+        return {}
+    targets = [_restore_target(stored[_path_str(p)], x, multi) for p, x in to_read]
+    out = manager.restore(
+        step,
+        args=ocp.args.Composite(state=ocp.args.StandardRestore(_nest([p for p, _ in to_read], targets))),
+    )
+    return out["state"]
+
+
+def _restored_leaf(where: Path, restored, p, x, spec: Dict[str, Any], multi: bool):
+    """Leaf `p` of the restored carry: read (or, zero-size, made) with the manifest's shape and dtype, its
+    checksum checked, on the template leaf `x`'s device."""
+    shape, dtype = tuple(spec["shape"]), np.dtype(_storage_dtype(spec["dtype"]))
+    if int(np.prod(shape)) == 0:
+        value = np.zeros(shape, dtype)
+    else:
+        value = _get(restored, p)
+        value = value if multi else np.asarray(value)
+        if tuple(value.shape) != shape or np.dtype(value.dtype) != dtype:
+            raise CheckpointError(f"{where}: {_path_str(p)} was read as {value.dtype}{list(value.shape)}, "
+                                  f"the manifest says {dtype}{list(shape)}")
+    if not checksum_ok(value, spec):
+        raise CheckpointError(f"{where}: {_path_str(p)} is damaged (checksum mismatch)")
+    return _to_device(value, x, spec)
 
 def _json_value(v):
     if v is None or isinstance(v, (bool, int, float, str)):

@@ -39,6 +39,7 @@ from tqc_jax.data import buffer as rb
 from tqc_jax.data.replay import ReplayBuffer, make_replay, uses_her
 from tqc_jax.agents import registry
 from tqc_jax.config import TrainConfig
+from tqc_jax.training.arguments import check_train_arguments
 from tqc_jax.training.evaluation import rollout_episodes
 from tqc_jax.core.normalizer import RunningNorm
 from tqc_jax.core.obs import flat_obs, flat_size
@@ -178,6 +179,7 @@ class Loop:
 
     def __init__(self, cfg: TrainConfig, env: Optional[envs_lib.Env] = None, agent_factory=None,
                  axis_name: Optional[str] = None, num_shards: int = 1, whole_chunks: bool = True):
+        check_train_arguments("Loop", cfg, env, agent_factory)  # a wrong type: one line, not an AttributeError
         self.cfg = cfg
         loop = cfg.loop
         self.axis_name = axis_name
