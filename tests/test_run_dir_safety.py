@@ -18,7 +18,7 @@ from pathlib import Path
 import pytest
 
 from test_cli import TINY, run_cli
-from tqc_jax.run import files
+from tqc_platform import files
 
 HERE = Path(__file__).resolve().parent
 ENV = dict(os.environ, PYTHONPATH=os.pathsep.join([str(HERE.parent)] + os.environ.get("PYTHONPATH", "").split(os.pathsep)))

@@ -4,8 +4,9 @@
   (`build_program`: which program of `tqc_jax.training` trains it; `prepare`: all of it in one call);
 * `training_run`: `TrainingRun` / `train_spec`, a run start to end (check, build, restore, train, export);
 * `checkpoint`: checkpoints of the whole training state (orbax);
-* `logger`, `outputs`, `console`: metrics files and TensorBoard, the run directory's files, the console lines;
-* `files`: whole-or-nothing writes with the modes the user's umask gives (every writer of a run dir uses it);
+* `logger`, `outputs`, `console`: metrics files and TensorBoard, the run directory's files, the console lines
+  (whole-or-nothing writes with the umask's modes: `tqc_platform.files`);
+* `lock`: one writer per run directory (`RunLock`, a flock with the holder's pid and host);
 * `policy`: exported policies (NumPy arrays, and a loader that needs only NumPy);
 * `stats`, `plots`: statistics over seeds and the figures.
 

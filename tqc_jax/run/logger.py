@@ -27,7 +27,7 @@ import time
 from pathlib import Path
 from typing import Any, Dict, Iterable, List, Mapping, Optional, Tuple
 
-from tqc_jax.run.files import atomic_write_text, save_png_atomic  # noqa: F401 (also this module's interface)
+from tqc_platform.files import atomic_write_text, save_png_atomic  # noqa: F401 (also this module's interface)
 from tqc_platform.errors import InputError
 
 RESERVED = ("step", "time", "run_time")
