@@ -34,8 +34,8 @@ def preflight() -> None:
 preflight()
 try:
     from tqc_platform import package_versions
-except ImportError:  # an older checkout measured with --code DIR (program_size.py): it kept them in tqc_jax.run.policy
-    from tqc_jax.run.policy import package_versions
+except ImportError:  # an older checkout measured with --code DIR (program_size.py): it kept them in tqc_jax.policy
+    from tqc_jax.policy import package_versions
 
 
 def device_name() -> str:
@@ -160,3 +160,34 @@ def finish(out: str | None, res: dict, md: str) -> dict:
     if out:
         Path(out).with_suffix(".md").write_text(md)
     return res
+
+
+def train_with_env_override(train_args: list[str], name: str, value, env_ok: Callable[[str], bool],
+                            env_rule: str) -> int:
+    """`scripts/train.py` with `train_args` (one seed, one device, from scratch), the MJX env built as
+    ``envs.make(ENV, name=value)``: the override the training config does not hold. RUN_DIR/<name>.json
+    records it. Bad input (the env fails `env_ok`, whose rule `env_rule` names; an invalid value) is one line
+    and exit status 2. Returns the exit status."""
+    import sys
+
+    from tqc_jax.cli.main import CLIError, parse_train_args, setup_compile_cache, spec_from_args
+    from tqc_jax.run.training_run import train_spec
+    from tqc_jax.training.programs import Trainer
+
+    try:
+        targs = parse_train_args(train_args)
+        if targs.num_seeds != 1 or str(targs.devices) != "1" or targs.host_env or targs.resume:
+            raise CLIError("this script trains one seed on one device from scratch (no --num-seeds, --devices, "
+                           "--host-env or --resume)")
+        if not env_ok(targs.env):
+            raise CLIError(f"--env {targs.env}: {name} is an override of {env_rule} only")
+        setup_compile_cache(targs.compile_cache)
+        spec = spec_from_args(targs, train_args)
+        env = envs.make(spec.cfg.env, **{name: value})
+    except (CLIError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    result = train_spec(spec, program=Trainer(spec.cfg, env=env))
+    (result.run_dir / f"{name}.json").write_text(json.dumps({"env": spec.cfg.env, name: value}) + "\n")
+    print(f"trained {spec.cfg.env} with {name}={value}: {result.run_dir}")
+    return 0

@@ -13,7 +13,6 @@ shape. The measure is the exported policy's success in the original env against 
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -28,30 +27,15 @@ def main(argv=None) -> int:
     p.add_argument("--puck-hand", required=True, help="what the hand touches: sphere (the default env) or cylinder")
     args = p.parse_args(own)
 
-    import envs
     from envs.fetch import model as fm
-    from tqc_jax.cli.main import CLIError, parse_train_args, setup_compile_cache, spec_from_args
-    from tqc_jax.training.programs import Trainer
-    from tqc_jax.run.training_run import train_spec
 
     try:
         fm.check_puck_hand(args.puck_hand)
-        targs = parse_train_args(train_args)
-        if targs.num_seeds != 1 or str(targs.devices) != "1" or targs.host_env or targs.resume:
-            raise CLIError("this script trains one seed on one device from scratch (no --num-seeds, --devices, "
-                           "--host-env or --resume)")
-        if targs.env not in ("FetchSlide", "FetchSlideDense"):
-            raise CLIError(f"--env {targs.env}: puck_hand is an override of FetchSlide only")
-        setup_compile_cache(targs.compile_cache)
-        spec = spec_from_args(targs, train_args)
-        env = envs.make(spec.cfg.env, puck_hand=args.puck_hand)
-    except (CLIError, ValueError) as e:
+    except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    result = train_spec(spec, program=Trainer(spec.cfg, env=env))
-    (result.run_dir / "puck_hand.json").write_text(json.dumps({"env": spec.cfg.env, "puck_hand": args.puck_hand}) + "\n")
-    print(f"trained {spec.cfg.env} with puck_hand={args.puck_hand}: {result.run_dir}")
-    return 0
+    return common.train_with_env_override(train_args, "puck_hand", args.puck_hand,
+                                          lambda env: env in ("FetchSlide", "FetchSlideDense"), "FetchSlide")
 
 
 if __name__ == "__main__":

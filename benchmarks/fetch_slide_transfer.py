@@ -34,7 +34,7 @@ import numpy as np  # noqa: E402
 
 import envs  # noqa: E402
 from envs.fetch.original import load_state, original_env  # noqa: E402
-from tqc_jax.cli.evaluate import jax_policy  # noqa: E402
+from tqc_jax.run.policy import jax_policy  # noqa: E402
 from tqc_jax.run.policy import load_policy  # noqa: E402
 
 T = 50

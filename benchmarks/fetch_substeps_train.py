@@ -12,7 +12,6 @@ device (the MJX path); RUN_DIR/substeps.json records N. The exported policy is e
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -27,30 +26,15 @@ def main(argv=None) -> int:
     p.add_argument("--substeps", type=int, required=True, help="physics substeps per env step (20: the default)")
     args = p.parse_args(own)
 
-    import envs
     from envs.fetch import model as fm
-    from tqc_jax.cli.main import CLIError, parse_train_args, setup_compile_cache, spec_from_args
-    from tqc_jax.training.programs import Trainer
-    from tqc_jax.run.training_run import train_spec
 
     try:
         fm.check_substeps(args.substeps)
-        targs = parse_train_args(train_args)
-        if targs.num_seeds != 1 or str(targs.devices) != "1" or targs.host_env or targs.resume:
-            raise CLIError("this script trains one seed on one device from scratch (no --num-seeds, --devices, "
-                           "--host-env or --resume)")
-        if not targs.env.startswith("Fetch"):
-            raise CLIError(f"--env {targs.env}: substeps is an override of the Fetch envs only")
-        setup_compile_cache(targs.compile_cache)
-        spec = spec_from_args(targs, train_args)
-        env = envs.make(spec.cfg.env, substeps=args.substeps)
-    except (CLIError, ValueError) as e:
+    except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    result = train_spec(spec, program=Trainer(spec.cfg, env=env))
-    (result.run_dir / "substeps.json").write_text(json.dumps({"env": spec.cfg.env, "substeps": args.substeps}) + "\n")
-    print(f"trained {spec.cfg.env} at substeps {args.substeps}: {result.run_dir}")
-    return 0
+    return common.train_with_env_override(train_args, "substeps", args.substeps, lambda env: env.startswith("Fetch"),
+                                          "the Fetch envs")
 
 
 if __name__ == "__main__":

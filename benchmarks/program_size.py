@@ -75,8 +75,12 @@ def child_main(args) -> None:
         print(TAG + kind + " " + json.dumps(payload), flush=True)
 
     import tqc_jax
-    from tqc_jax.data import buffer as rb
-    from tqc_jax.training.programs import Trainer
+
+    try:
+        from tqc_jax.training import programs
+    except ImportError:  # an older checkout measured with --code DIR: the flat layout before 2026-12-22
+        from tqc_jax import programs
+    Trainer = programs.Trainer
 
     cfg = common.train_config(args.env, args.train_args)
     code = str(Path(tqc_jax.__file__).resolve().parents[1])
@@ -89,8 +93,7 @@ def child_main(args) -> None:
     carry = jax.eval_shape(loop.init, key)
     one_program = hasattr(trainer, "chunk_program")
     if one_program:
-        from tqc_jax.training.programs import flags
-
+        flags = programs.flags
         bools = [jax.ShapeDtypeStruct(f.shape, f.dtype) for f in flags(True, False)]
         programs = {"init": (jax.jit(loop.init), (key,)), "chunk": (trainer.chunk_program, (carry, *bools, key))}
     else:  # the chunk and a separate evaluation program
@@ -113,14 +116,19 @@ def child_main(args) -> None:
     obs = jax.ShapeDtypeStruct((n, loop.obs_size), jnp.float32)
     action = jax.ShapeDtypeStruct((n, loop.action_size), jnp.float32)
     tr = jax.eval_shape(loop.vec_env.step, carry.env, action)[1]
-    batches = jax.eval_shape(lambda b, k: loop.replay.sample(b, k, g), carry.buffer, key)
+    fields = programs.rb.FIELDS  # the buffer module, as the programs module imports it in either layout
+    if hasattr(loop, "replay"):  # the replay bundle (2026-12-22 on)
+        add, sample = loop.replay.add, lambda b, k: loop.replay.sample(b, k, g)
+    else:  # an older checkout: the loop reached into the buffer module
+        add, sample = programs.rb.add, lambda b, k: loop.sample_batches(b, k, g)
+    batches = jax.eval_shape(sample, carry.buffer, key)
     parts = {
         "env step (vectorised)": (lambda s, a: jax.vmap(loop.vec_env.env.step)(s, a), (carry.env.env, action)),
         "env reset (vectorised)": (lambda k: jax.vmap(loop.vec_env.env.reset)(jax.random.split(k, n)), (key,)),
         "policy (stochastic)": (lambda a, o, k: loop.agent.act(a, o, k), (carry.agent, obs, key)),
         "policy (deterministic)": (lambda a, o: loop.agent.act(a, o, deterministic=True), (carry.agent, obs)),
-        "buffer insert": (lambda b, t: loop.replay.add(b, {f: getattr(t, f) for f in rb.FIELDS}, t.done), (carry.buffer, tr)),
-        f"sampling ({g} batches)": (lambda b, k: loop.replay.sample(b, k, g), (carry.buffer, key)),
+        "buffer insert": (lambda b, t: add(b, {f: getattr(t, f) for f in fields}, t.done), (carry.buffer, tr)),
+        f"sampling ({g} batches)": (sample, (carry.buffer, key)),
         f"updates ({g})": (lambda a, b, k: loop.agent.update_many(a, b, k), (carry.agent, batches, key)),
     }
     out["parts"] = {}
@@ -324,8 +332,9 @@ def main(argv: Optional[List[str]] = None):
         return child_main(args)
     codes = [ROOT if c in (None, ".") else Path(c).resolve() for c in (args.code or ["."])]
     for c in codes:
-        if not (c / "tqc_jax" / "programs.py").is_file():
-            p.error(f"--code {c}: not a tqc-jax checkout with tqc_jax/training/programs.py")
+        if not any((c / "tqc_jax" / f).is_file() for f in ("training/programs.py", "programs.py")):
+            p.error(f"--code {c}: not a tqc-jax checkout (no tqc_jax/training/programs.py, nor the flat layout's "
+                    "tqc_jax/programs.py)")
     child_argv = ["--env", args.env] + [f"--{k.replace('_', '-')}={getattr(args, k)}" for k in (
         "run_envs", "run_steps", "run_batch", "run_capacity", "repeats")]
     child_argv += [f for f, on in (("--no-compile", args.no_compile), ("--no-run", args.no_run)) if on]

@@ -43,21 +43,9 @@ import time
 from pathlib import Path
 from typing import List, Optional
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from tqc_platform.startup import process_start_time  # noqa: E402  (imports nothing heavy)
 
-def process_start_time() -> float:
-    """This process's start as a Unix time (Linux /proc), else the time this module was first imported."""
-    try:
-        ticks = os.sysconf("SC_CLK_TCK")
-        stat = Path("/proc/self/stat").read_text()
-        start_ticks = int(stat[stat.rindex(")") + 2:].split()[19])
-        btime = next(int(line.split()[1]) for line in Path("/proc/stat").read_text().splitlines()
-                     if line.startswith("btime"))
-        return btime + start_ticks / ticks
-    except Exception:  # noqa: BLE001 - not Linux
-        return IMPORTED_AT
-
-
-IMPORTED_AT = time.time()
 T_START = process_start_time()  # before jax and the envs are imported
 
 import common  # noqa: E402  (sets up XLA flags before jax)

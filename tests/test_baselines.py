@@ -100,7 +100,8 @@ def test_agent_config_for_copies_shared_fields():
     assert td3.tau == 0.05 and td3.actor_lr == 1e-3
 
 
-@pytest.mark.parametrize("algo", ["sac", "td3", "ddpg"])
+# sac trains in the smoke tier through the CLI (test_cli.py); td3 and ddpg here
+@pytest.mark.parametrize("algo", [pytest.param("sac", marks=pytest.mark.slow), "td3", "ddpg"])
 def test_tiny_training_run_of_each_algo(algo):
     # Reward 1 per step, episodes truncated at 5 steps, constant observation, gamma 0.9: Q -> 1 / (1 - 0.9) = 10.
     agent = agent_config_for(algo, TQCConfig(actor_hidden=(32, 32), critic_hidden=(32, 32), gamma=0.9, tau=0.05,

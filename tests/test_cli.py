@@ -131,7 +131,8 @@ def test_unknown_algo_is_rejected(capsys, tmp_path):
     assert not (tmp_path / "r").exists()
 
 
-@pytest.mark.parametrize("algo", ["sac", "td3", "ddpg"])
+# The CLI path is the same for every algo: sac in the smoke tier (test_baselines.py trains each algo in-process).
+@pytest.mark.parametrize("algo", ["sac", pytest.param("td3", marks=pytest.mark.slow), pytest.param("ddpg", marks=pytest.mark.slow)])
 def test_baselines_train_through_the_cli(algo, tmp_path):
     d = tmp_path / algo
     args = tiny.args("toy_point_goal", "--algo", algo, drop=tiny.TQC_FLAGS + ("--loop.grad-updates-per-step",))

@@ -98,6 +98,7 @@ def measured():
     return rows
 
 
+@pytest.mark.slow  # builds and compiles MJX FetchSlide's contacts (~45 s); the model edits stay in the smoke tier below
 def test_placements_reach_the_cases_they_name(measured):
     """The set-up itself: C's distances span penetration, the margin band and out of reach."""
     c = np.array([r[4] for r in measured])
@@ -120,6 +121,7 @@ def _rim_tolerance() -> float:
     return 2.0 * float(max(g.size[1], g.size[2])) * tilt + DIST_TOL
 
 
+@pytest.mark.slow  # builds and compiles MJX FetchSlide's contacts (~45 s); the model edits stay in the smoke tier below
 def test_hand_puck_contact_distance_is_the_cylinders(measured):
     """Side (face and vertical edge) and flat-end contacts: C's distance to `DIST_TOL`; at the rim under the
     end, a lower bound of it within `_rim_tolerance`."""
@@ -147,6 +149,7 @@ def test_puck_hand_option_is_checked():
     assert fm.puck_hand_cylinder(fm.mjx_model("Slide", 4, 8)) is None  # the default sphere needs no fix
 
 
+@pytest.mark.slow  # builds and compiles MJX FetchSlide's contacts (~45 s); the model edits stay in the smoke tier below
 def test_no_contact_where_the_cylinder_is_out_of_reach(measured):
     """Where C's finger and cylinder are more than the margin apart, none of our pair's contacts is active
     (the capsule's cap, 2.5 cm above the cylinder's top, is what this catches)."""

@@ -64,6 +64,7 @@ def test_unknown_gym_id_is_a_clear_error():
         HostTrainer(TrainConfig(env="x"), "FetchReech-v4")
 
 
+@pytest.mark.slow  # ~20 s; the smoke tier keeps test_host_run_trains_and_evaluates
 def test_resume_ends_the_open_episodes_and_does_not_replay_them(tmp_path):
     """The Gymnasium simulators are not in the checkpoint: a resumed run starts new episodes. Their old
     episodes must end in the buffer where they stopped (else HER draws "future" goals from the next

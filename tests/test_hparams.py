@@ -149,6 +149,7 @@ def test_two_d_values_give_different_targets():
     np.testing.assert_allclose(float(m0["critic_loss"]), float(m_default["critic_loss"]), rtol=1e-6)
 
 
+@pytest.mark.slow  # ~12 s; the smoke tier keeps the one-setting equality and the two-d-values test
 def test_an_agent_bound_to_its_own_values_is_the_default_agent():
     from tqc_jax.agents.sac import SAC
     from tqc_jax.agents.tqc import TQC
@@ -173,6 +174,7 @@ def test_an_agent_bound_to_its_own_values_is_the_default_agent():
 
 
 # ----------------------------------------------------------------------------------- one program of G K runs
+@pytest.mark.slow  # ~17 s; the smoke tier keeps the one-setting equality and the two-d-values test
 def test_carries_concatenate_and_split_back():
     program = SeedTrainer(CFG, 2)
     a, b = program.init(), SeedTrainer(CFG, 3, base_seed=5).init()
@@ -203,6 +205,7 @@ def test_one_setting_as_values_is_the_cells_own_program_to_float_rounding():
                     np.testing.assert_allclose(m[k], n[k], rtol=1e-5, atol=1e-6, err_msg=k)
 
 
+@pytest.mark.slow  # G x K runs against each cell alone (~20 s); the one-setting equality stays in the smoke tier
 def test_every_run_of_the_hparam_program_equals_its_cell_alone():
     """A d x critic_lr pair of cells, 2 seeds each, as one program of 4 runs, against each cell's own 2-seed
     program: the same keys, the same states to float rounding (see the module docstring)."""

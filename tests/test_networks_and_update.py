@@ -184,6 +184,7 @@ def _dot_dtypes(fn, *args):
             if "dot_general" in line}
 
 
+@pytest.mark.slow  # ~16 s; the smoke tier keeps test_bfloat16_update_stays_close_to_float32 (and the bf16 export)
 def test_bfloat16_networks_compute_in_bf16_with_float32_params_and_outputs():
     from tqc_jax.agents.sac import SAC
     from tqc_jax.config import SACConfig

@@ -153,6 +153,7 @@ def test_two_devices_evaluation(tmp_path):
     run_two_devices("two_devices_evaluation.py", tmp_path)
 
 
+@pytest.mark.slow  # ~45 s of subprocess compiles; the smoke tier keeps test_one_device_is_bit_identical_to_trainer
 def test_two_devices_cli(tmp_path):
     """`--devices all|2` on two devices trains end to end and records the device count; a checkpointed run
     resumed (on 2 devices; another count is refused) continues as the uninterrupted one; the combinations it

@@ -477,7 +477,8 @@ def test_copy_export_is_whole_and_adds_checksums(exported, tmp_path):
 COMMITTED = sorted(p for p in (Path(__file__).parent.parent / "policies").iterdir() if (p / "config.json").is_file())
 
 
-@pytest.mark.parametrize("path", COMMITTED, ids=[p.name for p in COMMITTED])
+@pytest.mark.parametrize("path", [pytest.param(p, marks=() if p.name == "PointMaze_UMaze" else pytest.mark.slow)
+                                  for p in COMMITTED], ids=[p.name for p in COMMITTED])  # one in the smoke tier
 def test_committed_policies_load_and_are_what_the_factory_exports(path):
     """Every committed export under policies/ loads, and today's export of an actor of its config writes the same
     actor entry and the same array names (the built-in factory keeps the on-disk format). Older exports lack the

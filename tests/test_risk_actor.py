@@ -75,7 +75,7 @@ def mean_actor_loss(alpha, log_prob, atoms, drop_per_critic=0):
     return jnp.mean(jax.lax.stop_gradient(alpha) * log_prob - q)
 
 
-@pytest.mark.parametrize("actor_drop", [0, 1])
+@pytest.mark.parametrize("actor_drop", [0, pytest.param(1, marks=pytest.mark.slow)])  # one in the smoke tier
 def test_risk_alpha_1_is_bit_identical_to_the_mean_actor(monkeypatch, actor_drop):
     """Three chunks (100 HER updates) with risk_alpha = 1.0 give exactly the carry of the update with
     `mean_actor_loss` patched in, and of a config that does not name risk_alpha at all."""
@@ -122,6 +122,7 @@ def test_risk_alpha_trains_single(mean_run):
     assert "eval_success" in history[-1]
 
 
+@pytest.mark.slow  # ~17 s; the smoke tier keeps test_risk_alpha_trains_single
 def test_risk_alpha_trains_seeds(mean_run):
     from tqc_jax.training.programs import SeedTrainer, select_seed
 
@@ -134,6 +135,7 @@ def test_risk_alpha_trains_seeds(mean_run):
         check_trained(select_seed(carry.agent, i), h[-1], other)
 
 
+@pytest.mark.slow  # the smoke tier trains risk_alpha single and vmapped over seeds
 def test_risk_alpha_trains_data_parallel_one_device(mean_run):
     from tqc_jax.training.parallel import DataParallelTrainer
 
@@ -147,6 +149,7 @@ def test_risk_alpha_trains_data_parallel_one_device(mean_run):
     check_trained(single.agent, m_single, mean_run[0].agent)
 
 
+@pytest.mark.slow  # the smoke tier trains risk_alpha single and vmapped over seeds
 def test_risk_alpha_trains_host_env():
     gym = pytest.importorskip("gymnasium")
     del gym

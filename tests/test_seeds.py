@@ -148,6 +148,7 @@ def test_auto_reset_stays_a_branch_under_vmapped_seeds():
     np.testing.assert_array_equal(np.asarray(a[0].env.obs)[..., 0], np.float32(1 / 5))  # ... and restarted
 
 
+@pytest.mark.slow  # ~20 s; the smoke tier trains K seeds through the grid (test_experiments.py) and SeedTrainer here
 def test_num_seeds_through_the_cli(tmp_path, capsys):
     d = tmp_path / "k2"
     args = tiny.args("toy_counting", "--agent.actor-hidden", "8", "--agent.critic-hidden", "8", "--buffer.capacity", "2000",

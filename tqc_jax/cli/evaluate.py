@@ -4,10 +4,16 @@
     python scripts/evaluate.py --run runs/FetchPush-... --backend gym --episodes 100   # original Gymnasium env
     python scripts/evaluate.py --policy policies/FetchReach --backend gym --video reach.mp4
     python scripts/evaluate.py --run runs/maze --plot-distribution dist.png --episodes 1000  # TQC's atoms vs MC
+    MUJOCO_GL=egl python scripts/evaluate.py --policy policies/FetchSlide --failures slide_failures/ --episodes 200
 
 Videos are rendered headless with MuJoCo's renderer: set MUJOCO_GL=egl on a GPU machine or MUJOCO_GL=osmesa
 on a CPU one (needs libOSMesa). Without a working GL context the evaluation still runs and the video is
 skipped with a message saying why.
+
+`--failures DIR` (Fetch envs): the same start states run in the original env and in MJX; for the first
+`--failure-count` episodes that fail in the original, a strip of frames (original above, MJX below) and a
+side-by-side GIF go to DIR, with every episode's outcome in both envs in DIR/failures.json
+(`tqc_jax/analysis/failures.py`). It needs an OpenGL context as the videos do (Mesa's EGL works on a CPU).
 
 Every argument is checked before anything is evaluated (the policy against the env's spaces, in either
 backend; --out, --video and --plot-distribution paths; the video's writer): bad input is one line on stderr
@@ -55,14 +61,24 @@ class EvalArgs:
     video: Optional[Path] = None
     """Write a video of the first episode(s) here (.mp4 needs imageio-ffmpeg; .gif always works)."""
     video_episodes: int = 1
-    width: int = 480
-    height: int = 360
+    width: Optional[int] = None
+    """Frame width in pixels (default 480; 240 with --failures)."""
+    height: Optional[int] = None
+    """Frame height in pixels (default 360; 180 with --failures)."""
     out: Optional[Path] = None
     """Also write the results as JSON here."""
     plot_distribution: Optional[Path] = None
     """With --run (a TQC run with a checkpoint): draw the critics' return distribution as this PNG instead of
     evaluating (pooled atoms along one episode; at its start state, against --episodes Monte-Carlo returns),
     its numbers as JSON next to it. See tqc_jax/analysis/return_distribution.py."""
+    failures: Optional[Path] = None
+    """Fetch envs: run --episodes start states in the original env and in MJX, and draw up to --failure-count
+    episodes that fail in the original (original above, MJX below; PNG strips, GIFs and failures.json) in this
+    folder instead of evaluating. --width / --height are then per frame (default 240 x 180)."""
+    failure_count: int = 4
+    """With --failures: how many failed episodes to draw."""
+    failure_frames: int = 8
+    """With --failures: frames per strip, spread over the episode."""
 
 
 class EvalError(InputError):
@@ -82,29 +98,6 @@ def _resolve_policy(args: EvalArgs):
 
 
 # ------------------------------------------------------------------------------------------ mjx
-def jax_policy(policy):
-    """The exported actor as a jnp function of flat observations (same weights as the NumPy forward)."""
-    import jax.numpy as jnp
-
-    from tqc_jax.core.networks import activation
-
-    act = activation(policy.activation)
-    weights = [(jnp.asarray(w), jnp.asarray(b)) for w, b in policy.layers]
-    norm = policy.normalizer
-    mean, std, clip, enabled = jnp.asarray(norm["mean"]), jnp.asarray(norm["std"]), norm["clip"], norm["enabled"]
-
-    def fn(x):
-        if enabled:
-            x = jnp.clip((x - mean) / std, -clip, clip)
-        for i, (w, b) in enumerate(weights):
-            x = x @ w + b
-            if i < len(weights) - 1:
-                x = act(x)
-        return jnp.tanh(x[..., : policy.action_size])
-
-    return fn
-
-
 def check_env_spaces(policy, env, env_name: str) -> None:
     """Raises `EvalError` unless `env`'s observations (the keys and sizes the policy reads) and action size are
     the policy's: the MJX counterpart of `tqc_jax.run.policy.check_spaces`."""
@@ -135,6 +128,7 @@ def evaluate_mjx(policy, env_name: str, episodes: int, seed: int, batch: int = 2
     import jax
 
     import envs
+    from tqc_jax.run.policy import jax_policy
     from tqc_jax.training.evaluation import rollout_episodes
 
     env = envs.TimeLimit(envs.make(env_name))
@@ -262,8 +256,9 @@ def check_args(args: EvalArgs) -> None:
     from tqc_jax.run.spec import check_can_create
 
     for flag, value in (("--episodes", args.episodes), ("--batch", args.batch), ("--width", args.width),
-                        ("--height", args.height)):
-        if value <= 0:
+                        ("--height", args.height), ("--failure-count", args.failure_count),
+                        ("--failure-frames", args.failure_frames)):
+        if value is not None and value <= 0:
             raise EvalError(f"{flag} must be positive, got {value}")
     if args.video_episodes < 0:
         raise EvalError(f"--video-episodes must be non-negative, got {args.video_episodes}")
@@ -272,6 +267,12 @@ def check_args(args: EvalArgs) -> None:
             check_can_create(Path(path), flag, is_file=True)
     if args.plot_distribution is not None:
         check_can_create(Path(args.plot_distribution).with_suffix(".json"), "--plot-distribution", is_file=True)
+    if args.failures is not None:
+        if args.plot_distribution is not None:
+            raise EvalError("give --failures DIR or --plot-distribution PATH, not both")
+        if Path(args.failures).exists() and not Path(args.failures).is_dir():
+            raise EvalError(f"--failures {args.failures}: exists and is not a folder")
+        check_can_create(Path(args.failures) / "failures.json", "--failures", is_file=True)
     if args.video is not None and args.backend == "gym":
         check_can_create(Path(args.video), "--video", is_file=True)
         if Path(args.video).suffix.lower() != ".gif" and importlib.util.find_spec("imageio") is None:
@@ -291,6 +292,21 @@ def check_env_name(env_name: str, backend: str) -> None:
         envs.override_names(env_name)  # resolves the name without building the env: the registry's error if unknown
 
 
+def _failures(args: EvalArgs, policy, env_name: str) -> int:
+    import envs
+    from tqc_jax.analysis.failures import fetch_task, failure_pictures
+
+    fetch_task(env_name)  # a Fetch env, before anything is built
+    check_env_spaces(policy, envs.make(env_name), env_name)
+    s = failure_pictures(policy, env_name, Path(args.failures), episodes=args.episodes, count=args.failure_count,
+                         seed=args.seed, frames=args.failure_frames, width=args.width or 240,
+                         height=args.height or 180)
+    print(f"{env_name}, {args.episodes} episodes from the same start states: success {s['original_success']:.3f} in "
+          f"the original, {s['mjx_success']:.3f} in MJX; {len(s['failed_in_original'])} failed in the original, "
+          f"{len(s['drawn'])} drawn in {args.failures} (failures.json lists every episode)")
+    return 0
+
+
 def evaluate(args: EvalArgs) -> int:
     check_args(args)
     if args.plot_distribution is not None:
@@ -302,6 +318,8 @@ def evaluate(args: EvalArgs) -> int:
     if not env_name:
         raise EvalError("the policy does not name its env; pass --env")
     check_env_name(env_name, args.backend)
+    if args.failures is not None:
+        return _failures(args, policy, env_name)
     if args.backend == "mjx":
         if args.video is not None:
             print("note: videos are rendered with the original env (--backend gym); evaluating in MJX without one",
@@ -309,7 +327,7 @@ def evaluate(args: EvalArgs) -> int:
         res = evaluate_mjx(policy, env_name, args.episodes, args.seed, args.batch)
     else:
         res = evaluate_gym(policy, env_name, args.episodes, args.seed, args.video, args.video_episodes,
-                           args.width, args.height)
+                           args.width or 480, args.height or 360)
     res["policy"] = str(policy.path)
     line = f"{res['env']} ({res['backend']}), {res['episodes']} episodes: return {res['return_mean']:.2f} ± {res['return_std']:.2f}"
     if "success_rate" in res:
@@ -323,13 +341,24 @@ def evaluate(args: EvalArgs) -> int:
     return 0
 
 
+def default_headless_gl() -> None:
+    """MUJOCO_GL=egl where the user set none and there is no display (MuJoCo would try GLFW and fail), if
+    MuJoCo's GL is not chosen yet (it reads the variable when `mujoco` is first imported)."""
+    import os
+
+    if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY") and "mujoco" not in sys.modules:
+        os.environ["MUJOCO_GL"] = "egl"
+
+
 def main(argv) -> int:
     from tqc_jax.cli.common import EXIT_INTERRUPTED, report_input_error, start_platform, tyro_cli
     from tqc_jax.run.policy import PolicyError  # an InputError here; a ValueError where policy.py runs alone
 
     try:
         args = tyro_cli(EvalArgs, argv, "tqc-evaluate")
-        if args.backend == "mjx" or args.plot_distribution is not None:
+        if args.failures is not None or args.video is not None:
+            default_headless_gl()
+        if args.backend == "mjx" or args.plot_distribution is not None or args.failures is not None:
             start_platform(argv)  # XLA_FLAGS and the backend, before anything uses JAX (gym evaluations use none)
         return evaluate(args)
     except (InputError, PolicyError) as e:  # anything else is a bug: its traceback stays

@@ -104,7 +104,7 @@ def evaluate_policy(policy_dir: Path, episodes: int = 1000, seed: int = 0, batch
     randomness: the start noise and the gusts).
 
     Returns the summary statistics and, under "xy", the trajectories of the first batch (for the figure)."""
-    from tqc_jax.cli.evaluate import jax_policy
+    from tqc_jax.run.policy import jax_policy
     from tqc_jax.run.policy import load_policy
 
     policy = load_policy(policy_dir)

@@ -641,6 +641,29 @@ def check_spaces(policy: Policy, observation_space, action_space) -> None:
         raise PolicyError(f"action space bounds must be finite with high > low, got low={low}, high={high}")
 
 
+def jax_policy(policy):
+    """The exported actor as a jnp function of flat observations (same weights as the NumPy forward)."""
+    import jax.numpy as jnp  # here, not at the top: this module stays importable without JAX
+
+    from tqc_jax.core.networks import activation
+
+    act = activation(policy.activation)
+    weights = [(jnp.asarray(w), jnp.asarray(b)) for w, b in policy.layers]
+    norm = policy.normalizer
+    mean, std, clip, enabled = jnp.asarray(norm["mean"]), jnp.asarray(norm["std"]), norm["clip"], norm["enabled"]
+
+    def fn(x):
+        if enabled:
+            x = jnp.clip((x - mean) / std, -clip, clip)
+        for i, (w, b) in enumerate(weights):
+            x = x @ w + b
+            if i < len(weights) - 1:
+                x = act(x)
+        return jnp.tanh(x[..., : policy.action_size])
+
+    return fn
+
+
 def rescale_action(action: np.ndarray, low, high) -> np.ndarray:
     """Maps [-1, 1] affinely onto [low, high] (clipped), elementwise."""
     low, high = np.asarray(low, np.float64), np.asarray(high, np.float64)
