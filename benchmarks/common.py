@@ -119,7 +119,11 @@ def train_config(env: str, train_args: list[str] = (), fixed: tuple[str, ...] = 
     the process with a one-line error (exit status 2)."""
     import sys
 
-    from tqc_jax.cli.main import CLIError, parse_train_args
+    try:
+        from tqc_jax.cli.main import CLIError, parse_train_args
+    except ImportError:  # an older checkout measured with --code DIR: the flat layout before 2026-12-22
+        from tqc_jax.cli import parse_train_args
+        from tqc_jax.cliutil import CLIError
     from tqc_jax.config import ConfigError
 
     def fail(msg: str):

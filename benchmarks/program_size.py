@@ -77,10 +77,10 @@ def child_main(args) -> None:
     import tqc_jax
 
     try:
-        from tqc_jax.training import programs
+        from tqc_jax.training import programs as program_module
     except ImportError:  # an older checkout measured with --code DIR: the flat layout before 2026-12-22
-        from tqc_jax import programs
-    Trainer = programs.Trainer
+        from tqc_jax import programs as program_module
+    Trainer = program_module.Trainer
 
     cfg = common.train_config(args.env, args.train_args)
     code = str(Path(tqc_jax.__file__).resolve().parents[1])
@@ -93,7 +93,7 @@ def child_main(args) -> None:
     carry = jax.eval_shape(loop.init, key)
     one_program = hasattr(trainer, "chunk_program")
     if one_program:
-        flags = programs.flags
+        flags = program_module.flags
         bools = [jax.ShapeDtypeStruct(f.shape, f.dtype) for f in flags(True, False)]
         programs = {"init": (jax.jit(loop.init), (key,)), "chunk": (trainer.chunk_program, (carry, *bools, key))}
     else:  # the chunk and a separate evaluation program
@@ -116,11 +116,11 @@ def child_main(args) -> None:
     obs = jax.ShapeDtypeStruct((n, loop.obs_size), jnp.float32)
     action = jax.ShapeDtypeStruct((n, loop.action_size), jnp.float32)
     tr = jax.eval_shape(loop.vec_env.step, carry.env, action)[1]
-    fields = programs.rb.FIELDS  # the buffer module, as the programs module imports it in either layout
+    fields = program_module.rb.FIELDS  # the buffer module, as the programs module imports it in either layout
     if hasattr(loop, "replay"):  # the replay bundle (2026-12-22 on)
         add, sample = loop.replay.add, lambda b, k: loop.replay.sample(b, k, g)
     else:  # an older checkout: the loop reached into the buffer module
-        add, sample = programs.rb.add, lambda b, k: loop.sample_batches(b, k, g)
+        add, sample = program_module.rb.add, lambda b, k: loop.sample_batches(b, k, g)
     batches = jax.eval_shape(sample, carry.buffer, key)
     parts = {
         "env step (vectorised)": (lambda s, a: jax.vmap(loop.vec_env.env.step)(s, a), (carry.env.env, action)),
