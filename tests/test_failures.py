@@ -2,6 +2,8 @@
 the MJX episode from the same start state."""
 
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -46,31 +48,19 @@ def test_fetch_task_names_and_frame_steps():
     assert fl.frame_steps(50, 1) == [0]
 
 
-class StillPolicy:
-    """A FetchReach export's sizes with zero weights: the action is 0, so the mocap (and the hand) stays where
-    the reset put it, in both envs. Which episodes succeed is then known by hand: those whose goal lies within
-    the 5 cm threshold of the hand's start."""
-
-    def __init__(self, policy):
-        self.activation, self.normalizer, self.action_size = policy.activation, policy.normalizer, policy.action_size
-        self.layers = [(np.zeros_like(w), np.zeros_like(b)) for w, b in policy.layers]
-        self.path = "still"
-
-    def __call__(self, obs):
-        return np.zeros(self.action_size, np.float32)
+SCRIPT = Path(__file__).resolve().parent / "scripts" / "still_policy_failures.py"
 
 
 @pytest.mark.slow  # builds and compiles MJX FetchReach, renders 2 x 51 frames per drawn episode
 def test_still_policy_fails_alike_in_both_envs_and_is_drawn(tmp_path):
-    from tqc_jax.run.policy import load_policy
-
-    try:
-        fl.check_renderer(64, 48)
-    except fl.FailuresError as e:
-        pytest.skip(f"no OpenGL context here: {e}")
-    policy = StillPolicy(load_policy(POLICIES / "FetchReach"))
-    s = fl.failure_pictures(policy, "FetchReach", tmp_path, episodes=6, count=2, seed=3, frames=4, width=64,
-                            height=48)
+    """A policy that never moves (tests/scripts/still_policy_failures.py, in its own process: MUJOCO_GL is read
+    when MuJoCo is first imported, egl unless set)."""
+    proc = subprocess.run([sys.executable, str(SCRIPT), str(tmp_path)], capture_output=True, text=True,
+                          timeout=1200)  # timeout: only a guard against a hung process
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    s = json.loads(proc.stdout.strip().splitlines()[-1])
+    if "no_gl" in s:
+        pytest.skip(f"no OpenGL context here: {s['no_gl']}")
     rows = s["per_episode"]
     # the hand holds still: the final goal distance is the start's in both envs to a few millimetres (the mocap
     # weld is soft, so the hand sags by about a millimetre over 50 steps, a little differently in float32 MJX and
