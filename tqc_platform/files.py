@@ -9,7 +9,7 @@ that `tempfile.mkstemp` / `tempfile.mkdtemp` give their temporary files:
 * `atomic_write_text` / `atomic_write_bytes`: a temporary file in the same folder, flushed to disk and renamed
   over the target, so a reader sees the old file or the new one, never half of one;
 * `atomic_path`: the same for a writer that wants a file name (matplotlib's ``savefig``, ``np.savez``);
-  `save_png_atomic` writes a matplotlib figure through it;
+  `save_png_atomic` writes a matplotlib figure through it, `save_gif_atomic` frames as an animated GIF;
 * `make_temp_dir`: a fresh temporary folder (to be renamed into place once filled, as `tqc_jax.run.policy`
   does), with the umask's folder mode;
 * `file_mode` / `dir_mode` / `current_umask`: the modes, with the umask read without changing it (changing it,
@@ -102,6 +102,17 @@ def save_png_atomic(fig, path: PathLike) -> Path:
     return path
 
 
+def save_gif_atomic(frames, path: PathLike, fps: int = 25) -> Path:
+    """Writes uint8 RGB `frames` to `path` as a looping GIF at `fps` (Pillow), whole or not at all."""
+    from PIL import Image
+
+    path = Path(path)
+    imgs = [Image.fromarray(f) for f in frames]
+    with atomic_path(path, suffix=".gif") as tmp:
+        imgs[0].save(tmp, format="GIF", save_all=True, append_images=imgs[1:], duration=int(1000 / fps), loop=0)
+    return path
+
+
 def make_temp_dir(parent: PathLike, prefix: str) -> Path:
     """A new empty folder in `parent` (named `prefix` + random letters) with `dir_mode()`: what
     `tempfile.mkdtemp` makes, without its private 0o700, for a folder that will be renamed into place."""
@@ -111,4 +122,4 @@ def make_temp_dir(parent: PathLike, prefix: str) -> Path:
 
 
 __all__ = ["current_umask", "file_mode", "dir_mode", "atomic_path", "atomic_write_bytes", "atomic_write_text",
-           "save_png_atomic", "make_temp_dir"]
+           "save_png_atomic", "save_gif_atomic", "make_temp_dir"]

@@ -33,6 +33,7 @@ from typing import Callable, List, Tuple
 import numpy as np
 
 from tqc_platform.errors import InputError
+from tqc_platform.files import atomic_write_text, save_gif_atomic, save_png_atomic
 
 # Gymnasium-Robotics' Fetch camera (gymnasium_robotics/envs/fetch/fetch_env.py, DEFAULT_CAMERA_CONFIG).
 CAMERA = {"distance": 2.5, "azimuth": 132.0, "elevation": -14.0, "lookat": (1.3, 0.75, 0.55)}
@@ -91,7 +92,8 @@ def start_states(env, key, n: int):
 
 def mjx_episodes(env, act: Callable, xy: np.ndarray, goal: np.ndarray, steps: int, batch: int = 50):
     """Closed-loop MJX episodes from ``reset_to(xy, goal)``: qpos (n, steps + 1, nq), success and final goal
-    distance (n,). One compiled program runs them `batch` at a time (the last batch padded with its last row)."""
+    distance (n,), and the start states' qvel (n, nv). One compiled program runs them `batch` at a time (the
+    last batch padded with its last row)."""
     import jax
     import jax.numpy as jnp
 
@@ -106,7 +108,7 @@ def mjx_episodes(env, act: Callable, xy: np.ndarray, goal: np.ndarray, steps: in
 
         s, qpos = jax.lax.scan(body, s0, None, length=steps)
         dist = jnp.linalg.norm(s.obs["achieved_goal"] - s.obs["desired_goal"])
-        return jnp.concatenate([s0.data.qpos[None], qpos]), s.info["is_success"], dist
+        return jnp.concatenate([s0.data.qpos[None], qpos]), s.info["is_success"], dist, s0.data.qvel
 
     run = jax.jit(jax.vmap(one))
     n = len(xy)
@@ -115,8 +117,7 @@ def mjx_episodes(env, act: Callable, xy: np.ndarray, goal: np.ndarray, steps: in
     xy, goal = (np.concatenate([a, np.repeat(a[-1:], pad, 0)]) for a in (xy, goal))
     parts = [jax.device_get(run(jnp.asarray(xy[i:i + size]), jnp.asarray(goal[i:i + size])))
              for i in range(0, n + pad, size)]
-    qpos, success, dist = (np.concatenate([p[k] for p in parts])[:n].astype(np.float64) for k in range(3))
-    return qpos, success, dist
+    return tuple(np.concatenate([p[k] for p in parts])[:n].astype(np.float64) for k in range(4))
 
 
 def orig_episode(orig, policy, qpos0, qvel0, goal, steps: int):
@@ -134,8 +135,9 @@ def orig_episode(orig, policy, qpos0, qvel0, goal, steps: int):
     return np.array(qpos), float(info.get("is_success", 0.0)), dist
 
 
-def paired_episodes(policy, env_name: str, episodes: int, seed: int) -> Episodes:
-    """`episodes` start states of `env_name`, each run in the original and in MJX (see the module docstring)."""
+def paired_episodes(policy, env, env_name: str, episodes: int, seed: int) -> Episodes:
+    """`episodes` start states of `env` (our MJX `env_name`), each run in the original and in MJX (see the module
+    docstring)."""
     import jax
 
     import envs
@@ -143,12 +145,9 @@ def paired_episodes(policy, env_name: str, episodes: int, seed: int) -> Episodes
     from tqc_jax.run.policy import jax_policy
 
     task, dense = fetch_task(env_name)
-    env = envs.make(env_name)
     steps = int(envs.TimeLimit(env).episode_length)
     xy, goal = start_states(env, jax.random.PRNGKey(seed), episodes)
-    mjx_qpos, mjx_success, mjx_dist = mjx_episodes(env, jax_policy(policy), xy, goal, steps)
-    s0 = jax.jit(jax.vmap(env.reset_to))(xy, goal)
-    qvel0 = np.asarray(s0.data.qvel, np.float64)
+    mjx_qpos, mjx_success, mjx_dist, qvel0 = mjx_episodes(env, jax_policy(policy), xy, goal, steps)
     orig = original_env(task, dense)
     runs = [orig_episode(orig, policy, mjx_qpos[i, 0], qvel0[i], goal[i], steps) for i in range(episodes)]
     orig.close()
@@ -212,15 +211,8 @@ def write_strip(path: Path, orig_frames, mjx_frames, ts, labels: Tuple[str, str]
             ax.set_title(f"{name}, t = {t}", fontsize=7)
     fig.suptitle(f"{title}\n{labels[0]}\n{labels[1]}", fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    save_png_atomic(fig, path)
     plt.close(fig)
-
-
-def write_gif(path: Path, frames, fps: int = 25) -> None:
-    from PIL import Image
-
-    imgs = [Image.fromarray(np.asarray(f, np.uint8)) for f in frames]
-    imgs[0].save(path, save_all=True, append_images=imgs[1:], duration=int(1000 / fps), loop=0)
 
 
 def _outcome(success: float, dist: float) -> str:
@@ -239,27 +231,29 @@ def draw(ep: Episodes, i: int, env_name: str, out_dir: Path, renderers, frames: 
     png, gif = out_dir / f"failure_{i}.png", out_dir / f"failure_{i}.gif"
     write_strip(png, [orig_all[t] for t in ts], [mjx_all[t] for t in ts], ts, labels,
                 f"{env_name}, episode {i}: goal {np.round(goal, 3).tolist()}")
-    write_gif(gif, [np.concatenate([a, b], axis=1) for a, b in zip(orig_all, mjx_all)])
+    save_gif_atomic([np.concatenate([a, b], axis=1) for a, b in zip(orig_all, mjx_all)], gif)
     return {"episode": i, "png": str(png), "gif": str(gif)}
 
 
 def failure_pictures(policy, env_name: str, out_dir: Path, episodes: int = 100, count: int = 4, seed: int = 0,
-                     frames: int = 8, width: int = 240, height: int = 180) -> dict:
+                     frames: int = 8, width: int = 240, height: int = 180, env=None) -> dict:
     """Runs the paired episodes and draws up to `count` original-env failures in `out_dir` (module docstring).
-    Returns (and writes as failures.json) the summary."""
+    `env`: our MJX env of `env_name` if the caller has built it already. Returns (and writes as failures.json)
+    the summary."""
     import envs
     from envs.fetch import model as fm
 
     task, _ = fetch_task(env_name)
     check_renderer(width, height)
-    ep = paired_episodes(policy, env_name, episodes, seed)
+    env = envs.make(env_name) if env is None else env
+    ep = paired_episodes(policy, env, env_name, episodes, seed)
     failed = [int(i) for i in np.nonzero(ep.orig_success < 0.5)[0]]
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     drawn = []
     if failed[:count]:
         renderers = (SceneRenderer(fm.original_model(task), width, height),
-                     SceneRenderer(envs.make(env_name).mj_model, width, height))
+                     SceneRenderer(env.mj_model, width, height))
         try:
             drawn = [draw(ep, i, env_name, out_dir, renderers, frames) for i in failed[:count]]
         finally:
@@ -275,5 +269,5 @@ def failure_pictures(policy, env_name: str, out_dir: Path, episodes: int = 100, 
                          "mjx": {"success": float(ep.mjx_success[i]), "distance": float(ep.mjx_distance[i])}}
                         for i in range(episodes)],
     }
-    (out_dir / "failures.json").write_text(json.dumps(summary, indent=1) + "\n")
+    atomic_write_text(out_dir / "failures.json", json.dumps(summary, indent=1) + "\n")
     return summary

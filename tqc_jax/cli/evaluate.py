@@ -223,11 +223,9 @@ def write_video(frames, path: Path, fps: int = 25) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     frames = [np.asarray(f, np.uint8) for f in frames]
     if path.suffix.lower() == ".gif":
-        from PIL import Image
+        from tqc_platform.files import save_gif_atomic
 
-        imgs = [Image.fromarray(f) for f in frames]
-        imgs[0].save(path, save_all=True, append_images=imgs[1:], duration=int(1000 / fps), loop=0)
-        return path
+        return save_gif_atomic(frames, path, fps)
     try:
         import imageio.v2 as imageio
     except ImportError as e:
@@ -297,10 +295,11 @@ def _failures(args: EvalArgs, policy, env_name: str) -> int:
     from tqc_jax.analysis.failures import fetch_task, failure_pictures
 
     fetch_task(env_name)  # a Fetch env, before anything is built
-    check_env_spaces(policy, envs.make(env_name), env_name)
+    env = envs.make(env_name)
+    check_env_spaces(policy, env, env_name)
     s = failure_pictures(policy, env_name, Path(args.failures), episodes=args.episodes, count=args.failure_count,
                          seed=args.seed, frames=args.failure_frames, width=args.width or 240,
-                         height=args.height or 180)
+                         height=args.height or 180, env=env)
     print(f"{env_name}, {args.episodes} episodes from the same start states: success {s['original_success']:.3f} in "
           f"the original, {s['mjx_success']:.3f} in MJX; {len(s['failed_in_original'])} failed in the original, "
           f"{len(s['drawn'])} drawn in {args.failures} (failures.json lists every episode)")
