@@ -3,7 +3,8 @@
     python benchmarks/utd_map.py --runs DIR [DIR ...] --out docs/results/experiments/utd_map [--steps 1000000]
 
 Each DIR holds cells named `<env>_utd<rate>_<algo>` (as `benchmarks/gpu_utd_map.sh` writes them): a run dir
-of K vmapped seeds (`seed_<s>/metrics.jsonl`, `summary.json`) and/or the run's log `<name>.log`. Per cell it
+of K vmapped seeds (`seed_<s>/metrics.jsonl`, `summary.json`) and/or the run's log `<name>.log` (with the
+run's `<name>.summary.json` beside it, its last evaluation gets the seeds' spread). Per cell it
 reads the evaluation curve (env steps, seconds since the run started with compilation included, mean eval
 return over seeds, and per seed where the run dir has them). Per env and rate it reports, for TQC and SAC:
 - the return at equal env steps (the last evaluation at or before `--steps`, +2 % for the chunk boundary), mean +- std over seeds;
@@ -68,6 +69,18 @@ def parse_run_dir(path: Path) -> dict | None:
     return {"curve": curve, "compile_s": compile_s, "source": f"{path.name}/seed_*/metrics.jsonl"}
 
 
+def final_seeds(got: dict, summary: Path) -> None:
+    """A log's last evaluation gets the seeds' values from the run's summary.json kept beside it
+    (`<name>.summary.json`, per_seed[i].final.eval_return), when that summary is of the same env step."""
+    if not summary.exists() or not got["curve"]:
+        return
+    s = json.loads(summary.read_text())
+    vals = [p["final"]["eval_return"] for p in s.get("per_seed", [])]
+    if vals and s.get("env_steps") == got["curve"][-1]["step"]:
+        got["curve"][-1]["seeds"] = vals
+        got["compile_s"] = got["compile_s"] or (s.get("compile_s") or {}).get("chunk")
+
+
 def mean(xs):
     return sum(xs) / len(xs)
 
@@ -87,7 +100,9 @@ def find_cells(dirs) -> dict:
                 continue
             key = (m.group("env"), m.group("utd"), m.group("algo"))
             got = parse_run_dir(p) if p.is_dir() else parse_log(p)
-            if got and got["curve"] and (key not in cells or "seeds" in got["curve"][0]):
+            if got and p.suffix == ".log":
+                final_seeds(got, p.with_name(name + ".summary.json"))
+            if got and got["curve"] and (key not in cells or p.is_dir()):
                 cells[key] = got  # a run dir (per-seed values) wins over a log
     return cells
 
