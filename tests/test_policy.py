@@ -430,6 +430,21 @@ def test_spaces_that_do_not_match_are_named(exported):
 
 
 # ---------------------------------------------------------------------------------------- argument types
+def test_export_records_the_seed_it_is_given(exported, tmp_path):
+    """Seed i of a K-seed run shares the run's loop config, which holds the run's first seed: `seed=s` records s in
+    config.json (its only change there); without it, the loop config's seed."""
+    loop, state, path = exported["flat"]
+    plain = json.loads((path / "config.json").read_text())
+    seeded = json.loads((export_policy(loop, state, tmp_path / "s", seed=5) / "config.json").read_text())
+    assert plain["train_config"]["loop"]["seed"] == loop.cfg.loop.seed != 5
+    assert seeded["train_config"]["loop"]["seed"] == 5
+    seeded["train_config"]["loop"]["seed"] = loop.cfg.loop.seed
+    assert seeded == plain
+    with pytest.raises(TypeError, match=r"export_policy: seed must be an integer or None, got '1'"):
+        export_policy(loop, state, tmp_path / "t", seed="1")
+    assert not (tmp_path / "t").exists()
+
+
 def test_load_and_export_check_their_argument_types(exported, tmp_path):
     from tqc_platform.errors import InputError
 

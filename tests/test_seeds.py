@@ -165,6 +165,8 @@ def test_num_seeds_through_the_cli(tmp_path, capsys):
         stored = json.loads((d / f"seed_{s}" / "config.json").read_text())
         assert stored["train"]["loop"]["seed"] == s
         assert (d / f"seed_{s}" / "policy" / "actor.npz").is_file()
+        policy = json.loads((d / f"seed_{s}" / "policy" / "config.json").read_text())
+        assert policy["train_config"]["loop"]["seed"] == s  # its own seed, not the run's first
         assert (d / f"seed_{s}" / "metrics.jsonl").is_file()
     assert (d / "curves.png").is_file()
     # One checkpoint holds both seeds; a resumed K-seed run continues every seed's logs.

@@ -351,14 +351,17 @@ def _check_export_args(loop, agent_state, path, overwrite) -> Path:
     return path
 
 
-def export_policy(loop, agent_state, path, overwrite: bool = False) -> Path:
+def export_policy(loop, agent_state, path, overwrite: bool = False, seed: Optional[int] = None) -> Path:
     """Writes the deterministic policy of `agent_state` (an agent state of the `tqc_jax.training.loop.Loop` `loop`,
     e.g. `program.loop`) to the folder `path`: what the agent's network factory declares for its actor
     (`agent.networks.export_actor`, `tqc_jax.agents.networks`), checked here as the NumPy loader will read it
     where it is a kind the loader runs (`NUMPY_ACTOR_KINDS`). A reader (`load_policy`) never sees half an
     export, nor files of two (`write_export`); an existing non-empty `path` raises `FileExistsError` unless
-    `overwrite=True`."""
+    `overwrite=True`. `seed`: the seed config.json records (`train_config.loop.seed`) where it is not the loop
+    config's, as for seed i of a K-seed run, whose loop config holds the run's first seed."""
     path = _check_export_args(loop, agent_state, path, overwrite)
+    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int)):
+        raise PolicyTypeError(f"export_policy: seed must be an integer or None, got {seed!r}")
     flat, actor, layout = _actor_export(loop, agent_state)
     norm = agent_state.obs_norm
     normalizer = {
@@ -368,7 +371,7 @@ def export_policy(loop, agent_state, path, overwrite: bool = False) -> Path:
         "enabled": np.asarray(bool(norm.enabled)),
     }
     write_export(path, {"actor.npz": flat, "normalizer.npz": normalizer},
-                 _export_config(loop, agent_state, actor, layout))
+                 _export_config(loop, agent_state, actor, layout, seed))
     return path
 
 
@@ -387,12 +390,15 @@ def _actor_export(loop, agent_state) -> Tuple[Dict[str, np.ndarray], Dict[str, A
     return flat, actor, layout
 
 
-def _export_config(loop, agent_state, actor: Dict[str, Any], layout: Dict[str, Any]) -> Dict[str, Any]:
+def _export_config(loop, agent_state, actor: Dict[str, Any], layout: Dict[str, Any],
+                   seed: Optional[int] = None) -> Dict[str, Any]:
     import dataclasses
 
     from tqc_platform import package_versions
 
     cfg = loop.cfg
+    if seed is not None:
+        cfg = dataclasses.replace(cfg, loop=dataclasses.replace(cfg.loop, seed=seed))
     return {
         "format": EXPORT_FORMAT,
         "env": cfg.env,

@@ -341,7 +341,7 @@ class TrainingRun:
 
             if self.primary:
                 export_policy(self.program.loop, self.program.agent_state(carry, i), logger.run_dir / "policy",
-                              overwrite=True)
+                              overwrite=True, seed=self.program.seeds[i])
             summary["policy"] = str(logger.run_dir / "policy")
         logger.close(summary)
         return summary
