@@ -315,8 +315,10 @@ def test_older_exports_load_unchecked_and_new_ones_keep_the_layout(exported, tmp
     import shutil
 
     root = Path(tqc_jax.__file__).parent.parent / "policies"
-    for d in sorted(root.iterdir()):  # the repository's exports, written before the checksums
-        assert "files" not in json.loads((d / "config.json").read_text())
+    exports = sorted(p for p in root.iterdir() if (p / "config.json").is_file())  # policies/README.md is no export
+    older = [d for d in exports if "files" not in json.loads((d / "config.json").read_text())]
+    assert older, "the repository keeps exports written before the checksums"
+    for d in exports:
         assert load_policy(d).action_size >= 1
     loop, state, path = exported["flat"]
     cfg = json.loads((path / "config.json").read_text())
