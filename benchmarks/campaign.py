@@ -587,7 +587,8 @@ def collect(args) -> int:
             target = Path(args.policies) / r["name"]
             copy_export(pol, target)  # whole or absent to a reader of target (rmtree + copytree was neither)
             r["policy_copied_to"] = str(target)
-            print(f"{r['name']}: seed {r['seeds'][i].get('seed')}'s policy copied to {target}")
+            print(f"{r['name']}: seed {r['seeds'][i].get('seed')}'s policy copied to {target} (write its "
+                  f"provenance.json, then python scripts/make_tables.py)")
     _write_json(dest / "campaign.json", plan)
     plot(plan["results"], dest / "campaign.png")
     md = markdown(plan)
