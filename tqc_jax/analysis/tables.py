@@ -13,7 +13,8 @@ A table is a `Table`:
 A generated block's relative links (``[text](path)``, from the target's folder) are what it cites: `update`
 refuses a block whose citations name no file. Adding a table is one `register(Table(...))` below.
 
-Imports nothing of `tqc_jax` but the policies' provenance (`tqc_jax.analysis.provenance`), and no JAX.
+Imports nothing of `tqc_jax` but the policies' provenance and the README's headline
+(`tqc_jax.analysis.provenance`, `tqc_jax.analysis.headline`), and no JAX.
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence, Tuple
 from tqc_platform.errors import InputError
 from tqc_platform.files import atomic_write_text
 
-from tqc_jax.analysis import provenance
+from tqc_jax.analysis import headline, provenance
 
 
 class TableError(InputError):
@@ -176,6 +177,8 @@ def update(root: Path, write: bool = True, tables: Optional[Sequence[Table]] = N
 
 register(Table("policies", "policies/README.md", provenance.source_files, provenance.render_index,
                provenance.problems))
+register(Table("headline_goal", "README.md", headline.goal_sources, headline.render_goal, headline.problems))
+register(Table("headline_tqc_sac", "README.md", headline.tqc_sac_sources, headline.render_tqc_sac, headline.problems))
 
 __all__ = ["Table", "TableError", "REGISTRY", "register", "markers", "block", "splice", "cited_paths",
            "missing_citations", "read_sources", "build", "update"]

@@ -1,0 +1,162 @@
+"""The README's headline tables, built from results files (`tqc_jax.analysis.tables`; never typed by hand).
+
+`docs/results/headline.json` says, per row, WHICH results file holds the row and how to read it; every number
+shown comes from that file (or, for the original-env success, from the task's `policies/<task>/provenance.json`):
+
+* `goal`: one row per goal task: `task`, `threshold`, `from` = {`file`, `kind`, ...}, `reference` (the
+  single-env PyTorch anchor, a sentence with its source: the only text of the row not read from a results file).
+  `kind` is one of
+  - ``"time_to_solve"``: a list of `benchmarks/time_to_solve.py` rows; the row with `env` == task and
+    `git_rev` == `from.git_rev`: seconds from process start to the threshold, env steps, card, date;
+  - ``"campaign"``: a `benchmarks/campaign.py` campaign.json; the result named `from.name` (default the task):
+    seeds that reached the threshold, the slowest reaching seed's seconds since launch, its env steps; the best
+    evaluation when none reached it; the card from its `device`, the date from `started_at`;
+  - ``"metrics_csv"``: one run's metrics.csv: the first evaluation at or above the threshold (`run_time`:
+    the loop's clock, imports and env build not included, which the row says).
+  `from.commit` names the commit where the file itself does not.
+* `tqc_sac`: rows of TQC against SAC, each `from` = {`tqc`, `sac`}: two K-seed summary.json files of
+  `scripts/train.py --num-seeds K`, and `label` (what the cell's settings are).
+
+May import: the standard library and `tqc_jax.analysis.provenance` (no JAX).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import time
+from pathlib import Path
+from typing import Any, Dict, List, Mapping
+
+SPEC = "docs/results/headline.json"
+KINDS = ("time_to_solve", "campaign", "metrics_csv")
+
+
+def _spec(root: Path) -> Dict[str, Any]:
+    return json.loads((Path(root) / SPEC).read_text(encoding="utf-8"))
+
+
+def goal_sources(root: Path) -> List[str]:
+    """The spec, each goal row's results file and, where it exists, the task's provenance file."""
+    spec = _spec(root)
+    out = [SPEC]
+    for row in spec["goal"]:
+        out.append(row["from"]["file"])
+        prov = f"policies/{row['task']}/provenance.json"
+        if (Path(root) / prov).exists():
+            out.append(prov)
+    return list(dict.fromkeys(out))
+
+
+def tqc_sac_sources(root: Path) -> List[str]:
+    spec = _spec(root)
+    return list(dict.fromkeys([SPEC] + [r["from"][a] for r in spec["tqc_sac"] for a in ("tqc", "sac")]))
+
+
+def problems(root: Path) -> List[str]:
+    """What is wrong with the spec: an unknown kind, a results file that does not exist."""
+    try:
+        spec = _spec(root)
+    except (OSError, ValueError) as e:
+        return [f"{SPEC}: cannot be read as JSON ({e})"]
+    out = []
+    for row in spec.get("goal", []):
+        kind = row.get("from", {}).get("kind")
+        if kind not in KINDS:
+            out.append(f"{SPEC}: goal row {row.get('task')!r} has kind {kind!r}, not one of {', '.join(KINDS)}")
+        f = row.get("from", {}).get("file")
+        if not f or not (Path(root) / f).exists():
+            out.append(f"{SPEC}: goal row {row.get('task')!r} names a file that does not exist: {f!r}")
+    for row in spec.get("tqc_sac", []):
+        for a in ("tqc", "sac"):
+            f = row.get("from", {}).get(a)
+            if not f or not (Path(root) / f).exists():
+                out.append(f"{SPEC}: tqc_sac row {row.get('label')!r} names a {a} file that does not exist: {f!r}")
+    return out
+
+
+def _link(path: str, target_dir: str = "") -> str:
+    """A link from the README (the repository root) to `path`."""
+    return f"[{Path(path).name}]({path})"
+
+
+def _card(device: str | None) -> str:
+    if not device:
+        return "?"
+    return device.split("(", 1)[-1].rstrip(")").replace("NVIDIA ", "").replace(" 80GB HBM3", "")
+
+
+def read_goal(row: Mapping[str, Any], data: Any) -> Dict[str, Any]:
+    """One goal row's figures from its results file's parsed contents `data`."""
+    src, thr = row["from"], row["threshold"]
+    if src["kind"] == "time_to_solve":
+        (r,) = [x for x in data if x["env"] == row["task"] and x["git_rev"] == src["git_rev"]]
+        return {"reached": "1/1" if r["reached"] else "0/1", "seconds": r["seconds_to_threshold"],
+                "clock": "from process start", "steps": r["env_steps_to_threshold"], "best": r["final_value"],
+                "card": r["card"].replace("NVIDIA ", ""), "date": r["date"][:10], "commit": r["git_rev"]}
+    if src["kind"] == "campaign":
+        (r,) = [x for x in data["results"] if x["name"] == src.get("name", row["task"])]
+        hit = [s for s in r["seeds"] if s.get("reached")]
+        slow = max(hit, key=lambda s: s["since_launch_to_threshold_s"]) if hit else None
+        return {"reached": f"{len(hit)}/{len(r['seeds'])}", "clock": "since launch",
+                "seconds": slow["since_launch_to_threshold_s"] if slow else None,
+                "steps": slow["steps_to_threshold"] if slow else None, "best": r["best"]["mean"],
+                "best_steps": r["env_steps"]["mean"], "card": _card(r["device"]),
+                "date": time.strftime("%Y-%m-%d", time.gmtime(data["started_at"])), "commit": src.get("commit")}
+    rows = list(csv.DictReader(io.StringIO(data)))
+    evals = [r for r in rows if r.get("eval_success")]
+    hit = [r for r in evals if float(r["eval_success"]) >= thr]
+    first = hit[0] if hit else None
+    return {"reached": "1/1" if first else "0/1", "clock": "the loop's clock",
+            "seconds": float(first["run_time"]) if first else None, "steps": int(float(first["step"])) if first else None,
+            "best": max(float(r["eval_success"]) for r in evals), "best_steps": int(float(evals[-1]["step"])),
+            "card": src.get("card", "?"), "date": src.get("date", "?"), "commit": src.get("commit")}
+
+
+def _original(prov: Mapping[str, Any] | None) -> str:
+    if not prov or prov["original_env"].get("success") is None:
+        return "no policy yet"
+    o = prov["original_env"]
+    return f"{o['success']:.3f} ({o['episodes']} ep.)"
+
+
+def render_goal(files: Mapping[str, Any]) -> str:
+    spec = files[SPEC]
+    lines = ["| task | threshold | seconds to it (clock) | env steps | seeds | card, date, commit | "
+             "original env (committed policy) | single-env PyTorch reference |", "|---|---|---|---|---|---|---|---|"]
+    for row in spec["goal"]:
+        g = read_goal(row, files[row["from"]["file"]])
+        if g["seconds"] is not None:
+            when, steps = f"**{g['seconds']:.0f} s** ({g['clock']})", f"{g['steps'] / 1e6:.2f}M"
+        else:
+            when, steps = f"not reached: best {g['best']:.3f}", f"{g['best_steps'] / 1e6:.1f}M"
+        prov = files.get(f"policies/{row['task']}/provenance.json")
+        lines.append(f"| {row['task']} | {row['threshold']} | {when} | {steps} | {g['reached']} | "
+                     f"{g['card']}, {g['date']}, {g['commit'] or '?'} ({_link(row['from']['file'])}) | "
+                     f"{_original(prov)} | {row['reference']} |")
+    return "\n".join(lines)
+
+
+def _final(summary: Mapping[str, Any]) -> str:
+    r = summary["final_mean_std"]["eval_return"]
+    return f"{r['mean']:,.0f} ± {r['std']:,.0f}"
+
+
+def render_tqc_sac(files: Mapping[str, Any]) -> str:
+    spec = files[SPEC]
+    lines = ["| task | settings | env steps | TQC | SAC | TQC / SAC | wall-clock TQC / SAC | card | files |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for row in spec["tqc_sac"]:
+        t, s = files[row["from"]["tqc"]], files[row["from"]["sac"]]
+        ratio = t["final_mean_std"]["eval_return"]["mean"] / s["final_mean_std"]["eval_return"]["mean"]
+        wt = max(p["wall_time_s"] for p in t["per_seed"])
+        ws = max(p["wall_time_s"] for p in s["per_seed"])
+        lines.append(f"| {t['env']} | {row['label']} | {t['env_steps'] / 1e6:.2f}M | {_final(t)} | {_final(s)} | "
+                     f"**{ratio:.2f}** | {wt:.0f} s / {ws:.0f} s | {_card(t['device'])} | "
+                     f"{_link(row['from']['tqc'])}, {_link(row['from']['sac'])} |")
+    return "\n".join(lines)
+
+
+__all__ = ["SPEC", "KINDS", "goal_sources", "tqc_sac_sources", "problems", "read_goal", "render_goal",
+           "render_tqc_sac"]
