@@ -6,6 +6,7 @@ cannot be read, a provenance value its evidence file contradicts, or a citation 
 import dataclasses
 import sys
 from pathlib import Path
+from typing import Tuple
 
 from tqc_jax.analysis.tables import REGISTRY, update
 from tqc_jax.cli.common import report_input_error, tyro_cli
@@ -22,20 +23,27 @@ class MakeTablesArgs:
     """Compare only: exit status 1, with one line naming what differs, when a committed table is not its build."""
     root: Path = ROOT
     """The repository checkout whose tables are built (default: the one this script is in)."""
+    tables: Tuple[str, ...] = ()
+    """Only these tables (by name; default every registered one)."""
 
 
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     try:
         args = tyro_cli(MakeTablesArgs, argv, "make_tables.py")
-        changed = update(args.root, write=not args.check)
+        unknown = [t for t in args.tables if t not in REGISTRY]
+        if unknown:
+            raise InputError(f"--tables {unknown[0]}: no such table (one of {', '.join(REGISTRY)})")
+        chosen = [REGISTRY[t] for t in args.tables] if args.tables else None
+        changed = update(args.root, write=not args.check, tables=chosen)
     except InputError as e:
         return report_input_error(e)
     if args.check and changed:
         print(f"tables differ from their files: {'; '.join(changed)} (run python scripts/make_tables.py)",
               file=sys.stderr)
         return 1
-    print(f"wrote: {'; '.join(changed)}" if changed else f"up to date: {', '.join(sorted(REGISTRY))}")
+    names = args.tables or tuple(REGISTRY)
+    print(f"wrote: {'; '.join(changed)}" if changed else f"up to date: {', '.join(sorted(names))}")
     return 0
 
 

@@ -114,7 +114,7 @@ def test_register_refuses_a_second_table_of_a_name_and_odd_names():
         register(table)
     with pytest.raises(TableError, match="a table name is letters, digits, '_', '.' or '-', got 'a b'"):
         register(Table("a b", "x.md", lambda root: [], lambda files: ""))
-    assert list(REGISTRY) == ["policies"]
+    assert list(REGISTRY) == ["policies", "headline_goal", "headline_tqc_sac"]
 
 
 # ------------------------------------------------------------------------------------ a tree of its own
@@ -231,7 +231,8 @@ def test_the_command_line_check_and_write(tmp_path):
     script = [sys.executable, str(ROOT / "scripts" / "make_tables.py")]
 
     def run(*args):
-        return subprocess.run(script + list(args), capture_output=True, text=True, cwd=ROOT, timeout=120)
+        return subprocess.run(script + ["--tables", "policies"] + list(args), capture_output=True, text=True,
+                              cwd=ROOT, timeout=120)
 
     out = run("--check", "--root", str(tmp_path))
     assert out.returncode == 1 and out.stdout == ""
