@@ -12,7 +12,8 @@ t0=$(date +%s)
 source benchmarks/gpu_setup.sh
 DEADLINE_S=${DEADLINE_S:-570}; STEPS=${STEPS:-1000000}; SEEDS=${SEEDS:-5}; MIN_LEFT_S=${MIN_LEFT_S:-100}
 R=/tmp/utd; mkdir -p "$R"
-git rev-parse --short HEAD > "$R/REVISION" 2> /dev/null || echo "${REVISION:-unknown}" > "$R/REVISION"
+# The device's copy of the tree may hold another .git than the commit sent: REVISION (set by the caller) wins.
+if [ -n "${REVISION:-}" ]; then echo "$REVISION" > "$R/REVISION"; else git rev-parse --short HEAD > "$R/REVISION" 2> /dev/null || echo unknown > "$R/REVISION"; fi
 for cell in "$@"; do
   IFS=: read -r env algo utd extra <<< "$cell"
   case "$utd" in

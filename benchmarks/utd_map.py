@@ -8,8 +8,8 @@ run's `<name>.summary.json` beside it, its last evaluation gets the seeds' sprea
 reads the evaluation curve (env steps, seconds since the run started with compilation included, mean eval
 return over seeds, and per seed where the run dir has them). Per env and rate it reports, for TQC and SAC:
 - the return at equal env steps (the last evaluation at or before `--steps`, +2 % for the chunk boundary), mean +- std over seeds;
-- the return at equal wall-clock: the last evaluation at or before the env's common clock (the shortest
-  time any of its cells took to its last evaluation, so that every cell has a value);
+- the return at equal wall-clock: the last evaluation at or before the row's clock (the shorter of the TQC
+  and SAC cells' times to their last evaluation; both cells of a row ran on one card, which the row names);
 - the AUC (mean eval return over the evaluations up to `--steps`, the trapezoid rule over env steps
   normalised by the span), and the ratio TQC / SAC of each.
 Writes utd_map.json (rows and curves), utd_map.md (the table) and utd_map.png (TQC/SAC against updates per
@@ -47,14 +47,16 @@ def parse_log(path: Path) -> dict:
 
 
 def parse_run_dir(path: Path) -> dict | None:
-    """The curve of a K-seed run dir: per evaluation the seeds' returns (seed_<s>/metrics.jsonl)."""
+    """The curve of a K-seed run dir: per evaluation the seeds' returns (seed_<s>/metrics.jsonl), at `wall_time`
+    (seconds since the run started, the first chunk's compilation included, as the log's clock; `run_time`
+    starts after the first chunk and is used only where a file has no `wall_time`)."""
     seeds = sorted(path.glob("seed_*/metrics.jsonl"))
     if not seeds:
         return None
     per_seed = []
     for f in seeds:
         rows = [json.loads(x) for x in f.read_text().splitlines() if x.strip()]
-        per_seed.append({r["step"]: (r.get("run_time"), r["eval_return"]) for r in rows
+        per_seed.append({r["step"]: (r.get("wall_time", r.get("run_time")), r["eval_return"]) for r in rows
                          if r.get("eval_return") is not None})
     steps = sorted(set.intersection(*(set(s) for s in per_seed)))
     curve = []
@@ -63,10 +65,17 @@ def parse_run_dir(path: Path) -> dict | None:
         times = [s[step][0] for s in per_seed if s[step][0] is not None]
         curve.append({"step": step, "run_time": max(times) if times else None, "mean": mean(vals), "seeds": vals})
     summary = path / "summary.json"
-    compile_s = None
+    compile_s, card = None, None
     if summary.exists():
-        compile_s = (json.loads(summary.read_text()).get("compile_s") or {}).get("chunk")
-    return {"curve": curve, "compile_s": compile_s, "source": f"{path.name}/seed_*/metrics.jsonl"}
+        s = json.loads(summary.read_text())
+        compile_s, card = (s.get("compile_s") or {}).get("chunk"), card_of(s)
+    return {"curve": curve, "compile_s": compile_s, "card": card, "source": f"{path.name}/seed_*/metrics.jsonl"}
+
+
+def card_of(summary: dict) -> str | None:
+    """The card of a run's summary.json: "gpu x1 (NVIDIA H200)" -> "H200"."""
+    device = summary.get("device") or ""
+    return device.split("(", 1)[-1].rstrip(")").replace("NVIDIA ", "").replace(" 80GB HBM3", "") or None
 
 
 def final_seeds(got: dict, summary: Path) -> None:
@@ -79,6 +88,7 @@ def final_seeds(got: dict, summary: Path) -> None:
     if vals and s.get("env_steps") == got["curve"][-1]["step"]:
         got["curve"][-1]["seeds"] = vals
         got["compile_s"] = got["compile_s"] or (s.get("compile_s") or {}).get("chunk")
+        got["card"] = card_of(s)
 
 
 def mean(xs):
@@ -90,9 +100,19 @@ def std(xs):
     return math.sqrt(sum((x - m) ** 2 for x in xs) / len(xs))
 
 
+def folder_card(d: Path) -> str | None:
+    """The card of a folder's gpu.txt (nvidia-smi's csv: "name, memory.total [MiB], driver_version" then a row)."""
+    f = Path(d) / "gpu.txt"
+    if not f.exists():
+        return None
+    rows = [x for x in f.read_text().splitlines() if x.strip() and not x.startswith("name")]
+    return rows[0].split(",")[0].replace("NVIDIA ", "").replace(" 80GB HBM3", "").strip() if rows else None
+
+
 def find_cells(dirs) -> dict:
     cells = {}
     for d in dirs:
+        card = folder_card(d)
         for p in sorted(Path(d).iterdir()):
             name = p.name[:-4] if p.suffix == ".log" else p.name
             m = CELL.match(name)
@@ -102,6 +122,8 @@ def find_cells(dirs) -> dict:
             got = parse_run_dir(p) if p.is_dir() else parse_log(p)
             if got and p.suffix == ".log":
                 final_seeds(got, p.with_name(name + ".summary.json"))
+            if got:
+                got["card"] = got.get("card") or card
             if got and got["curve"] and (key not in cells or p.is_dir()):
                 cells[key] = got  # a run dir (per-seed values) wins over a log
     return cells
@@ -133,15 +155,20 @@ def rows_of(cells, steps):
     envs = sorted({k[0] for k in cells})
     rows = []
     for env in envs:
-        ends = [c["curve"][-1]["run_time"] for k, c in cells.items() if k[0] == env and c["curve"][-1]["run_time"]]
-        clock = min(ends) if ends else None
         for utd in sorted({k[1] for k in cells if k[0] == env}, key=float):
-            row = {"env": env, "utd": float(utd), "clock_s": clock}
+            pair = [cells[(env, utd, a)] for a in ("tqc", "sac") if (env, utd, a) in cells]
+            ends = [c["curve"][-1]["run_time"] for c in pair if c["curve"][-1]["run_time"]]
+            clock = min(ends) if ends else None
+            cards = sorted({c.get("card") or "?" for c in pair})
+            row = {"env": env, "utd": float(utd), "clock_s": clock, "card": " / ".join(cards)}
+            # equal env steps: `steps`, or the last evaluation both cells made if one stopped before it
+            common = min([steps * STEP_SLACK] + [c["curve"][-1]["step"] for c in pair])
+            row["steps"] = common
             for algo in ("tqc", "sac"):
                 c = cells.get((env, utd, algo))
                 if c is None:
                     continue
-                row[algo] = {"at_steps": point(at_or_before(c["curve"], "step", steps * STEP_SLACK)),
+                row[algo] = {"at_steps": point(at_or_before(c["curve"], "step", common)),
                              "at_clock": point(at_or_before(c["curve"], "run_time", clock)) if clock else None,
                              "auc": auc(c["curve"], steps), "compile_s": c["compile_s"], "source": c["source"],
                              "last": point(c["curve"][-1])}
@@ -163,7 +190,7 @@ def fmt(p):
 
 def table(rows, steps) -> str:
     lines = [f"| env | updates per env step | TQC at {steps / 1e6:g}M env steps | SAC | TQC/SAC | TQC at equal wall-clock | "
-             "SAC | TQC/SAC | clock (s) | AUC TQC | AUC SAC | TQC/SAC |", "|" + "---|" * 12]
+             "SAC | TQC/SAC | clock (s) | AUC TQC | AUC SAC | TQC/SAC | card |", "|" + "---|" * 13]
     r2 = lambda x: "-" if x is None else f"{x:.2f}"
     for r in rows:
         t, s = r.get("tqc", {}), r.get("sac", {})
@@ -171,7 +198,7 @@ def table(rows, steps) -> str:
                      f"{r2(r['ratio_at_steps'])} | {fmt(t.get('at_clock'))} | {fmt(s.get('at_clock'))} | "
                      f"{r2(r['ratio_at_clock'])} | {r['clock_s'] or 0:.0f} | "
                      f"{'-' if t.get('auc') is None else format(t['auc'], ',.0f')} | "
-                     f"{'-' if s.get('auc') is None else format(s['auc'], ',.0f')} | {r2(r['ratio_auc'])} |")
+                     f"{'-' if s.get('auc') is None else format(s['auc'], ',.0f')} | {r2(r['ratio_auc'])} | {r['card']} |")
     return "\n".join(lines) + "\n"
 
 

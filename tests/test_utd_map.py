@@ -16,9 +16,9 @@ def write_run_dir(d: Path, seeds):
         s = d / f"seed_{i}"
         s.mkdir(parents=True)
         s.joinpath("metrics.jsonl").write_text(
-            "\n".join(json.dumps({"step": a, "run_time": t, "eval_return": r}) for a, t, r in rows)
+            "\n".join(json.dumps({"step": a, "wall_time": t, "run_time": t - 5.0, "eval_return": r}) for a, t, r in rows)
             + "\n" + json.dumps({"step": 50, "run_time": 1.0, "train_return": 3.0}) + "\n")
-    d.joinpath("summary.json").write_text(json.dumps({"compile_s": {"chunk": 12.5}}))
+    d.joinpath("summary.json").write_text(json.dumps({"compile_s": {"chunk": 12.5}, "device": "gpu x1 (NVIDIA H200)"}))
 
 
 def test_the_map_from_a_log_and_a_run_dir(tmp_path):
@@ -38,13 +38,13 @@ def test_the_map_from_a_log_and_a_run_dir(tmp_path):
     # equal env steps: 200 (+2 %: 204 is inside): TQC 60 +- 10 (seeds 50, 70), SAC 40 -> 1.5
     assert row["tqc"]["at_steps"]["mean"] == 60.0 and row["tqc"]["at_steps"]["std"] == 10.0
     assert row["sac"]["at_steps"]["mean"] == 40.0 and row["ratio_at_steps"] == 1.5
-    # the common clock is the shortest run: SAC's 30 s; TQC's last evaluation by then is at 200 (t 25 s): 30
+    # the row's clock is the shorter of its two cells: SAC's 30 s; TQC's last evaluation by then is at 200 (t 25 s): 30
     assert abs(row["clock_s"] - 30.0) < 1e-6
     assert row["tqc"]["at_clock"]["mean"] == 30.0 and abs(row["ratio_at_clock"] - 30.0 / 40.0) < 1e-12
     # AUC over env steps 100..204, trapezoids / span: TQC (100*25 + 4*45) / 104, SAC (100*15 + 4*30) / 104
     assert abs(row["tqc"]["auc"] - (2500 + 180) / 104) < 1e-9 and abs(row["sac"]["auc"] - (1500 + 120) / 104) < 1e-9
     md = utd_map.table([row], 200)
-    assert "| toy | 0.5 | 60 ± 10 @0.00M | 40 @0.00M | 1.50 |" in md
+    assert "| toy | 0.5 | 60 ± 10 @0.00M | 40 @0.00M | 1.50 |" in md and md.rstrip().endswith("| ? / H200 |")
 
 
 def test_bad_input_is_one_line(tmp_path):
