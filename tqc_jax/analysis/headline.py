@@ -160,3 +160,19 @@ def render_tqc_sac(files: Mapping[str, Any]) -> str:
 
 __all__ = ["SPEC", "KINDS", "goal_sources", "tqc_sac_sources", "problems", "read_goal", "render_goal",
            "render_tqc_sac"]
+
+
+def included(path: str, link_from: str):
+    """A table that is a generated Markdown file's text as it is (e.g. `benchmarks/utd_map.py`'s utd_map.md),
+    followed by a link to it from the target's folder `link_from`: (sources, render) for `tables.Table`."""
+    import os
+
+    rel = os.path.relpath(path, link_from)
+
+    def sources(root: Path) -> List[str]:
+        return [path]
+
+    def render(files: Mapping[str, Any]) -> str:
+        return files[path].rstrip("\n") + f"\n\nGenerated from [{Path(path).name}]({rel}) (and its folder's files)."
+
+    return sources, render

@@ -179,6 +179,7 @@ register(Table("policies", "policies/README.md", provenance.source_files, proven
                provenance.problems))
 register(Table("headline_goal", "README.md", headline.goal_sources, headline.render_goal, headline.problems))
 register(Table("headline_tqc_sac", "README.md", headline.tqc_sac_sources, headline.render_tqc_sac, headline.problems))
+register(Table("utd_map", "docs/EXPERIMENTS.md", *headline.included("docs/results/experiments/utd_map/utd_map.md", "docs")))
 
 __all__ = ["Table", "TableError", "REGISTRY", "register", "markers", "block", "splice", "cited_paths",
            "missing_citations", "read_sources", "build", "update"]
