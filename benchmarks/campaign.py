@@ -541,14 +541,18 @@ def plot(results: List[dict], path: Path, time_key: str = "since_launch",
 
 
 def original_env_eval(policy_dir: str, episodes: int, seed: int) -> Optional[dict]:
-    cmd = [sys.executable, str(ROOT / "scripts" / "evaluate.py"), "--policy", policy_dir, "--backend", "gym",
-           "--episodes", str(episodes), "--seed", str(seed), "--out", "/dev/stdout"]
-    p = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
-    if p.returncode != 0:
-        print(f"original-env evaluation of {policy_dir} failed: {p.stderr.strip().splitlines()[-1:]}", file=sys.stderr)
+    """The exported policy's `evaluate_gym` result in the original env of the env it was trained on; None, with
+    one line on stderr, where it cannot be evaluated there (a damaged export, an env without an original)."""
+    from tqc_jax.analysis.evaluation import env_name_for, evaluate_gym
+    from tqc_jax.run.policy import load_policy
+    from tqc_platform.errors import InputError
+
+    try:
+        policy = load_policy(policy_dir)
+        return evaluate_gym(policy, env_name_for(policy.config.get("env"), "gym"), episodes, seed)
+    except InputError as e:
+        print(f"original-env evaluation of {policy_dir} failed: {e}", file=sys.stderr)
         return None
-    text = p.stdout
-    return json.loads(text[text.index("{"):])
 
 
 def collect(args) -> int:

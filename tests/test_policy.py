@@ -18,7 +18,7 @@ import tqc_jax
 from tqc_jax import export_policy, load_policy
 from tqc_jax.config import LoopConfig, NormalizerConfig, TQCConfig, TrainConfig
 from tqc_jax.core.obs import flat_obs
-from tqc_jax.run.policy import PolicyError, _activation, check_spaces, rescale_action, run_episode
+from tqc_jax.run.policy import NUMPY_ACTIVATIONS, PolicyError, check_spaces, numpy_policy, rescale_action, run_episode
 from tqc_jax.training.loop import Loop
 
 AGENT = TQCConfig(n_quantiles=5, n_critics=2, drop_per_critic=0, actor_hidden=(32, 16), critic_hidden=(8,))
@@ -98,13 +98,12 @@ def test_every_activation_matches(tmp_path, activation):
     x = np.linspace(-30, 30, 2001, dtype=np.float32)
     from tqc_jax.core.networks import activation as jax_activation
 
-    np.testing.assert_allclose(_activation(activation, x), np.asarray(jax_activation(activation)(x)), atol=2e-6, rtol=1e-5)
+    np.testing.assert_allclose(NUMPY_ACTIVATIONS[activation](x), np.asarray(jax_activation(activation)(x)), atol=2e-6, rtol=1e-5)
 
 
 def test_activation_names_are_one_list():
     from tqc_jax.core.options import ACTIVATIONS
     from tqc_jax.core.networks import activation as jax_activation
-    from tqc_jax.run.policy import NUMPY_ACTIVATIONS
 
     assert tuple(NUMPY_ACTIVATIONS) == ACTIVATIONS
     assert all(callable(jax_activation(name)) for name in ACTIVATIONS)
@@ -159,17 +158,37 @@ def test_export_files_and_config(exported):
     assert load_policy(exported["flat"][2]).layout == {"kind": "flat", "size": 2}
 
 
-def test_runs_without_jax_or_this_package(exported, tmp_path):
-    """policy.py loaded as a lone file with jax, flax and tqc_jax made unimportable."""
+def numpy_only_site(tmp_path) -> Path:
+    """A folder that holds NumPy and nothing else (links to the installed package and its bundled libraries)."""
+    site = Path(np.__file__).resolve().parent.parent
+    folder = tmp_path / "numpy_only"
+    folder.mkdir()
+    for name in ("numpy", "numpy.libs"):
+        if (site / name).exists():
+            (folder / name).symlink_to(site / name)
+    return folder
+
+
+def test_the_loader_runs_alone_beside_an_export(exported, tmp_path):
+    """numpy_policy.py copied alone into a folder beside an export, run by `python -S` (no site-packages) with
+    NumPy alone on its path: no tqc_jax, tqc_platform, JAX or gymnasium can be imported (the script checks)."""
+    import shutil
+
     loop, state, path = exported["goal_norm"]
+    alone = tmp_path / "alone"
+    alone.mkdir()
+    shutil.copy(numpy_policy.__file__, alone / "numpy_policy.py")
+    shutil.copytree(path, alone / "policy")
     obs = random_obs(loop, 5)
-    np.savez(tmp_path / "obs.npz", **obs)
+    np.savez(alone / "obs.npz", **obs)
     script = Path(__file__).parent / "scripts" / "standalone_policy.py"
-    policy_py = Path(tqc_jax.__file__).parent / "run" / "policy.py"
-    out = subprocess.run([sys.executable, str(script), str(policy_py), str(path), str(tmp_path / "obs.npz")],
-                         capture_output=True, text=True, timeout=300)
+    env = {"PATH": os.environ.get("PATH", ""), "PYTHONPATH": str(numpy_only_site(tmp_path))}
+    out = subprocess.run([sys.executable, "-S", str(script), str(alone)], cwd=alone, env=env, capture_output=True,
+                         text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-2000:]
-    np.testing.assert_allclose(np.array(json.loads(out.stdout)), agent_action(loop, state, obs), atol=1e-5, rtol=0)
+    lines = out.stdout.strip().splitlines()
+    assert lines[0] == f"loaded {alone / 'numpy_policy.py'}", lines
+    np.testing.assert_allclose(np.array(json.loads(lines[1])), agent_action(loop, state, obs), atol=1e-5, rtol=0)
 
 
 def test_bad_observations_are_named(exported):
@@ -260,7 +279,7 @@ def hammer(tmp_path, min_reads: int, min_versions: int) -> dict:
     `min_reads` reads and seen `min_versions` different exports (a count, not a time: no machine speed)."""
     loop, state = make(toy_envs.CountingEnv())
     path = export_policy(loop, version(loop, state, 0), tmp_path / "policy")
-    module = str(Path(tqc_jax.__file__).parent / "run" / "policy.py")
+    module = numpy_policy.__file__
     reader = subprocess.Popen([sys.executable, str(READER), module, str(path), str(min_reads), str(min_versions)],
                               stdout=subprocess.PIPE, text=True)
     assert reader.stdout.readline().strip() == "ready"
@@ -291,13 +310,11 @@ def test_a_reader_between_two_renames_waits_for_the_writer(exported, tmp_path):
     writer's last rename is done (no timing: the lock orders them)."""
     import threading
 
-    from tqc_jax.run import policy as mod
-
     loop, state = make(toy_envs.CountingEnv())
     path = export_policy(loop, version(loop, state, 0), tmp_path / "a")
     staged = export_policy(loop, version(loop, state, 1), tmp_path / "b")
     done = {}
-    with mod._folder_lock(path, exclusive=True) as held:
+    with numpy_policy.folder_lock(path, exclusive=True) as held:
         assert held
         os.replace(staged / "actor.npz", path / "actor.npz")
         os.replace(staged / "normalizer.npz", path / "normalizer.npz")
@@ -406,6 +423,28 @@ def test_gymnasium_wrapper_runs_the_policy(exported):
     goal = load_policy(exported["goal"][2])
     out = run_episode(GoalGymEnv(), goal, seed=0, max_steps=20)
     assert 1 <= out["length"] <= 20 and "success" in out
+
+
+def test_run_episode_calls_on_step_and_reads_either_success_key(exported):
+    """`on_step` after the reset and after each of FlatGymEnv's 3 steps: 4 calls; a last step's info of
+    {"success": True} (PointMaze's key) is the episode's success 1.0, {"is_success": 0.0} is 0.0."""
+    policy = load_policy(exported["flat"][2])
+    calls = []
+    assert run_episode(FlatGymEnv(), policy, seed=0, on_step=lambda env: calls.append(env.t)) == {"return": 3.0,
+                                                                                                "length": 3.0}
+    assert calls == [0, 1, 2, 3]
+
+    class Reports(FlatGymEnv):
+        def __init__(self, info):
+            super().__init__()
+            self.info = info
+
+        def step(self, action):
+            obs, reward, terminated, truncated, _ = super().step(action)
+            return obs, reward, terminated, truncated, dict(self.info)
+
+    assert run_episode(Reports({"success": True}), policy)["success"] == 1.0
+    assert run_episode(Reports({"is_success": 0.0, "success": True}), policy)["success"] == 0.0
 
 
 def test_spaces_that_do_not_match_are_named(exported):

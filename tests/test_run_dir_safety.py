@@ -114,6 +114,30 @@ def test_a_failed_atomic_write_leaves_the_old_file(tmp_path):
     assert target.read_text() == "old" and [p.name for p in tmp_path.iterdir()] == ["f.txt"]
 
 
+def test_a_folder_of_files_is_written_whole(umask, tmp_path):
+    """atomic_write_dir: the files in a new folder with the umask's modes, no hidden folder left; a folder that
+    already holds files is left alone (False). atomic_write_files: the named files replaced, the others kept."""
+    d = tmp_path / "export"
+    assert files.atomic_write_dir(d, {"a.npz": b"1", "config.json": b"{}"})
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["export"]
+    assert {p.name: (p.read_bytes(), mode(p)) for p in d.iterdir()} == {
+        "a.npz": (b"1", 0o666 & ~umask), "config.json": (b"{}", 0o666 & ~umask)}
+    assert mode(d) == 0o777 & ~umask
+    assert not files.atomic_write_dir(d, {"a.npz": b"2"})  # d has files: nothing written
+    assert (d / "a.npz").read_bytes() == b"1" and sorted(p.name for p in tmp_path.iterdir()) == ["export"]
+    files.atomic_write_files(d, {"a.npz": b"3", "b.npz": b"4"})
+    assert {p.name: p.read_bytes() for p in d.iterdir()} == {"a.npz": b"3", "b.npz": b"4", "config.json": b"{}"}
+    assert mode(d / "b.npz") == 0o666 & ~umask
+
+
+def test_a_failed_write_of_several_files_replaces_none(tmp_path):
+    (tmp_path / "a").write_bytes(b"old a")
+    (tmp_path / "b").write_bytes(b"old b")
+    with pytest.raises(TypeError):  # the second file's bytes cannot be written: after the first was, unrenamed
+        files.atomic_write_files(tmp_path, {"a": b"new a", "b": 3})
+    assert {p.name: p.read_bytes() for p in tmp_path.iterdir()} == {"a": b"old a", "b": b"old b"}  # no temp left
+
+
 # ------------------------------------------------------------------------------------ one writer (item 1)
 def test_a_second_writer_is_refused_with_the_holders_pid_and_host(tmp_path, capsys):
     d = tmp_path / "run"

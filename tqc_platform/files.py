@@ -10,8 +10,11 @@ that `tempfile.mkstemp` / `tempfile.mkdtemp` give their temporary files:
   over the target, so a reader sees the old file or the new one, never half of one;
 * `atomic_path`: the same for a writer that wants a file name (matplotlib's ``savefig``, ``np.savez``);
   `save_png_atomic` writes a matplotlib figure through it, `save_gif_atomic` frames as an animated GIF;
-* `make_temp_dir`: a fresh temporary folder (to be renamed into place once filled, as `tqc_jax.run.policy`
-  does), with the umask's folder mode;
+* `atomic_write_files` / `atomic_write_dir`: several files at once, for a folder whose files belong together
+  (an exported policy, `tqc_jax.run.policy.export`): all of them written under hidden names and then renamed
+  over the old ones, or a new folder filled under a hidden name and renamed into place;
+* `make_temp_dir`: a fresh temporary folder (to be renamed into place once filled, as `atomic_write_dir` does),
+  with the umask's folder mode; `fsync_dir`: a folder's entries (its renames) flushed to disk;
 * `file_mode` / `dir_mode` / `current_umask`: the modes, with the umask read without changing it (changing it,
   even for an instant, would change it for every other thread of the process too).
 
@@ -22,9 +25,10 @@ from __future__ import annotations
 
 import contextlib
 import os
+import shutil
 import tempfile
 from pathlib import Path
-from typing import Iterator, Union
+from typing import Iterator, Mapping, Union
 
 PathLike = Union[str, "os.PathLike[str]"]
 
@@ -71,21 +75,79 @@ def atomic_path(path: PathLike, suffix: str = ".tmp") -> Iterator[Path]:
             os.unlink(tmp)
 
 
-def atomic_write_bytes(path: PathLike, data: bytes) -> None:
-    """Writes `data` to `path` whole or not at all (see the module docstring), fsynced before the rename."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+def _write_temp(folder: Path, name: str, data: bytes) -> Path:
+    """`data` in a new hidden file of `folder` named after `name`, with `file_mode()`, flushed to disk. Nothing
+    is left on an error."""
+    fd, tmp = tempfile.mkstemp(prefix=f".{name}.", suffix=".tmp", dir=folder)
     try:
         os.fchmod(fd, file_mode())
         with os.fdopen(fd, "wb") as f:
             f.write(data)
             f.flush()
             os.fsync(f.fileno())
-        os.replace(tmp, path)
     except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+        os.unlink(tmp)
         raise
+    return Path(tmp)
+
+
+def atomic_write_bytes(path: PathLike, data: bytes) -> None:
+    """Writes `data` to `path` whole or not at all (see the module docstring), fsynced before the rename."""
+    atomic_write_files(Path(path).parent, {Path(path).name: data}, sync_dir=False)
+
+
+def atomic_write_files(folder: PathLike, blobs: Mapping[str, bytes], sync_dir: bool = True) -> None:
+    """Replaces the files of `folder` named by `blobs` ({file name: bytes}): every one is written (fsynced) under
+    a hidden name first, and only then each is renamed over its target, in the order of `blobs`. Each name
+    always holds one whole file; a reader between two renames sees some new files beside old ones (put the file
+    that describes the others last); an error while writing replaces none. `sync_dir`: the folder's renames
+    flushed to disk too (`fsync_dir`)."""
+    folder = Path(folder)
+    temps = {}
+    try:
+        for name, data in blobs.items():
+            temps[name] = _write_temp(folder, name, data)
+        for name, tmp in temps.items():
+            os.replace(tmp, folder / name)
+        if sync_dir:
+            fsync_dir(folder)
+    finally:
+        for tmp in temps.values():
+            with contextlib.suppress(FileNotFoundError):
+                tmp.unlink()
+
+
+def atomic_write_dir(path: PathLike, blobs: Mapping[str, bytes]) -> bool:
+    """Makes the folder `path` (absent, or empty) with the files `blobs`, whole or absent to any reader: they are
+    written into a hidden folder beside it (`make_temp_dir`), which is then renamed onto `path`. Returns False,
+    with nothing written, where `path` holds files by then (the caller replaces them, `atomic_write_files`, or
+    refuses)."""
+    path = Path(path)
+    tmp = make_temp_dir(path.parent, f".{path.name}.tmp-")
+    try:
+        for name, data in blobs.items():
+            os.replace(_write_temp(tmp, name, data), tmp / name)
+        try:
+            os.rename(tmp, path)
+        except OSError:
+            if not path.is_dir():
+                raise
+            return False
+        fsync_dir(path.parent)
+        return True
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
+
+
+def fsync_dir(folder: PathLike) -> None:
+    """Flushes the entries of `folder` (the renames into it) to disk; best effort (not every OS opens folders)."""
+    with contextlib.suppress(OSError, AttributeError):
+        fd = os.open(folder, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
 
 
 def atomic_write_text(path: PathLike, text: str) -> None:
@@ -122,4 +184,4 @@ def make_temp_dir(parent: PathLike, prefix: str) -> Path:
 
 
 __all__ = ["current_umask", "file_mode", "dir_mode", "atomic_path", "atomic_write_bytes", "atomic_write_text",
-           "save_png_atomic", "save_gif_atomic", "make_temp_dir"]
+           "atomic_write_files", "atomic_write_dir", "fsync_dir", "save_png_atomic", "save_gif_atomic", "make_temp_dir"]

@@ -1,5 +1,5 @@
 """Loads a policy export again and again while another process writes it (tests/test_policy.py `hammer`), with
-policy.py loaded as a lone file. Usage: hammer_reader.py POLICY_PY EXPORT MIN_READS MIN_VERSIONS. Prints "ready",
+numpy_policy.py loaded as a lone file. Usage: hammer_reader.py POLICY_PY EXPORT MIN_READS MIN_VERSIONS. Prints "ready",
 then, after at least MIN_READS reads that saw MIN_VERSIONS different exports, one JSON line: reads, torn (a config
 of one export with the weights or normaliser of another), errors."""
 

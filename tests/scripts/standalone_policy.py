@@ -1,20 +1,27 @@
-"""Loads tqc_jax/run/policy.py as a lone file, with jax, flax and tqc_jax made unimportable, and prints the
-actions of an exported policy as JSON (tests/test_policy.py::test_runs_without_jax_or_this_package).
+"""Runs numpy_policy.py where it was copied alone, beside an export: FOLDER/numpy_policy.py, FOLDER/policy/ and
+FOLDER/obs.npz (tests/test_policy.py::test_the_loader_runs_alone_beside_an_export). Started with `python -S`
+and NumPy alone on PYTHONPATH; it first checks that neither this project nor JAX nor gymnasium can be imported,
+then prints the loader's file and the policy's actions for the observations as JSON.
 
-Usage: python tests/scripts/standalone_policy.py POLICY_PY POLICY_DIR OBS_NPZ"""
+Usage: python -S tests/scripts/standalone_policy.py FOLDER"""
 
 import importlib.util
 import json
+import os
 import sys
 
-import numpy as np
+folder = sys.argv[1]
+present = [name for name in ("tqc_jax", "tqc_platform", "envs", "jax", "flax", "gymnasium")
+           if importlib.util.find_spec(name) is not None]
+if present:
+    sys.exit(f"not alone: {', '.join(present)} can be imported here")
+sys.path.insert(0, folder)
 
-policy_py, policy_dir, obs_npz = sys.argv[1:]
-for name in ("jax", "jaxlib", "flax", "optax", "orbax", "tqc_jax", "envs"):
-    sys.modules[name] = None  # any import of them raises ImportError
-spec = importlib.util.spec_from_file_location("standalone_policy", policy_py)
-mod = importlib.util.module_from_spec(spec)
-spec.loader.exec_module(mod)
-policy = mod.load_policy(policy_dir)
-obs = dict(np.load(obs_npz))
+import numpy as np  # noqa: E402
+
+import numpy_policy  # noqa: E402
+
+print(f"loaded {numpy_policy.__file__}")
+policy = numpy_policy.load_policy(os.path.join(folder, "policy"))
+obs = dict(np.load(os.path.join(folder, "obs.npz")))
 print(json.dumps(policy(obs).tolist()))

@@ -10,9 +10,9 @@ has (`Networks`):
   observations (..., D), the action the agent's ``act(..., deterministic=True)`` takes and the policy export runs;
 * ``export_actor(actor_params) -> ActorExport``: what `tqc_jax.run.policy.export_policy` writes: the actor's
   params (to ``actor.npz``, by path) and its entry of ``config.json`` (``"actor"``), whose ``"kind"`` names the
-  NumPy runner of `tqc_jax.run.policy` (absent: ``"tanh_gaussian_mlp"``, the built-in actor, the only kind that
-  loader runs; an export of another kind loads its params with `tqc_jax.run.policy.read_actor_params`, to be run
-  by the factory's ``inference``).
+  NumPy runner of `tqc_jax.run.policy.numpy_policy` (absent: ``"tanh_gaussian_mlp"``, the built-in actor, the
+  only kind that loader runs; an export of another kind loads its params with
+  `tqc_jax.run.policy.read_actor_params`, to be run by the factory's ``inference``).
 
 `tanh_gaussian_networks` is the built-in factory (TQC, SAC, TD3, DDPG): a `TanhGaussianActor` whose tanh(mean)
 is the deterministic action, and `make_critic_ensemble`'s vmapped critics.

@@ -15,32 +15,23 @@ skipped with a message saying why.
 side-by-side GIF go to DIR, with every episode's outcome in both envs in DIR/failures.json
 (`tqc_jax/analysis/failures.py`). It needs an OpenGL context as the videos do (Mesa's EGL works on a CPU).
 
-Every argument is checked before anything is evaluated (the policy against the env's spaces, in either
-backend; --out, --video and --plot-distribution paths; the video's writer): bad input is one line on stderr
-and exit status 2 (`tqc_platform.errors.InputError`), anything else keeps its traceback.
+The evaluations are the library's (`tqc_jax.analysis.evaluation`: `evaluate_mjx`, `evaluate_gym`); this module
+parses, checks and reports. Every argument is checked before anything is evaluated (the policy against the env's
+spaces, in either backend; --out, --video and --plot-distribution paths; the video's writer): bad input is one
+line on stderr and exit status 2 (`tqc_platform.errors.InputError`), anything else keeps its traceback.
 """
 
 from __future__ import annotations
 
 import importlib.util
 import json
-import math
 import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal, Optional
 
-import numpy as np
-
+from tqc_jax.analysis.evaluation import EvalError, check_env_spaces, env_name_for, evaluate_gym, evaluate_mjx, gym_id
 from tqc_platform.errors import InputError
-
-# Our env name -> the original Gymnasium(-Robotics) id used by --backend gym.
-GYM_IDS = {f"Fetch{t}{d}": f"Fetch{t}{d}-v4" for t in ("Reach", "Push", "Slide", "PickAndPlace") for d in ("", "Dense")}
-GYM_IDS.update({f"PointMaze_{m}{d}": f"PointMaze_{m}{d}-v3" for m in ("UMaze", "Open", "Medium", "Large") for d in ("", "Dense")})
-GYM_IDS.update({"inverted_pendulum": "InvertedPendulum-v5", "inverted_double_pendulum": "InvertedDoublePendulum-v5",
-                "halfcheetah": "HalfCheetah-v5", "hopper": "Hopper-v5", "walker2d": "Walker2d-v5", "ant": "Ant-v5",
-                "humanoid": "Humanoid-v5", "reacher": "Reacher-v5", "pusher": "Pusher-v5", "swimmer": "Swimmer-v5"})
-
 
 @dataclass(frozen=True)
 class EvalArgs:
@@ -81,10 +72,6 @@ class EvalArgs:
     """With --failures: frames per strip, spread over the episode."""
 
 
-class EvalError(InputError):
-    """Bad input to the evaluation: one line, exit status 2."""
-
-
 def _resolve_policy(args: EvalArgs):
     from tqc_jax.run.policy import load_policy
 
@@ -95,146 +82,6 @@ def _resolve_policy(args: EvalArgs):
         raise EvalError(f"--run {args.run}: no exported policy at {path} (the run has not finished, or was trained with "
                         "--log.no-export-policy)")
     return load_policy(path)
-
-
-# ------------------------------------------------------------------------------------------ mjx
-def check_env_spaces(policy, env, env_name: str) -> None:
-    """Raises `EvalError` unless `env`'s observations (the keys and sizes the policy reads) and action size are
-    the policy's: the MJX counterpart of `tqc_jax.run.policy.check_spaces`."""
-    import jax
-
-    obs = jax.eval_shape(env.reset, jax.random.PRNGKey(0)).obs
-    trained = policy.config.get("env")
-    where = f"--env {env_name}" + (f" (the policy was trained on {trained})" if trained and trained != env_name else "")
-    if policy.is_goal:
-        if not isinstance(obs, dict):
-            raise EvalError(f"{where}: the policy takes goal observations {policy.layout['keys']}, the env's are flat "
-                            f"({tuple(obs.shape)})")
-        for key, size in zip(policy.layout["keys"], policy.layout["sizes"]):
-            if key not in obs:
-                raise EvalError(f"{where}: the env's observations lack {key!r} (has {sorted(obs)})")
-            if tuple(obs[key].shape) != (size,):
-                raise EvalError(f"{where}: observation {key!r} has shape {tuple(obs[key].shape)}, the policy expects ({size},)")
-    elif isinstance(obs, dict):
-        raise EvalError(f"{where}: the policy takes flat observations of size {policy.obs_size}, the env's are goal "
-                        f"observations {sorted(obs)}")
-    elif tuple(obs.shape) != (policy.obs_size,):
-        raise EvalError(f"{where}: observations have shape {tuple(obs.shape)}, the policy expects ({policy.obs_size},)")
-    if int(env.action_size) != policy.action_size:
-        raise EvalError(f"{where}: the env takes {int(env.action_size)} action(s), the policy gives {policy.action_size}")
-
-
-def evaluate_mjx(policy, env_name: str, episodes: int, seed: int, batch: int = 250) -> dict:
-    import jax
-
-    import envs
-    from tqc_jax.run.policy import jax_policy
-    from tqc_jax.training.evaluation import rollout_episodes
-
-    env = envs.TimeLimit(envs.make(env_name))
-    check_env_spaces(policy, env, env_name)
-    fn = jax_policy(policy)
-
-    size = min(batch, episodes)
-    run = jax.jit(lambda key: rollout_episodes(env, fn, key, size))
-    parts = [jax.device_get(run(jax.random.fold_in(jax.random.PRNGKey(seed), i)))
-             for i in range(math.ceil(episodes / size))]
-    ret, length, success = (np.concatenate([p[k] for p in parts])[:episodes] for k in ("return", "length", "success"))
-    out = _stats(ret, length, success if env.is_goal_env else None)
-    out.update(backend="mjx", env=env_name, episodes=episodes)
-    return out
-
-
-# ------------------------------------------------------------------------------------------ gym
-def _make_gym(env_name: str, render: bool, width: int = 480, height: int = 360):
-    from envs.gymrobotics_compat import robotics_gym
-
-    gym = robotics_gym()
-    if env_name not in GYM_IDS:
-        raise EvalError(f"--backend gym: no original Gymnasium env is known for {env_name!r}; known: {', '.join(sorted(GYM_IDS))}")
-    if render:
-        return gym.make(GYM_IDS[env_name], render_mode="rgb_array", width=width, height=height)
-    return gym.make(GYM_IDS[env_name])
-
-
-def evaluate_gym(policy, env_name: str, episodes: int, seed: int, video: Optional[Path], video_episodes: int,
-                 width: int, height: int) -> dict:
-    from tqc_jax.run.policy import check_spaces, rescale_action
-
-    frames = []
-    render_ok = video is not None
-    if render_ok:
-        try:
-            env = _make_gym(env_name, render=True, width=width, height=height)
-            env.reset(seed=seed)
-            frames.append(env.render())
-        except EvalError:
-            raise
-        except Exception as e:  # noqa: BLE001 - no GL: evaluate without the video
-            print(f"warning: cannot render ({type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}); set "
-                  "MUJOCO_GL=egl (GPU) or MUJOCO_GL=osmesa (CPU with libOSMesa). Evaluating without a video.",
-                  file=sys.stderr)
-            render_ok, frames = False, []
-            env = _make_gym(env_name, render=False)
-    else:
-        env = _make_gym(env_name, render=False)
-    check_spaces(policy, env.observation_space, env.action_space)
-    low, high = env.action_space.low, env.action_space.high
-    rets, lens, succ = [], [], []
-    for ep in range(episodes):
-        obs, info = env.reset(seed=seed + ep)
-        total, steps, s = 0.0, 0, 0.0
-        record = render_ok and ep < video_episodes
-        if record and ep > 0:
-            frames.append(env.render())
-        while True:
-            obs, r, term, trunc, info = env.step(rescale_action(policy(obs), low, high))
-            total += float(r)
-            steps += 1
-            s = float(info.get("is_success", info.get("success", 0.0)))
-            if record:
-                frames.append(env.render())
-            if term or trunc:
-                break
-        rets.append(total)
-        lens.append(steps)
-        succ.append(s)
-    env.close()
-    goal = policy.is_goal
-    out = _stats(np.array(rets), np.array(lens), np.array(succ) if goal else None)
-    out.update(backend="gym", env=GYM_IDS[env_name], episodes=episodes)
-    if video is not None and frames:
-        out["video"] = str(write_video(frames, video))
-    return out
-
-
-# ------------------------------------------------------------------------------------------ shared
-def _stats(ret, length, success) -> dict:
-    n = len(ret)
-    out = {"return_mean": float(np.mean(ret)), "return_std": float(np.std(ret)), "length_mean": float(np.mean(length))}
-    if success is not None:
-        p = float(np.mean(success))
-        out.update(success_rate=p, success_stderr=math.sqrt(max(p * (1 - p), 0.0) / max(n, 1)))
-    return out
-
-
-def write_video(frames, path: Path, fps: int = 25) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    frames = [np.asarray(f, np.uint8) for f in frames]
-    if path.suffix.lower() == ".gif":
-        from tqc_platform.files import save_gif_atomic
-
-        return save_gif_atomic(frames, path, fps)
-    try:
-        import imageio.v2 as imageio
-    except ImportError as e:
-        raise EvalError(f"writing {path.suffix} needs `pip install imageio imageio-ffmpeg` (or ask for a .gif)") from e
-    try:
-        imageio.mimwrite(path, frames, fps=fps)
-    except Exception as e:  # noqa: BLE001
-        raise EvalError(f"could not write {path}: {e}; `pip install imageio-ffmpeg` or ask for a .gif") from e
-    return path
 
 
 def _plot_distribution(args: EvalArgs) -> int:
@@ -279,13 +126,11 @@ def check_args(args: EvalArgs) -> None:
 
 
 def check_env_name(env_name: str, backend: str) -> None:
-    """The env exists for `backend` (the registry's error lists the valid names; GYM_IDS those of gym)."""
+    """The env exists for `backend` (the registry's error lists the valid names; `gym_id` those of gym)."""
     import envs
 
     if backend == "gym":
-        if env_name not in GYM_IDS:
-            raise EvalError(f"--backend gym: no original Gymnasium env is known for {env_name!r}; known: "
-                            f"{', '.join(sorted(GYM_IDS))}")
+        gym_id(env_name)
     elif env_name not in envs.list_envs():
         envs.override_names(env_name)  # resolves the name without building the env: the registry's error if unknown
 
@@ -311,9 +156,7 @@ def evaluate(args: EvalArgs) -> int:
     if args.plot_distribution is not None:
         return _plot_distribution(args)
     policy = _resolve_policy(args)
-    env_name = args.env or policy.config.get("env")
-    if args.backend == "gym" and env_name in GYM_IDS.values():  # a policy trained on the host-env path
-        env_name = next(k for k, v in GYM_IDS.items() if v == env_name)
+    env_name = env_name_for(args.env or policy.config.get("env"), args.backend)
     if not env_name:
         raise EvalError("the policy does not name its env; pass --env")
     check_env_name(env_name, args.backend)
@@ -327,7 +170,6 @@ def evaluate(args: EvalArgs) -> int:
     else:
         res = evaluate_gym(policy, env_name, args.episodes, args.seed, args.video, args.video_episodes,
                            args.width or 480, args.height or 360)
-    res["policy"] = str(policy.path)
     line = f"{res['env']} ({res['backend']}), {res['episodes']} episodes: return {res['return_mean']:.2f} ± {res['return_std']:.2f}"
     if "success_rate" in res:
         line += f", success {res['success_rate']:.3f} ± {res['success_stderr']:.3f}"
@@ -351,7 +193,7 @@ def default_headless_gl() -> None:
 
 def main(argv) -> int:
     from tqc_jax.cli.common import EXIT_INTERRUPTED, report_input_error, start_platform, tyro_cli
-    from tqc_jax.run.policy import PolicyError  # an InputError here; a ValueError where policy.py runs alone
+    from tqc_jax.run.policy import PolicyError  # an InputError here; a ValueError where numpy_policy.py runs alone
 
     try:
         args = tyro_cli(EvalArgs, argv, "tqc-evaluate")

@@ -5,7 +5,7 @@ from typing import Literal
 
 ACTIVATIONS = ("relu", "elu", "gelu", "silu", "tanh")
 """The activation names of every actor and critic (`tqc_jax.core.networks` and the NumPy policy loader
-`tqc_jax.run.policy` implement each of them)."""
+`tqc_jax.run.policy.numpy_policy` implement each of them)."""
 Activation = Literal["relu", "elu", "gelu", "silu", "tanh"]
 COMPUTE_DTYPES = ("float32", "bfloat16")
 ComputeDtype = Literal["float32", "bfloat16"]

@@ -7,7 +7,8 @@
 * `logger`, `outputs`, `console`: metrics files and TensorBoard, the run directory's files, the console lines
   (whole-or-nothing writes with the umask's modes: `tqc_platform.files`);
 * `lock`: one writer per run directory (`RunLock`, a flock with the holder's pid and host);
-* `policy`: exported policies (NumPy arrays, and a loader that needs only NumPy);
+* `policy/`: exported policies: the export from a run's agent state (`export`), the loader that needs only NumPy
+  (`numpy_policy`, one file that runs alone) and a loaded policy in Gymnasium or JAX (`running`);
 * `stats`, `plots`: statistics over seeds and the figures.
 
 May import: `tqc_jax.training` and everything below it; never `tqc_jax.cli`, `tqc_jax.analysis` or the experiments.
