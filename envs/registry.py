@@ -37,25 +37,16 @@ for _name in (
 ):
     register(_name, "envs.locomotion", "make_brax_task", name=_name)
 
-for _task in ("Reach", "Push", "Slide", "PickAndPlace"):
-    for _dense in (False, True):
-        register(
-            f"Fetch{_task}{'Dense' if _dense else ''}",
-            "envs.fetch",
-            "make_fetch",
-            task=_task,
-            reward_type="dense" if _dense else "sparse",
-        )
-
-for _map in ("UMaze", "Open", "Medium", "Large"):
-    for _dense in (False, True):
-        register(
-            f"PointMaze_{_map}{'Dense' if _dense else ''}",
-            "envs.point_maze",
-            "make_point_maze",
-            maze=_map,
-            reward_type="dense" if _dense else "sparse",
-        )
+# The goal-conditioned families: name prefix, module, factory, the factory's keyword for the variant, variants;
+# each variant sparse (the name as it is) and dense (the name + "Dense").
+for _prefix, _module, _factory, _key, _variants in (
+    ("Fetch", "envs.fetch", "make_fetch", "task", ("Reach", "Push", "Slide", "PickAndPlace")),
+    ("PointMaze_", "envs.point_maze", "make_point_maze", "maze", ("UMaze", "Open", "Medium", "Large")),
+):
+    for _variant in _variants:
+        for _reward in ("sparse", "dense"):
+            register(f"{_prefix}{_variant}{'Dense' if _reward == 'dense' else ''}", _module, _factory,
+                     **{_key: _variant, "reward_type": _reward})
 
 register("RiskyPointMaze", "envs.risky_maze", "make_risky_maze")
 

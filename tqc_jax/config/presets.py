@@ -25,28 +25,33 @@ _LOCOMOTION = TrainConfig(
 # B * G / num_envs = 16 times, as in RL Zoo's 1M-step runs; targets move faster (tau 0.05 as RL Zoo).
 _HER = HerConfig(strategy="future", n_sampled_goal=4)
 _NORM = NormalizerConfig(enabled=True, clip=5.0, eps=1e-2)
-_FETCH = TrainConfig(
-    agent=TQCConfig(n_critics=2, drop_per_critic=2, actor_hidden=(512, 512, 512), critic_hidden=(512, 512, 512),
-                    gamma=0.95, tau=0.05, actor_lr=1e-3, critic_lr=1e-3, alpha_lr=1e-3),
-    her=_HER,
-    normalizer=_NORM,
-    buffer=dataclasses.replace(TrainConfig().buffer, capacity=2_000_000),
-    loop=LoopConfig(num_envs=2048, total_steps=20_000_000, learning_starts=100_000, batch_size=4096,
-                    grad_updates_per_step=8, steps_per_chunk=50, eval_every=500_000, num_eval_envs=1000),
-)
+
+
+def _goal_preset(agent: TQCConfig, num_envs: int, total_steps: int, learning_starts: int) -> TrainConfig:
+    """A goal task's preset: HER future k=4, the normaliser, a 2M-transition replay, batch 4096 sampled G = 8
+    times per vector step, chunks of 50 steps, 1000 evaluation episodes every 500k env steps."""
+    return TrainConfig(
+        agent=agent,
+        her=_HER,
+        normalizer=_NORM,
+        buffer=dataclasses.replace(TrainConfig().buffer, capacity=2_000_000),
+        loop=LoopConfig(num_envs=num_envs, total_steps=total_steps, learning_starts=learning_starts, batch_size=4096,
+                        grad_updates_per_step=8, steps_per_chunk=50, eval_every=500_000, num_eval_envs=1000),
+    )
+
+
+_FETCH = _goal_preset(
+    TQCConfig(n_critics=2, drop_per_critic=2, actor_hidden=(512, 512, 512), critic_hidden=(512, 512, 512),
+              gamma=0.95, tau=0.05, actor_lr=1e-3, critic_lr=1e-3, alpha_lr=1e-3),
+    num_envs=2048, total_steps=20_000_000, learning_starts=100_000)
 # PointMaze: measured on the 2-core CPU (32 envs, batch 256, G 4, 128x128): UMaze success 0.9 after ~80k env
 # steps. Scaled to the GPU with the same reuse per transition (B * G / num_envs = 32). Measured on an H100
 # (docs/RESULTS.md): UMaze 1.000 after 3.0M env steps (40 s); Medium 0.93 after 19.5M (139 s) and still
 # rising at the end of a 20M run, hence 40M for Medium and 60M for Large.
-_MAZE = TrainConfig(
-    agent=TQCConfig(actor_hidden=(256, 256), critic_hidden=(256, 256), gamma=0.98, tau=0.02, actor_lr=1e-3,
-                    critic_lr=1e-3, alpha_lr=1e-3),
-    her=_HER,
-    normalizer=_NORM,
-    buffer=dataclasses.replace(TrainConfig().buffer, capacity=2_000_000),
-    loop=LoopConfig(num_envs=1024, total_steps=10_000_000, learning_starts=50_000, batch_size=4096,
-                    grad_updates_per_step=8, steps_per_chunk=50, eval_every=500_000, num_eval_envs=1000),
-)
+_MAZE = _goal_preset(
+    TQCConfig(actor_hidden=(256, 256), critic_hidden=(256, 256), gamma=0.98, tau=0.02, actor_lr=1e-3,
+              critic_lr=1e-3, alpha_lr=1e-3),
+    num_envs=1024, total_steps=10_000_000, learning_starts=50_000)
 
 # MuJoCo Playground's DM Control Suite (`playground:<Task>`, envs/playground.py; needs the `playground` extra).
 # Every number is Playground 0.2.0's own tuned Brax SAC config for these tasks (brax_sac_config in

@@ -410,21 +410,6 @@ def previous_cells(results_path: Path) -> Dict[str, Any]:
     return {c["label"]: c for c in json.loads(results_path.read_text()).get("cells", [])}
 
 
-def new_results(grid: GridConfig, base: Optional[TrainConfig], todo) -> Dict[str, Any]:
-    """The results of a grid before its first cell: its settings, base config, device, jax version and the
-    cells `todo` still to run."""
-    import jax
-
-    from tqc_jax.config import to_dict
-
-    return {
-        "env": todo[0].cfg.env, "num_seeds": grid.num_seeds, "grid": {k: (str(v) if isinstance(v, Path) else v)
-                                                                    for k, v in dataclasses.asdict(grid).items()},
-        "base_config": to_dict(base_config(grid, base)), "device": f"{jax.default_backend()} ({jax.devices()[0].device_kind})",
-        "jax": jax.__version__, "cells": [], "remaining": [c.label for c in todo],
-    }
-
-
 def run_grid(grid: GridConfig, base: Optional[TrainConfig] = None, log=print,
              clock: Callable[[], float] = time.monotonic) -> Dict[str, Any]:
     """Runs every cell in order (finished cells are kept, a checkpointed one resumes), rewriting OUT_DIR's

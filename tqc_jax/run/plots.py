@@ -35,16 +35,21 @@ def _band(ax, steps: Sequence[float], values: Sequence[Sequence[float]], label: 
     ax.fill_between(steps, mean - std, mean + std, color=line.get_color(), alpha=0.2, linewidth=0)
 
 
+def _axes(ax, ylabel: str, legend_size: int) -> None:
+    """A panel against env steps: its labels, grid and legend."""
+    ax.set_xlabel("env steps")
+    ax.set_ylabel(ylabel)
+    ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 4))
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=legend_size)
+
+
 def plot_learning_curves(curves: Mapping[str, Mapping[str, list]], path: Path, ylabel: str, title: str = "") -> Path:
     """`curves`: label -> {"steps", "values" (K lists)}; one line per label, mean ± std over seeds."""
     fig, (ax,) = _figure()
     for label, c in curves.items():
         _band(ax, c["steps"], c["values"], label)
-    ax.set_xlabel("env steps")
-    ax.set_ylabel(f"{ylabel} (mean ± std over seeds)")
-    ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 4))
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    _axes(ax, f"{ylabel} (mean ± std over seeds)", legend_size=8)
     if title:
         ax.set_title(title)
     return _save(fig, path)
@@ -62,11 +67,7 @@ def plot_bias(biases: Mapping[str, Mapping[str, list]], path: Path, title: str =
                     _band(ax, b["steps"], b[key], lab, linestyle=style, color=f"C{idx}")
     for ax, yl in zip(axes, ("Q − MC return", "Q − soft MC return (entropy bonus included)")):
         ax.axhline(0.0, color="k", linewidth=0.8)
-        ax.set_xlabel("env steps")
-        ax.set_ylabel(yl)
-        ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 4))
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
+        _axes(ax, yl, legend_size=7)
     if title:
         fig.suptitle(title)
     return _save(fig, path)
