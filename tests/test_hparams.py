@@ -2,19 +2,25 @@
 the agent (`ActorCritic.with_hparams`), d as a mask over the sorted pooled atoms, and cells that differ only in
 such values trained as one vmapped program (`programs.HParamTrainer`; the grid's `--vmap-values`).
 
-What is bit-identical on this CPU and what is not, and why:
+What is exact and what is close, and why (exact float equality only where one program runs on the same inputs;
+elsewhere a tolerance with its reason, tests/close.py):
 
-* Adam with a traced learning rate = Adam with the constant, and the Polyak step with tau and 1 - tau given as
-  values = optax's with the Python number: the same float32 operations on the same float32 values.
-* d as a mask keeps exactly the slice's atoms (the same values at the same positions of the sorted pool), so the
-  critic's target values are bit-identical; the masked loss sums the same terms over a longer, zero-padded axis, in
-  another order: equal to float rounding only (rtol 1e-6).
-* SAC bound to its own config's values is the default SAC, bit for bit, in one jitted `update_many` (no mask).
+* Adam with a traced learning rate and Adam with the constant, the Polyak step with tau and 1 - tau given as values
+  and optax's with the Python number: the same float32 operations on the same float32 values, but two compiled
+  programs (a constant can be folded into its neighbours, a product contracted into an FMA): equal to one or two
+  roundings. Bit-identical on the CPUs seen so far; not promised by XLA.
+* d as a mask keeps exactly the slice's atoms (the same values at the same positions of the sorted pool: a sort
+  and a gather move values, they compute none), so that is exact; the critic's targets computed from them with
+  gamma a value against gamma a constant are two programs again (a rounding); the masked loss sums the same terms
+  over a longer, zero-padded axis, in another order: equal to float rounding only (rtol 1e-6).
+* SAC bound to its own config's values against the default SAC, in one jitted `update_many`: two programs, the
+  same operations (equal to a rounding: 1e-6).
 * A whole training program with the values as runtime scalars against the cell's own program: XLA fuses a product
   with a runtime scalar differently from one with a constant, so the last bits differ (~1e-8 after 200 env steps).
 * A run of the vmapped program of G > 1 settings against the same cell trained alone: besides that, the matrix
   products are batched over G K runs instead of K (rounded differently, ~1e-7) and TQC's loss is the masked one;
   after a short run the states agree to rtol 1e-4 / atol 1e-5 (as seeds against the single run, tests/test_seeds.py).
+* Concatenating and splitting carries moves values: exact.
 """
 
 import dataclasses
@@ -26,6 +32,7 @@ import numpy as np
 import optax
 import pytest
 
+from close import assert_trees_close
 from tqc_jax.agents.common import Batch, polyak
 from tqc_jax.config import LoopConfig, SACConfig, TQCConfig, TrainConfig
 from tqc_jax.core import losses
@@ -50,7 +57,12 @@ def batch(rng, n=16, d=3, a=2):
                  next_obs=jnp.asarray(rng.normal(size=(n, d)), jnp.float32))
 
 
-# ----------------------------------------------------------------------------- the arithmetic, bit for bit
+# One float32 rounding more or less in a value of magnitude m moves it by ~1.2e-7 m; the values compared below
+# are O(1) (normal draws, |x| < 5), so rtol 1e-6 with atol 1e-6 allows a few roundings and nothing more.
+ROUNDING = dict(rtol=1e-6, atol=1e-6)
+
+
+# ------------------------------------------------------------------- the arithmetic, to a rounding
 def test_adam_with_a_traced_learning_rate_is_adam_with_the_constant():
     """Five Adam steps in a `lax.scan` from a state passed in (as the loop steps it: the step count is state).
     (Unrolled from `init` inside one jit, the count is a compile-time constant and XLA may fold the constant
@@ -73,9 +85,10 @@ def test_adam_with_a_traced_learning_rate_is_adam_with_the_constant():
     a = jax.jit(lambda p, s: steps(3e-4, p, s))(params, state)
     b = jax.jit(steps)(jnp.float32(3e-4), params, state)
     assert jax.tree_util.tree_structure(a) == jax.tree_util.tree_structure(b)  # the same optimiser state
-    assert all(np.array_equal(x, y) for x, y in zip(leaves(a), leaves(b)))
+    assert_trees_close(a, b, **ROUNDING)  # two programs (the rate folded in or not): to a rounding; the count exact
     c = jax.jit(steps)(jnp.float32(1e-3), params, state)
-    assert not np.array_equal(leaves(c)[0], leaves(a)[0])  # the value is used
+    # the value is used: 5 steps of 7e-4 more move every weight by ~3.5e-3, far outside ROUNDING
+    assert np.abs(leaves(c)[0] - leaves(a)[0]).min() > 1e-4
 
 
 def test_polyak_with_given_rates_is_optax_incremental_update():
@@ -85,7 +98,8 @@ def test_polyak_with_given_rates_is_optax_incremental_update():
         want = jax.jit(lambda n, o: optax.incremental_update(n, o, tau))(new, old)
         keep = np.float32(1.0 - tau)  # rounded once from the Python number, like the constant
         got = jax.jit(polyak)(new, old, jnp.float32(tau), jnp.asarray(keep))
-        assert np.array_equal(np.asarray(got), np.asarray(want)), tau
+        # two programs (tau a value or a constant; tau * new + keep * old may become an FMA): to a rounding
+        np.testing.assert_allclose(np.asarray(got), np.asarray(want), **ROUNDING, err_msg=str(tau))
 
 
 # ------------------------------------------------------------------------------------------------ d as a mask
@@ -117,7 +131,8 @@ def test_d_as_a_mask_equals_d_as_a_slice(d):
                                                            0.99))(reward, terminated, atoms, log_prob, alpha)
     target_mask = jax.jit(lambda *x: losses.critic_target(*x[:2], losses.sorted_pooled_atoms(x[2]), *x[3:]))(
         reward, terminated, atoms, log_prob, alpha, jnp.float32(0.99))
-    assert np.array_equal(np.asarray(target_mask[:, mask]), np.asarray(target_slice))  # bit-identical targets
+    # the same atoms through two programs (gamma a value or a constant): the same targets to a rounding
+    np.testing.assert_allclose(np.asarray(target_mask[:, mask]), np.asarray(target_slice), **ROUNDING)
     pred = jnp.asarray(rng.normal(size=(b, c, n)), jnp.float32)
     # The same terms summed in another order (over M = C N with zeros, not the C (N - d) kept): float rounding.
     np.testing.assert_allclose(losses.masked_quantile_huber_loss(pred, target_mask, mask),
@@ -145,8 +160,13 @@ def test_two_d_values_give_different_targets():
     # d = 0 bound as a value is the untruncated default agent (to float rounding: the masked loss).
     _, m_default = jax.jit(TQC(dataclasses.replace(AGENT, drop_per_critic=0), 3, 2).update)(state, b,
                                                                                            jax.random.PRNGKey(3))
-    assert float(m0["target_mean"]) == float(m_default["target_mean"])  # nothing masked: the same mean
-    np.testing.assert_allclose(float(m0["critic_loss"]), float(m_default["critic_loss"]), rtol=1e-6)
+    # Nothing masked: the same mean of the same 16 x 10 target atoms, but summed by two programs (the masked mean
+    # over the pool against jnp.mean of the slice), in an order the CPU's vector width decides: equal to float32
+    # rounding of a mean of 160 terms of magnitude ~1 (~sqrt(160) x 6e-8 = 8e-7), not bit for bit. Seen:
+    # -0.055724967 against -0.055725005 (3.8e-8) on an AMD EPYC with AVX-512; up to 1.5e-7 between either
+    # program built for SSE4.2 and for AVX2 here. d = 3 above moves the mean by 0.145, far outside atol 2e-6.
+    np.testing.assert_allclose(float(m0["target_mean"]), float(m_default["target_mean"]), rtol=0, atol=2e-6)
+    np.testing.assert_allclose(float(m0["critic_loss"]), float(m_default["critic_loss"]), rtol=1e-5)
 
 
 @pytest.mark.slow  # ~12 s; the smoke tier keeps the one-setting equality and the two-d-values test
@@ -164,8 +184,8 @@ def test_an_agent_bound_to_its_own_values_is_the_default_agent():
             lambda *x: jnp.stack(x), b, b, b), jax.random.PRNGKey(5)))(state, values)
         default = jax.jit(lambda s: agent.update_many(s, jax.tree_util.tree_map(lambda *x: jnp.stack(x), b, b, b),
                                                       jax.random.PRNGKey(5)))(state)
-        if cls is SAC:  # no mask: the same operations on the same values
-            assert all(np.array_equal(x, y) for x, y in zip(leaves(bound), leaves(default))), cls.__name__
+        if cls is SAC:  # no mask: the same operations on the same values, in two programs (values or constants)
+            assert_trees_close(bound, default, **ROUNDING)
         else:  # the masked quantile loss rounds differently from the sliced one
             for x, y in zip(leaves(bound), leaves(default)):
                 np.testing.assert_allclose(x, y, rtol=1e-5, atol=1e-6)
@@ -182,7 +202,7 @@ def test_carries_concatenate_and_split_back():
     assert joined.key.shape == (5, 2) and joined.vec_step.shape == ()
     back = split_runs(joined, [2, 3])
     for x, y in zip(leaves(a) + leaves(b), leaves(back[0]) + leaves(back[1])):
-        assert np.array_equal(x, y)
+        assert np.array_equal(x, y)  # concatenate and slice move values: exact
 
 
 def test_one_setting_as_values_is_the_cells_own_program_to_float_rounding():
