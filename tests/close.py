@@ -1,4 +1,4 @@
-"""Comparing two different compiled programs that compute the same numbers (README, "Exact and close").
+"""Comparing two different compiled programs that compute the same numbers (docs/EXACT_AND_CLOSE.md).
 
 Exact float equality is asserted only where the same program runs on the same inputs. Two different programs
 (one jitted whole run against chunk by chunk, a value given at run time against a constant, vmapped against

@@ -581,7 +581,12 @@ def test_compute_reward_and_success_match_original(task, reward_type):
     assert ours.shape == (64, 32) and ours.dtype == np.float32
     np.testing.assert_allclose(ours, theirs, rtol=1e-6, atol=1e-6)
     succ = np.asarray(env.compute_success(jnp.asarray(ag, jnp.float32), jnp.asarray(dg, jnp.float32)))
-    np.testing.assert_array_equal(succ, orig._is_success(ag.astype(np.float32), dg.astype(np.float32)))
+    # 0/1 by a distance against the threshold, computed by XLA and by NumPy: equal wherever the distance is
+    # further from the threshold than float32 rounding can move it (1e-6 of a 5 cm distance is ~100 ulps)
+    d64 = np.linalg.norm(ag.astype(np.float32).astype(np.float64) - dg.astype(np.float32), axis=-1)
+    clear = np.abs(d64 - env.distance_threshold) > 1e-6
+    assert clear.mean() > 0.99
+    np.testing.assert_array_equal(succ[clear], orig._is_success(ag.astype(np.float32), dg.astype(np.float32))[clear])
     bcast = env.compute_reward(jnp.asarray(ag, jnp.float32), jnp.asarray(dg_row, jnp.float32))
     assert bcast.shape == (64, 32)
     term = env.compute_terminated(jnp.asarray(ag), jnp.asarray(dg_row))

@@ -53,16 +53,19 @@ def test_cheap_reset_gives_the_full_reset_state(resets):
     env, _, new, full = resets
     for k in new.obs:
         np.testing.assert_allclose(np.asarray(new.obs[k]), np.asarray(full.obs[k]), rtol=0, atol=ROUNDING, err_msg=k)
-    np.testing.assert_array_equal(np.asarray(new.info["is_success"]), np.asarray(full.info["is_success"]))
+    # 0/1 by a goal distance that the two resets give to ROUNDING: equal away from the threshold
+    d = np.linalg.norm(np.asarray(full.obs["achieved_goal"]) - np.asarray(full.obs["desired_goal"]), axis=-1)
+    clear = np.abs(d - env.distance_threshold) > 10 * ROUNDING
+    np.testing.assert_array_equal(np.asarray(new.info["is_success"])[clear], np.asarray(full.info["is_success"])[clear])
     a, b = _leaves(new.data), _leaves(full.data)
     assert a.keys() == b.keys()
     for name in a:
         assert a[name].shape == b[name].shape and a[name].dtype == b[name].dtype, name
         if name in POSITION_STAGE:
             np.testing.assert_allclose(a[name], b[name], rtol=0, atol=ROUNDING, err_msg=name)
-        else:
+        else:  # copied from the same setup state by both resets (no arithmetic): exact
             np.testing.assert_array_equal(a[name], b[name], err_msg=name)
-    # the qpos layout and values are written exactly (the object's xy is the sampled one)
+    # the qpos layout and values are written exactly (copies; the object's xy is the sampled one)
     np.testing.assert_array_equal(a[".qpos"], b[".qpos"])
     if env.spec.has_object:
         xy = np.asarray(new.data.qpos)[:, env._obj_qpos : env._obj_qpos + 2]

@@ -1,5 +1,9 @@
 """`tqc_jax.make_train`: one jitted function, the same run as `Trainer` and the CLI (params, training metrics,
-evaluations), seeds differ; the one `eval_key`."""
+evaluations), seeds differ; the one `eval_key`.
+
+The whole run under one jit and the chunk program called chunk by chunk are two compiled programs of the same
+arithmetic: the same keys, counters and buffer indices exactly, the floats to `close.RUN` (equal bit for bit on
+the CPUs seen so far, which XLA does not promise: fusion and vector width may differ between two programs)."""
 
 import math
 
@@ -10,6 +14,7 @@ import pytest
 
 import tiny
 import tqc_jax
+from close import RUN, assert_trees_close
 from tqc_jax.training import driver
 from tqc_jax.training.programs import Trainer
 from tqc_jax.training.loop import EVAL_KEY_OFFSET, eval_key
@@ -42,19 +47,18 @@ def test_make_train_is_the_trainer_run(algo):
     ref_carry, ref_hist = driver.train_chunks(trainer)
     ref_hist = ref_hist[0]
 
-    # the same parameters, optimiser states, normaliser, buffer and keys, bit for bit
-    for a, b in zip(leaves(carry), leaves(ref_carry)):
-        np.testing.assert_array_equal(a, b)
+    # the same parameters, optimiser states, normaliser, buffer and keys (keys and counters exactly)
+    assert_trees_close(carry, ref_carry, **RUN)
     assert len(ref_hist) == trainer.loop.num_chunks == 4
     np.testing.assert_array_equal(hist["env_steps"], [100, 200, 300, 400])
     assert list(eval_schedule(trainer.loop)) == [False, True, False, True]
     evaluated = [driver.has_eval(m) for m in ref_hist]
     assert evaluated == [False, True, False, True]
-    for i, m in enumerate(ref_hist):  # every metric, the evaluations' included, bit for bit
+    for i, m in enumerate(ref_hist):  # every metric, the evaluations' included
         for k, v in m.items():
             if k in TIMING:
                 continue
-            assert float(hist[k][i]) == v, (k, i)
+            np.testing.assert_allclose(float(hist[k][i]), v, **RUN, err_msg=f"{k} {i}")
         # what the driver leaves out of a chunk's record is NaN in the history, and nothing else is
         for k, v in hist.items():
             if k not in m:
@@ -65,8 +69,8 @@ def test_make_train_is_the_trainer_run(algo):
 
     # the evaluations are the loop's, with the keys eval_key(key, step): the same episodes as `Loop.evaluate`
     ev = jax.jit(trainer.loop.evaluate)(ref_carry.agent, eval_key(jax.random.PRNGKey(SEED), 400))
-    for k, v in jax.device_get(ev).items():
-        assert hist[k][3] == v, k
+    for k, v in jax.device_get(ev).items():  # a third program: to RUN
+        np.testing.assert_allclose(hist[k][3], v, **RUN, err_msg=k)
     for k in ev:
         assert math.isnan(hist[k][0]) and math.isnan(hist[k][2]) and not math.isnan(hist[k][1])
 
@@ -94,7 +98,7 @@ def test_one_eval_key_for_seeds_and_keys(seed):
 @pytest.mark.slow
 def test_make_train_evaluates_as_the_cli(tmp_path):
     """`scripts/train.py --seed 3` (through `train_main`, its run directory's metrics.jsonl) and
-    `make_train(cfg)(PRNGKey(3))` on the config the run wrote: the same evaluations, bit for bit."""
+    `make_train(cfg)(PRNGKey(3))` on the config the run wrote: the same evaluations (two programs: to RUN)."""
     import json
 
     from tqc_jax.cli.main import train_main
@@ -116,7 +120,7 @@ def test_make_train_evaluates_as_the_cli(tmp_path):
     assert [r["step"] for _, r in evaluated] == [200, 400]
     for i, r in evaluated:
         for k in ("eval_return", "eval_return_std", "eval_length", "eval_success"):
-            assert float(hist[k][i]) == r[k], (k, r["step"])
+            np.testing.assert_allclose(float(hist[k][i]), r[k], **RUN, err_msg=f"{k} {r['step']}")
 
 
 @pytest.mark.slow

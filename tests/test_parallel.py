@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 import toy_envs
+from close import RUN, assert_close, assert_metrics_close
 from tiny import goal_cfg
 from tqc_platform import configure_cpu_xla_flags
 from tqc_jax.cli.main import EXIT_BAD_INPUT, maybe_initialize_distributed, parse_train_args, train_main
@@ -48,9 +49,11 @@ def run_two_devices(script: str, tmp_path: Path, timeout: int = 1200) -> str:  #
 
 
 # --------------------------------------------------------------------------------------- one device
-def test_one_device_is_bit_identical_to_trainer():
+def test_one_device_is_the_trainer():
     """n = 1 through the data-parallel code (shard_map, sharded carry layout, device keys, gathered
-    metrics) gives exactly the single-device Trainer's carry and metrics, HER included."""
+    metrics) gives the single-device Trainer's carry and metrics, HER included: the keys, counters and buffer
+    indices exactly, the floats to `close.RUN` (two compiled programs of the same arithmetic; bit-identical on
+    the CPUs seen so far, which XLA does not promise)."""
     env = toy_envs.PointGoalEnv()
     cfg = goal_cfg()
     single, dp = Trainer(cfg, env=env), DataParallelTrainer(cfg, env=env, devices=jax.devices()[:1])
@@ -64,9 +67,8 @@ def test_one_device_is_bit_identical_to_trainer():
     flat_b = jax.tree_util.tree_leaves(cb)
     assert len(flat_a) == len(flat_b)
     for (path, a), b in zip(flat_a, flat_b):
-        np.testing.assert_array_equal(np.asarray(a), np.asarray(b).reshape(np.shape(a)),
-                                      err_msg=jax.tree_util.keystr(path))
-    assert jax.device_get(ma) == jax.device_get(mb)
+        assert_close(np.asarray(a), np.asarray(b).reshape(np.shape(a)), **RUN, what=jax.tree_util.keystr(path))
+    assert_metrics_close(jax.device_get(ma), jax.device_get(mb), **RUN)
     assert int(cb.buffer.insert_count) == 75 and float(ma["updates"]) > 0
 
 
@@ -153,7 +155,7 @@ def test_two_devices_evaluation(tmp_path):
     run_two_devices("two_devices_evaluation.py", tmp_path)
 
 
-@pytest.mark.slow  # ~45 s of subprocess compiles; the smoke tier keeps test_one_device_is_bit_identical_to_trainer
+@pytest.mark.slow  # ~45 s of subprocess compiles; the smoke tier keeps test_one_device_is_the_trainer
 def test_two_devices_cli(tmp_path):
     """`--devices all|2` on two devices trains end to end and records the device count; a checkpointed run
     resumed (on 2 devices; another count is refused) continues as the uninterrupted one; the combinations it

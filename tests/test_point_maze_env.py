@@ -264,11 +264,14 @@ def test_identical_states_give_identical_observations(umaze):
         orig.goal = goal.copy()
         orig.point_env.set_state(qpos, np.zeros(2))
         obs0 = orig._get_obs(orig.point_env._get_obs()[0])
-        for name in obs0:
+        for name in obs0:  # positions copied from our state, zero velocity: exact
             np.testing.assert_array_equal(np.asarray(states.obs[name][k]), obs0[name].astype(np.float32))
         obs1, rew, term, trunc, info = orig.step(acts[k].astype(np.float64))
         err = max(err, max(float(np.abs(np.asarray(nxt.obs[name][k]) - obs1[name]).max()) for name in obs1))
-        assert float(nxt.reward[k]) == rew and float(nxt.info["is_success"][k]) == float(info["success"])
+        # 0/1 by the distance against 0.45, ours in float32 and the original's in float64: equal unless the
+        # distance lies within rounding (and the one step's error, STEP_TOL) of the threshold
+        if abs(float(np.linalg.norm(obs1["achieved_goal"] - obs1["desired_goal"])) - 0.45) > 10 * STEP_TOL:
+            assert float(nxt.reward[k]) == rew and float(nxt.info["is_success"][k]) == float(info["success"])
         assert float(nxt.terminated[k]) == float(term) == 0.0
     assert report("UMaze one step from identical states, max obs error", err, STEP_TOL)
 

@@ -1,4 +1,4 @@
-"""The risk-aware actor (`TQCConfig.risk_alpha`): validation, bit-identity of the default with the mean actor,
+"""The risk-aware actor (`TQCConfig.risk_alpha`): validation, the default as the mean actor's own program,
 and tiny trainings with risk_alpha = 0.25 in every loop mode (single Trainer, SeedTrainer, DataParallelTrainer
 on one device, host env), with HER on the goal toy env."""
 
@@ -10,10 +10,11 @@ import numpy as np
 import pytest
 
 import tiny
+from close import RUN, assert_close
 from tqc_jax.core import losses
 from tqc_jax.cli.main import EXIT_BAD_INPUT, train_main
 from tqc_jax.config import ConfigError, NormalizerConfig, TQCConfig, TrainConfig
-from tqc_jax.training.programs import Trainer
+from tqc_jax.training.programs import Trainer, flags
 
 AGENT = tiny.TQC
 
@@ -27,7 +28,15 @@ def leaves(tree):
     return [np.asarray(x) for x in jax.tree_util.tree_leaves(tree)]
 
 
+def program_text(trainer) -> str:
+    """The chunk program as JAX lowers it for the run's first carry (StableHLO, no source locations): equal
+    texts are one program, which XLA compiles to the same executable."""
+    carry = trainer.init()
+    return trainer.chunk_program.lower(carry, *flags(True, False), trainer.eval_keys(0)).as_text()
+
+
 def assert_bit_identical(a, b):
+    """Exact: only for two runs of one program (`program_text` equal) on the same inputs."""
     la, lb = leaves(a), leaves(b)
     assert len(la) == len(lb)
     for x, y in zip(la, lb):
@@ -77,14 +86,19 @@ def mean_actor_loss(alpha, log_prob, atoms, drop_per_critic=0):
 
 @pytest.mark.parametrize("actor_drop", [0, pytest.param(1, marks=pytest.mark.slow)])  # one in the smoke tier
 def test_risk_alpha_1_is_bit_identical_to_the_mean_actor(monkeypatch, actor_drop):
-    """Three chunks (100 HER updates) with risk_alpha = 1.0 give exactly the carry of the update with
-    `mean_actor_loss` patched in, and of a config that does not name risk_alpha at all."""
+    """risk_alpha = 1.0 adds nothing to the program: it lowers to the same program text as a config that does not
+    name risk_alpha at all, and as the update with `mean_actor_loss` patched in; so three chunks (100 HER
+    updates) of each give exactly the same carry (one program, the same inputs: exact float equality holds)."""
     c = cfg(1.0)
     c = c.replace(agent=dataclasses.replace(c.agent, actor_drop_per_critic=actor_drop))
-    new, m_new = run_chunks(Trainer(c))
+    trainer = Trainer(c)
+    text = program_text(trainer)
+    new, m_new = run_chunks(trainer)
     default = cfg()
     default = default.replace(agent=dataclasses.replace(default.agent, actor_drop_per_critic=actor_drop))
-    assert_bit_identical(new, run_chunks(Trainer(default))[0])
+    default_trainer = Trainer(default)
+    assert program_text(default_trainer) == text
+    assert_bit_identical(new, run_chunks(default_trainer)[0])
     import tqc_jax.agents.tqc.agent
 
     def patched(alpha, log_prob, atoms, drop_per_critic=0, truncation="sort", risk_alpha=1.0):
@@ -92,7 +106,9 @@ def test_risk_alpha_1_is_bit_identical_to_the_mean_actor(monkeypatch, actor_drop
         return mean_actor_loss(alpha, log_prob, atoms, drop_per_critic)
 
     monkeypatch.setattr(tqc_jax.agents.tqc.agent.losses, "actor_loss", patched)
-    old, m_old = run_chunks(Trainer(c))
+    patched_trainer = Trainer(c)
+    assert program_text(patched_trainer) == text
+    old, m_old = run_chunks(patched_trainer)
     assert_bit_identical(new, old)
     assert m_new == m_old and m_new["updates"] > 0
 
@@ -144,8 +160,8 @@ def test_risk_alpha_trains_data_parallel_one_device(mean_run):
     single, m_single = run_chunks(Trainer(cfg(0.25)))
     la, lb = leaves(single), leaves(carry)  # the data-parallel carry has a leading device axis on its keys
     assert len(la) == len(lb)
-    for x, y in zip(la, lb):
-        np.testing.assert_array_equal(x, y.reshape(x.shape))
+    for x, y in zip(la, lb):  # two programs (shard_map on one device, plain jit): close.RUN, integers exactly
+        assert_close(x, y.reshape(x.shape), **RUN)
     check_trained(single.agent, m_single, mean_run[0].agent)
 
 

@@ -11,6 +11,7 @@ import pytest
 
 import tiny
 import toy_envs
+from close import RUN, assert_metrics_close, assert_trees_close
 from envs import VectorEnv
 from tqc_jax.cli.main import EXIT_BAD_INPUT, train_main
 from tqc_jax.config import TrainConfig
@@ -40,8 +41,10 @@ def seed_run(trainer):
 
 
 def test_pure_init_equals_trainer_init(trainer):
+    # the jitted init against the same function run op by op: two programs (keys exactly, floats to a rounding
+    # of the initialisers' arithmetic)
     a, b = trainer.init(seed=4), trainer.loop.init(jax.random.PRNGKey(4))
-    assert all(np.array_equal(x, y) for x, y in zip(_leaves(a), _leaves(b)))
+    assert_trees_close(a, b, rtol=1e-6, atol=1e-7)
 
 
 def test_carry_has_a_leading_seed_axis(seed_run):
@@ -85,7 +88,8 @@ def test_each_seeds_evaluation_is_its_separate_rollout():
     """K = 2 seeds, 6 evaluation episodes on 4 rows (two rounds, the second half masked), success ending
     episodes early: every seed's in-program evaluation gives the metrics of `rollout_episodes` for its agent
     and its key eval_key(PRNGKey(seed), step). The vmapped program traces the env's step once (`CountingEnv`'s
-    counter: see tests/test_train_loop.py)."""
+    counter: see tests/test_train_loop.py). The vmapped chunk and the jitted `Loop.evaluate` are two programs:
+    their metrics agree to `close.RUN`."""
     env = toy_envs.PointGoalEnv(episode_length=9, terminate_on_success=True)
     cfg = CFG.replace(loop=tiny.loop_cfg(eval_every=100, num_eval_envs=6, seed=2))
     st = SeedTrainer(Trainer(cfg, env=env), 2)
@@ -103,13 +107,14 @@ def test_each_seeds_evaluation_is_its_separate_rollout():
         evaluated = [h for h in hist if "eval_return" in h]
         assert [h["env_steps"] for h in evaluated] == [100, 200, 300]
         for h in evaluated:
-            assert {k: h[k] for k in want[h["env_steps"], s]} == want[h["env_steps"], s], (s, h["env_steps"])
+            assert_metrics_close({k: h[k] for k in want[h["env_steps"], s]}, want[h["env_steps"], s], **RUN,
+                                 what=(s, h["env_steps"]))
             lengths.append(h["eval_length"])
     assert min(lengths) < 9, "episodes ended early: their later steps were masked out"
     carry, evs = st.evaluate(carry, 555)
     for i, (s, ev) in enumerate(zip(st.seeds, evs)):
         want_ev = reference(select_seed(carry.agent, i), eval_key(jax.random.PRNGKey(s), 555))
-        assert ev == {k: float(v) for k, v in want_ev.items()}
+        assert_metrics_close(ev, {k: float(v) for k, v in want_ev.items()}, **RUN)
 
     counting = SeedTrainer(Trainer(cfg.replace(env="counting"), env=toy_envs.CountingEnv()), 2)
     carry = counting.init()
@@ -142,7 +147,7 @@ def test_auto_reset_stays_a_branch_under_vmapped_seeds():
     assert "cond" in primitives((SEED_AXIS,))
     assert "cond" not in primitives(())  # the batched predicate: a select
     a, b = steps((SEED_AXIS,))(state, action), steps(())(state, action)
-    for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
+    for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):  # counts and count / 5: exact
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
     np.testing.assert_array_equal(np.asarray(a[1]).sum(axis=(0, 2)), [0, 0, 6, 0])  # all 6 ended at step 3 ...
     np.testing.assert_array_equal(np.asarray(a[0].env.obs)[..., 0], np.float32(1 / 5))  # ... and restarted

@@ -8,6 +8,7 @@ import pytest
 
 import tiny
 import toy_envs
+from close import RUN, assert_metrics_close
 from tqc_jax.config import BufferConfig
 from tqc_jax.training.loop import chunk_phase, eval_key
 from tqc_jax.training.programs import Trainer
@@ -58,7 +59,8 @@ def test_the_training_program_traces_the_physics_once():
     carry, history = program.train(carry)
     assert ["eval_return" in h for h in history] == [False, True, True]
     carry, [ev] = program.evaluate(carry, 1200)
-    assert ev == {k: history[-1][k] for k in ev}  # the same episodes as the run's final evaluation
+    # the same episodes as the run's final evaluation: one compiled program, the same agent and key, so exact
+    assert ev == {k: history[-1][k] for k in ev}
     assert toy_envs.TRACES == compiled
 
 
@@ -71,7 +73,9 @@ def test_in_program_evaluation_is_the_separate_rollout(num_eval_envs):
     """The evaluation inside the chunk's program gives the metrics of `rollout_episodes` (`Loop.evaluate`)
     for the agent the chunk leaves and the key `eval_key(PRNGKey(seed), step)`: 3 episodes on 4 rows (one round, a
     row masked out) and 10 (three rounds, the last one half masked). Episodes end at different steps
-    (success terminates them), so the masking after an episode's end is exercised too."""
+    (success terminates them), so the masking after an episode's end is exercised too. The chunk and the jitted
+    `Loop.evaluate` are two compiled programs of the same episodes: their metrics agree to `close.RUN` (a
+    success or an episode length that flipped would be off by 1/n, far outside it)."""
     trainer = Trainer(goal_cfg(num_eval_envs=num_eval_envs), env=toy_envs.PointGoalEnv(episode_length=9,
                                                                                       terminate_on_success=True))
     assert trainer.loop.eval_rounds == (1 if num_eval_envs == 3 else 3)
@@ -85,11 +89,13 @@ def test_in_program_evaluation_is_the_separate_rollout(num_eval_envs):
     evaluated = [h for h in history if "eval_return" in h]
     assert [h["env_steps"] for h in evaluated] == [100, 200, 300]
     for h in evaluated:
-        assert {k: h[k] for k in EVAL_KEYS} == want[h["env_steps"]], h["env_steps"]
-    # evaluation alone (training switched off): the same numbers, the carry given back unchanged
+        assert_metrics_close({k: h[k] for k in EVAL_KEYS}, want[h["env_steps"]], **RUN, what=h["env_steps"])
+    # evaluation alone (training switched off): the same numbers, the carry given back unchanged (exact: the
+    # program passes it through without arithmetic)
     before = jax.device_get(carry)
     carry, [ev] = trainer.evaluate(carry, 777)
-    assert ev == {k: float(v) for k, v in reference(carry.agent, eval_key(jax.random.PRNGKey(2), 777)).items()}
+    assert_metrics_close(ev, {k: float(v) for k, v in reference(carry.agent, eval_key(jax.random.PRNGKey(2), 777)).items()},
+                         **RUN)
     for a, b in zip(jax.tree_util.tree_leaves(before), jax.tree_util.tree_leaves(carry)):
         np.testing.assert_array_equal(a, np.asarray(b))
     assert min(h["eval_length"] for h in evaluated) < 9, "episodes ended early: their later steps were masked out"
@@ -102,7 +108,7 @@ def test_two_seeds_give_different_results_and_same_seed_repeats():
     for seed in (0, 0, 1):
         carry, _ = trainer.chunk(trainer.init(seed=seed))
         outs.append(jax.tree_util.tree_leaves(carry.agent.actor_params))
-    assert all(np.array_equal(a, b) for a, b in zip(outs[0], outs[1]))
+    assert all(np.array_equal(a, b) for a, b in zip(outs[0], outs[1]))  # one program, the same inputs: exact
     assert any(not np.allclose(a, b) for a, b in zip(outs[0], outs[2]))
 
 

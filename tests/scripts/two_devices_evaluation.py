@@ -11,6 +11,7 @@ import conftest  # noqa: F401 - registers the toy envs
 import jax
 
 import toy_envs
+from close import RUN, assert_metrics_close
 from tiny import goal_cfg
 from tqc_jax.training.loop import eval_key
 from tqc_jax.training.parallel import DataParallelTrainer
@@ -20,7 +21,7 @@ assert jax.device_count() == 2, jax.devices()
 
 # 3 episodes (one round, device 1's last row masked) and 6 (two rounds) on 2 rows per device, one seed and
 # 2 seeds x devices: each run's metrics are those of the separate rollout (`Loop.evaluate`) of its agent with
-# its key.
+# its key. The chunk and the jitted `Loop.evaluate` are two programs: the metrics agree to close.RUN.
 for n_eval, k in ((3, 1), (6, 1), (6, 2)):
     ecfg = goal_cfg(num_eval_envs=n_eval, eval_every=100, seed=1)
     et = DataParallelTrainer(ecfg, env=toy_envs.PointGoalEnv(episode_length=9, terminate_on_success=True),
@@ -41,11 +42,12 @@ for n_eval, k in ((3, 1), (6, 1), (6, 2)):
         evaluated = [h for h in hist if "eval_return" in h]
         assert [h["env_steps"] for h in evaluated] == [100, 200, 300]
         for h in evaluated:
-            assert {kk: h[kk] for kk in want[h["env_steps"], s]} == want[h["env_steps"], s], (n_eval, k, s, h)
+            assert_metrics_close({kk: h[kk] for kk in want[h["env_steps"], s]}, want[h["env_steps"], s], **RUN,
+                                 what=(n_eval, k, s, h["env_steps"]))
     ec, evs = et.evaluate(ec, 4321)
     for i, (s, ev) in enumerate(zip(et.seeds, evs)):
         got = reference(agent_of(ec.agent, i), eval_key(jax.random.PRNGKey(s), 4321))
-        assert ev == {kk: float(v) for kk, v in got.items()}
+        assert_metrics_close(ev, {kk: float(v) for kk, v in got.items()}, **RUN)
 # the data-parallel program traces the env's step once (see tests/test_train_loop.py)
 ct = DataParallelTrainer(goal_cfg(), env=toy_envs.CountingEnv())
 cc = ct.init()

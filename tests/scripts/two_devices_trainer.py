@@ -13,6 +13,7 @@ import numpy as np
 from jax.sharding import PartitionSpec as P
 
 import toy_envs
+from close import assert_trees_close
 from tiny import TQC, goal_cfg
 from tqc_jax.agents.common import Batch
 from tqc_jax.agents.td3 import DDPG
@@ -85,18 +86,19 @@ def check_layout(carry):
     for leaf in jax.tree_util.tree_leaves(carry.agent) + [carry.vec_step, carry.buffer.insert_count]:
         assert leaf.sharding.is_fully_replicated, leaf.sharding
         s = shards(leaf)
-        assert len(s) == 2 and np.array_equal(s[0], s[1])  # bit-identical on both devices
+        # bit-identical on both devices: one program on each, the all-reduce hands both the same sum, so exact
+        assert len(s) == 2 and np.array_equal(s[0], s[1])
     for k in (carry.key, carry.env.key):  # one key per device, different streams
         assert k.shape == (2, 2) and k.sharding.spec == P(AXIS)
         assert not np.array_equal(np.asarray(k)[0], np.asarray(k)[1])
 
 
 check_layout(carry)
-# device 0 starts from the single-device run's keys
+# device 0 starts from the single-device run's keys (integers: exact) and agent (the same initialisers in two
+# programs: to a rounding)
 single = Trainer(cfg, env=toy_envs.PointGoalEnv()).init()
 np.testing.assert_array_equal(np.asarray(carry.key)[0], np.asarray(single.key))
-for a, b in zip(jax.tree_util.tree_leaves(single.agent), jax.tree_util.tree_leaves(carry.agent)):
-    np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+assert_trees_close(single.agent, carry.agent, rtol=1e-6, atol=1e-7)
 
 carry, history = dp.train(carry)
 check_layout(carry)
