@@ -313,7 +313,10 @@ def test_half_run_dirs_are_refused_with_a_command_that_works(tmp_path, capsys):
     err = capsys.readouterr().err
     assert f"already holds a run's checkpoints (its config.json is gone" in err and f"pass --resume {d}" in err
     assert run_cli("--resume", str(d), "--total-steps", "300") == 0
-    assert "resume 1 at env step 200 (config.json, restored)" in capsys.readouterr().out
+    out, err = capsys.readouterr()
+    assert "resume 1 at env step 200 (config.json, restored)" in out
+    assert err == (f"warning: --resume {d}: no config.json; the run goes on with the settings of its newest checkpoint "
+                   "(env step 200), written to config.json again\n")
     assert json.loads((d / "config.json").read_text())["train"]["loop"]["total_steps"] == 300
     # config.json but no checkpoint (stopped before its first): --resume starts it again from step 0.
     shutil.rmtree(d / "checkpoints")
@@ -321,7 +324,8 @@ def test_half_run_dirs_are_refused_with_a_command_that_works(tmp_path, capsys):
     err = capsys.readouterr().err
     assert f"a run stopped before its first checkpoint; pass --resume {d} to start it again from env step 0" in err
     assert run_cli("--resume", str(d), "--total-steps", "100") == 0
-    assert "it has no checkpoint, so it starts again from env step 0" in capsys.readouterr().out
+    assert capsys.readouterr().err == (f"warning: --resume {d}: no checkpoint; the run starts again from env step 0 with "
+                                       "the settings of config.json; its logged rows go to metrics.discarded.jsonl\n")
     rows = [json.loads(line) for line in (d / "metrics.jsonl").read_text().splitlines()]
     assert [r["step"] for r in rows] == [100] and (d / "metrics.discarded.jsonl").is_file()
     # Neither: not a run; the new-run refusal does not point at --resume.
@@ -333,6 +337,99 @@ def test_half_run_dirs_are_refused_with_a_command_that_works(tmp_path, capsys):
     assert "holds other files (not a tqc-jax run); choose another --run-dir" in err and "--resume" not in err
     assert run_cli("--resume", str(other)) == 2
     assert "no config.json and no checkpoint there, so it is not a tqc-jax run directory" in capsys.readouterr().err
+
+
+# ------------------------------------------------- resumes that replace or restart say so (issue 37, item 6)
+def fake_run_dir(d: Path, config: str = None, steps=(), unfinished=()) -> Path:
+    """A run dir as a resume finds it, without training: config.json's text, finished checkpoint folders (the
+    three orbax items of `tqc_jax.run.checkpoint`) and unfinished ones (by name), one logged row."""
+    d.mkdir()
+    if config is not None:
+        (d / "config.json").write_text(config)
+    for s in steps:
+        for item in ("state", "manifest", "meta"):
+            (d / "checkpoints" / str(s) / item).mkdir(parents=True)
+    for name in unfinished:
+        (d / "checkpoints" / name / "state").mkdir(parents=True)
+        (d / "checkpoints" / name / "state" / "part").write_text("half")
+    (d / "metrics.jsonl").write_text('{"step": 100}\n')
+    return d
+
+
+def test_a_resume_sets_aside_what_it_passes_over_and_says_so_in_one_line(tmp_path):
+    from tqc_jax.run.salvage import set_aside_for_resume
+
+    good = json.dumps({"train": {}})
+    # A readable config.json and a finished checkpoint: nothing to say, nothing moved.
+    d = fake_run_dir(tmp_path / "ok", good, steps=[100, 200])
+    assert set_aside_for_resume(d, [d]) == [] and sorted(os.listdir(d / "checkpoints")) == ["100", "200"]
+    # Garbage: renamed beside the new config.json, which the run writes from the newest checkpoint's settings.
+    d = fake_run_dir(tmp_path / "garbage", "{not json", steps=[100, 200])
+    assert set_aside_for_resume(d, [d]) == [
+        f"--resume {d}: config.json is unreadable (JSONDecodeError: Expecting property name enclosed in double quotes: "
+        "line 1 column 2 (char 1)); the run goes on with the settings of its newest checkpoint (env step 200), written "
+        "to config.json again; kept as config.json.damaged-1"]
+    assert (d / "config.json.damaged-1").read_text() == "{not json" and not (d / "config.json").exists()
+    # A JSON list, with an earlier damaged copy already set aside: the next free name.
+    d = fake_run_dir(tmp_path / "list", "[1, 2]", steps=[100])
+    (d / "config.json.damaged-1").write_text("older")
+    assert set_aside_for_resume(d, [d]) == [
+        f"--resume {d}: config.json holds no run settings (a JSON list); the run goes on with the settings of its "
+        "newest checkpoint (env step 100), written to config.json again; kept as config.json.damaged-2"]
+    assert (d / "config.json.damaged-1").read_text() == "older" and (d / "config.json.damaged-2").read_text() == "[1, 2]"
+    # The newest resume's config.1.json damaged, config.json readable: the run goes on with config.json's settings.
+    d = fake_run_dir(tmp_path / "numbered", good, steps=[100])
+    (d / "config.1.json").write_text("7")
+    assert set_aside_for_resume(d, [d]) == [
+        f"--resume {d}: config.1.json holds no run settings (a JSON number); the run goes on with the settings of "
+        "config.json; kept as config.1.json.damaged-1"]
+    # Only an unfinished checkpoint (a killed or disk-full save): moved aside, the run starts again from step 0.
+    d = fake_run_dir(tmp_path / "tmp", good, unfinished=["200.orbax-checkpoint-tmp-1700000000"])
+    assert set_aside_for_resume(d, [d]) == [
+        f"--resume {d}: its only checkpoint, checkpoints/200.orbax-checkpoint-tmp-1700000000, is unfinished (a save "
+        "that was killed or ran out of disk space); the run starts again from env step 0 with the settings of "
+        "config.json; the unfinished checkpoint kept in checkpoints.unfinished-1/; its logged rows go to "
+        "metrics.discarded.jsonl"]
+    assert os.listdir(d / "checkpoints") == []
+    assert (d / "checkpoints.unfinished-1" / "200.orbax-checkpoint-tmp-1700000000" / "state" / "part").read_text() == "half"
+    # An unfinished checkpoint after finished ones: the run goes on from the newest finished one.
+    d = fake_run_dir(tmp_path / "later", good, steps=[100], unfinished=["200.orbax-checkpoint-tmp-1", "300"])
+    assert set_aside_for_resume(d, [d]) == [
+        f"--resume {d}: checkpoints/200.orbax-checkpoint-tmp-1, checkpoints/300 are unfinished (a save that was killed "
+        "or ran out of disk space); the run goes on from its newest finished checkpoint (env step 100); kept in "
+        "checkpoints.unfinished-1/"]
+    assert os.listdir(d / "checkpoints") == ["100"]
+    assert sorted(os.listdir(d / "checkpoints.unfinished-1")) == ["200.orbax-checkpoint-tmp-1", "300"]
+    # No checkpoint and nothing logged yet: the restart alone.
+    d = fake_run_dir(tmp_path / "none", good)
+    (d / "metrics.jsonl").write_text("")
+    assert set_aside_for_resume(d, [d]) == [
+        f"--resume {d}: no checkpoint; the run starts again from env step 0 with the settings of config.json"]
+
+
+@pytest.mark.parametrize("damage", ["garbage", "only_unfinished"])
+def test_resumes_that_go_on_or_restart_say_so_and_keep_the_old_files(damage, tmp_path, capsys):
+    """Through the CLI: a garbage config.json (the run goes on from the checkpoint's settings) and a run whose
+    only checkpoint is unfinished (it starts again from step 0; orbax's writer would have deleted it)."""
+    d = tmp_path / "run"
+    assert run_cli("--total-steps", "100", "--run-dir", str(d)) == 0
+    if damage == "garbage":
+        (d / "config.json").write_text("{not json")
+    else:
+        os.rename(d / "checkpoints" / "100", d / "checkpoints" / "100.orbax-checkpoint-tmp-1700000000")
+    capsys.readouterr()
+    assert run_cli("--resume", str(d), "--total-steps", "200") == 0
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and err[0].startswith(f"warning: --resume {d}: "), err
+    if damage == "garbage":
+        assert "the run goes on with the settings of its newest checkpoint (env step 100)" in err[0]
+        assert (d / "config.json.damaged-1").read_text() == "{not json"
+        assert json.loads((d / "config.json").read_text())["resumed"]["at_env_step"] == 100
+        assert checkpoints(d) == [100, 200]
+    else:
+        assert "the run starts again from env step 0" in err[0] and "checkpoints.unfinished-1/" in err[0]
+        assert (d / "checkpoints.unfinished-1" / "100.orbax-checkpoint-tmp-1700000000").is_dir()
+        assert checkpoints(d) == [200] and (d / "metrics.discarded.jsonl").is_file()
 
 
 # ------------------------------------------------------------------------ a run dir's file modes (item 5)

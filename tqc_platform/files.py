@@ -12,6 +12,8 @@ that `tempfile.mkstemp` / `tempfile.mkdtemp` give their temporary files:
   `save_png_atomic` writes a matplotlib figure through it, `save_gif_atomic` frames as an animated GIF;
 * `make_temp_dir`: a fresh temporary folder (to be renamed into place once filled, as `tqc_jax.run.policy`
   does), with the umask's folder mode;
+* `free_name`: the first unused ``NAME.<tag>-<n>`` beside a file or folder, where a damaged or unfinished one is
+  moved aside (kept, never overwritten or deleted);
 * `file_mode` / `dir_mode` / `current_umask`: the modes, with the umask read without changing it (changing it,
   even for an instant, would change it for every other thread of the process too).
 
@@ -121,5 +123,14 @@ def make_temp_dir(parent: PathLike, prefix: str) -> Path:
     return d
 
 
+def free_name(path: PathLike, tag: str) -> Path:
+    """The first of ``PATH.<tag>-1``, ``PATH.<tag>-2``, ... that does not exist (in `path`'s folder)."""
+    path = Path(path)
+    n = 1
+    while path.with_name(f"{path.name}.{tag}-{n}").exists():
+        n += 1
+    return path.with_name(f"{path.name}.{tag}-{n}")
+
+
 __all__ = ["current_umask", "file_mode", "dir_mode", "atomic_path", "atomic_write_bytes", "atomic_write_text",
-           "save_png_atomic", "save_gif_atomic", "make_temp_dir"]
+           "save_png_atomic", "save_gif_atomic", "make_temp_dir", "free_name"]

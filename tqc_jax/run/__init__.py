@@ -7,6 +7,7 @@
 * `logger`, `outputs`, `console`: metrics files and TensorBoard, the run directory's files, the console lines
   (whole-or-nothing writes with the umask's modes: `tqc_platform.files`);
 * `lock`: one writer per run directory (`RunLock`, a flock with the holder's pid and host);
+* `salvage`: what a resume finds damaged or missing (config files, unfinished checkpoints): set aside, said;
 * `policy`: exported policies (NumPy arrays, and a loader that needs only NumPy);
 * `stats`, `plots`: statistics over seeds and the figures.
 

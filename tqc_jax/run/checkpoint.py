@@ -61,6 +61,7 @@ if TYPE_CHECKING:  # importing the loop would pull in the env registry
 FORMAT_VERSION = 2
 READABLE_FORMATS = (1, 2)
 _STEP_DIR = re.compile(r"^\d+$")
+_UNFINISHED = re.compile(r"^\d+(\.orbax-checkpoint-tmp.*)?$")
 _ITEMS = ("state", "manifest", "meta")
 
 
@@ -134,6 +135,18 @@ def list_steps(directory) -> List[int]:
     if not d.is_dir():
         return []
     return sorted(int(p.name) for p in d.iterdir() if _is_finished_step_dir(p))
+
+
+def unfinished_checkpoints(directory) -> List[Path]:
+    """The step folders in `directory` that are not finished checkpoints, by name: ``<S>.orbax-checkpoint-tmp*``
+    (a save killed, or out of disk space, before its rename) and ``<S>`` folders without all our items. The
+    writer's manager would delete the first kind silently; a resume moves both aside first
+    (`tqc_jax.run.salvage`)."""
+    d = Path(directory)
+    if not d.is_dir():
+        return []
+    return sorted((p for p in d.iterdir() if p.is_dir() and _UNFINISHED.match(p.name) and not _is_finished_step_dir(p)),
+                  key=lambda p: p.name)
 
 
 def _manager_options(keep: int, writer: bool) -> "ocp.CheckpointManagerOptions":

@@ -57,6 +57,32 @@ def config_files(run_dir: Path) -> List[Path]:
     return first + [p for _, p in numbered]
 
 
+def read_config_file(path: Path) -> Tuple[Optional[Dict[str, Any]], Optional[str]]:
+    """(the settings a config file holds, None) or (None, what is wrong with it: unreadable, or no run
+    settings in it, e.g. a JSON list)."""
+    try:
+        stored = json.loads(Path(path).read_text())
+    except (OSError, ValueError) as e:
+        return None, f"{Path(path).name} is unreadable ({type(e).__name__}: {e})"
+    if isinstance(stored, dict) and isinstance(stored.get("train"), dict):
+        return stored, None
+    kinds = {list: "a JSON list", dict: 'an object without "train" settings', str: "a JSON string",
+             bool: "a JSON boolean", type(None): "null"}
+    return None, f"{Path(path).name} holds no run settings ({kinds.get(type(stored), 'a JSON number')})"
+
+
+def damaged_config_files(run_dir: Path) -> List[Tuple[Path, str]]:
+    """The config files a resume passes over, oldest first, each with what is wrong with it: those newer than
+    the newest readable one (every one when none is readable)."""
+    damaged = []
+    for path in reversed(config_files(run_dir)):
+        why = read_config_file(path)[1]
+        if why is None:
+            break
+        damaged.append((path, why))
+    return damaged[::-1]
+
+
 def stored_settings(run_dir: Path) -> Dict[str, Any]:
     """The settings a resume of `run_dir` continues from: its newest config file (config.json, or the newest
     config.<n>.json a resume wrote), else (none readable) its newest checkpoint's (`tqc_jax.run.checkpoint`
@@ -64,13 +90,10 @@ def stored_settings(run_dir: Path) -> Dict[str, Any]:
     run_dir = Path(run_dir)
     problem = None
     for path in reversed(config_files(run_dir)):
-        try:
-            stored = json.loads(path.read_text())
-            if isinstance(stored, dict) and isinstance(stored.get("train"), dict):
-                return stored
-            problem = f"{path.name} holds no run settings"
-        except (OSError, ValueError) as e:
-            problem = problem or f"{path.name} is unreadable ({type(e).__name__}: {e})"
+        stored, why = read_config_file(path)
+        if stored is not None:
+            return stored
+        problem = problem or why
     if has_checkpoints(run_dir):
         return settings_from_checkpoint(run_dir, problem)
     if problem:
@@ -185,5 +208,6 @@ def write_seed_summary(run_dir: Path, cfg: TrainConfig, program, histories, per_
     return summary
 
 
-__all__ = ["describe_device", "seed_dirs", "NoLogger", "run_settings", "config_files", "stored_settings",
+__all__ = ["describe_device", "seed_dirs", "NoLogger", "run_settings", "config_files", "read_config_file",
+           "damaged_config_files", "stored_settings",
            "settings_from_checkpoint", "changes", "resume_record", "open_loggers", "seed_summary", "write_seed_summary"]

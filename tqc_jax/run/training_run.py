@@ -19,7 +19,9 @@ than the run has done) raises `RunError`/`ConfigError`/`CheckpointError`/`Logger
 `tqc_platform.errors.InputError`) before anything is written; a NaN/Inf loss raises `NonFiniteError` after
 the last good checkpoint. Nothing already written is overwritten: a resumed run appends (see
 `tqc_jax.run.logger`) and writes its settings to config.<n>.json with what changed (`tqc_jax.run.outputs`), and
-the final evaluation of a stopped run joins the last chunk's row. A run dir has one writer: the run locks it
+the final evaluation of a stopped run joins the last chunk's row; a resume that passes over a damaged config
+file or an unfinished checkpoint, or has no finished checkpoint to go on from, keeps them beside the new files
+and says so in one line on stderr (`tqc_jax.run.salvage`). A run dir has one writer: the run locks it
 (`tqc_jax.run.lock`) after the checks and checks it again under the lock; another run's lock is one line naming
 its pid and host. A run whose directory (or config.json, checkpoints/) is deleted or replaced under it stops
 before its next write with one line (`LockError`), not "done".
@@ -48,7 +50,9 @@ from tqc_jax.run.console import Progress, start_lines, summary_line
 from tqc_jax.run.outputs import (describe_device, open_loggers, resume_record, run_settings, seed_summary,
                                   write_seed_summary)
 from tqc_jax.run.lock import RunLock
-from tqc_jax.run.spec import RunError, RunResult, RunSpec, check_resume, check_run_dir, prepare, shared_spec
+from tqc_jax.run.salvage import set_aside_for_resume
+from tqc_jax.run.spec import (RunError, RunResult, RunSpec, check_resume, check_run_dir, prepare, seed_dirs,
+                              shared_spec)
 from tqc_jax.run.stats import final_metrics, mean_std
 from tqc_platform import package_versions, startup
 
@@ -106,7 +110,9 @@ class TrainingRun:
     def lock_run_dir(self) -> Optional[RunLock]:
         """Process 0's lock of the run directory (`tqc_jax.run.lock`; the other processes of a multi-process run
         take none), and the directory's checks again under it: what another writer may have changed between
-        the first checks and the lock (a run that finished, a new run's files) is seen now."""
+        the first checks and the lock (a run that finished, a new run's files) is seen now. A resume then moves
+        its damaged config files and unfinished checkpoints aside (`tqc_jax.run.salvage`), one line on stderr
+        for each finding."""
         if not self.primary:
             return None
         lock = RunLock.take(self.run_dir)
@@ -114,6 +120,8 @@ class TrainingRun:
             check_run_dir(self.run_dir, self.spec.resume, locked=True)
             if self.spec.resume:
                 check_resume(self.run_dir, self.program, self.cfg.loop.total_steps)
+                for line in set_aside_for_resume(self.run_dir, seed_dirs(self.run_dir, self.program.seeds)):
+                    print(f"warning: {line}", file=sys.stderr, flush=True)  # one line per finding
         except BaseException:
             lock.release()
             raise
@@ -147,10 +155,8 @@ class TrainingRun:
         if resume_from:
             carry = distributed.agree(self.restore, "restoring the checkpoint")  # each process checks its shards
             self.say(f"resumed {self.run_dir} at env step {program.env_steps(carry):,}")
-        else:
+        else:  # a resume without a finished checkpoint starts again from env step 0 (said on stderr by `lock_run_dir`)
             carry = program.init()  # the run dir exists: `lock_run_dir` made it
-            if spec.resume:  # stopped before its first checkpoint: again from the start, with its settings
-                self.say(f"resumed {self.run_dir}: it has no checkpoint, so it starts again from env step 0")
         self.program = program = program.compile(carry)  # the compiled copy: what trains and evaluates
         times = program.compile_times
         if "chunk" in times:
