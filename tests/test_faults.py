@@ -265,6 +265,25 @@ def test_a_port_in_use_is_one_line_in_launch_local_and_distributed(tmp_path, cap
     assert not (tmp_path / "r").exists()
 
 
+@pytest.mark.parametrize("port", [70000, -1])
+def test_a_port_outside_0_65535_is_one_line_in_launch_local_and_distributed(port, tmp_path, capsys):
+    from tqc_jax.cli.main import EXIT_BAD_INPUT, train_main
+
+    assert preflight.port_problem(port) == f"port {port} is outside 0-65535 (a TCP port is 16 bits)"
+    assert preflight.port_problem(65535) in (None, "port 65535 is in use (another process listens on it)")
+    p = subprocess.run([sys.executable, str(ROOT / "scripts" / "launch_local.py"), "-n", "2", "--port", str(port),
+                        "--", sys.executable, "-c", "print('never')"], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2 and p.stdout == "", p
+    assert one_error_line(p.stderr) == (f"error: --port {port}: port {port} is outside 0-65535 (a TCP port is 16 bits); "
+                                        "choose another --port or leave it out (a free one is chosen)")
+    if port > 0:  # "host:-1" is not a number there: its own line
+        assert train_main(TINY + ["--run-dir", str(tmp_path / "r"), "--distributed", "--coordinator-address",
+                                  f"127.0.0.1:{port}", "--num-processes", "2", "--process-id", "0"]) == EXIT_BAD_INPUT
+        assert one_error_line(capsys.readouterr().err) == (f"error: --coordinator-address 127.0.0.1:{port}: port {port} "
+                                                           "is outside 0-65535 (a TCP port is 16 bits); choose another port")
+    assert not (tmp_path / "r").exists()
+
+
 @pytest.mark.parametrize("command,message", [
     (["no_such_program_here"], "no_such_program_here: command not found (not on PATH)"),
     ([str(ROOT / "README.md")], f"{ROOT / 'README.md'}: not an executable file"),

@@ -206,7 +206,10 @@ def first_unwritable(root, skip: Iterable[str] = ()) -> Optional[Path]:
 
 # ------------------------------------------------------------------------------------------------- ports
 def port_problem(port: int) -> Optional[str]:
-    """Why a server cannot listen on TCP `port` of every interface here (gRPC binds [::]:port), or None."""
+    """Why a server cannot listen on TCP `port` of every interface here (gRPC binds [::]:port), or None. A port
+    outside 0-65535 is named as such (`socket.bind` raises OverflowError for it, not an OSError)."""
+    if not 0 <= port <= 65535:
+        return f"port {port} is outside 0-65535 (a TCP port is 16 bits)"
     for family, address in ((socket.AF_INET6, ("::", port)), (socket.AF_INET, ("0.0.0.0", port))):
         try:
             s = socket.socket(family, socket.SOCK_STREAM)
