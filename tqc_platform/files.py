@@ -15,6 +15,8 @@ that `tempfile.mkstemp` / `tempfile.mkdtemp` give their temporary files:
   over the old ones, or a new folder filled under a hidden name and renamed into place;
 * `make_temp_dir`: a fresh temporary folder (to be renamed into place once filled, as `atomic_write_dir` does),
   with the umask's folder mode; `fsync_dir`: a folder's entries (its renames) flushed to disk;
+* `free_name`: the first unused ``NAME.<tag>-<n>`` beside a file or folder, where a damaged or unfinished one is
+  moved aside (kept, never overwritten or deleted);
 * `file_mode` / `dir_mode` / `current_umask`: the modes, with the umask read without changing it (changing it,
   even for an instant, would change it for every other thread of the process too).
 
@@ -183,5 +185,15 @@ def make_temp_dir(parent: PathLike, prefix: str) -> Path:
     return d
 
 
+def free_name(path: PathLike, tag: str) -> Path:
+    """The first of ``PATH.<tag>-1``, ``PATH.<tag>-2``, ... that does not exist (in `path`'s folder)."""
+    path = Path(path)
+    n = 1
+    while path.with_name(f"{path.name}.{tag}-{n}").exists():
+        n += 1
+    return path.with_name(f"{path.name}.{tag}-{n}")
+
+
 __all__ = ["current_umask", "file_mode", "dir_mode", "atomic_path", "atomic_write_bytes", "atomic_write_text",
-           "atomic_write_files", "atomic_write_dir", "fsync_dir", "save_png_atomic", "save_gif_atomic", "make_temp_dir"]
+           "atomic_write_files", "atomic_write_dir", "fsync_dir", "save_png_atomic", "save_gif_atomic", "make_temp_dir",
+           "free_name"]

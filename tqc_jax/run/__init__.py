@@ -9,6 +9,7 @@
 * `lock`: one writer per run directory (`RunLock`, a flock with the holder's pid and host);
 * `policy/`: exported policies: the export from a run's agent state (`export`), the loader that needs only NumPy
   (`numpy_policy`, one file that runs alone) and a loaded policy in Gymnasium or JAX (`running`);
+* `salvage`: what a resume finds damaged or missing (config files, unfinished checkpoints): set aside, said;
 * `stats`, `plots`: statistics over seeds and the figures.
 
 May import: `tqc_jax.training` and everything below it; never `tqc_jax.cli`, `tqc_jax.analysis` or the experiments.
