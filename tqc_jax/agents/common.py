@@ -144,6 +144,11 @@ class ActorCritic:
         values["keep"] = np.asarray(1.0 - cfg.tau, np.float32)
         return values
 
+    def check_hparam_settings(self, values) -> None:
+        """Raises `tqc_platform.errors.InputValueError` where the settings `values` (a list of `hparam_values`
+        pytrees, one per setting of one vmapped program) vary a value this agent cannot take as one; every value
+        can here."""
+
     def with_hparams(self, values: Mapping[str, Any]) -> "ActorCritic":
         """A copy of this agent that reads its `HPARAMS` from `values` (arrays, traced where they vary over
         vmapped runs; the keys of `hparam_values`), its optimisers rebuilt at those learning rates. Adam's state

@@ -22,17 +22,35 @@ The state must have these fields (the loop and the export read them):
 
 Everything else in the state is the agent's own; checkpoints store every array leaf by its path and
 check names, shapes, dtypes and the static fields (`tqc_jax.run.checkpoint`).
+
+Optional: Monte-Carlo returns of the agent's own training episodes (TQC's adaptive d). An agent whose
+``return_request()`` gives a `ReturnRequest` (not None) gets, after every vector step's insert and before its
+updates, the state-action pairs whose tracked returns finished at that step (`tqc_jax.training.returns`: the
+loop tracks them on device) through ``calibrate(state, finished, key, learning, env_steps)``, which returns the
+new value of the state's ``calibration`` field (what it learns from them; the loop sets it); ``learning``: the
+updates have started (after warm-up), ``env_steps``: the run's env steps after this vector step (all devices).
+Agents without ``return_request`` (or returning None) get nothing and the loop tracks nothing.
 """
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any, Dict, Optional, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, Dict, NamedTuple, Optional, Protocol, runtime_checkable
 
 if TYPE_CHECKING:  # this module is read without JAX (the registry and config import nothing heavy)
     import jax
 
     from tqc_jax.agents.common import Batch
     from tqc_jax.core.normalizer import RunningNorm
+
+
+class ReturnRequest(NamedTuple):
+    """What an agent asks the loop to track (see the module docstring): `pairs` state-action pairs in flight per
+    env, each finished after `horizon` rewards at most (its tail bootstrapped by the agent), discounted by `gamma`
+    (a number, or a traced value of a vmapped hyperparameter)."""
+
+    pairs: int
+    horizon: int
+    gamma: Any
 
 
 @runtime_checkable

@@ -97,6 +97,41 @@ def masked_mean(x: jax.Array, mask: jax.Array) -> jax.Array:
     return jnp.sum(jnp.where(mask, x, 0.0)) / (x.shape[0] * jnp.sum(mask)).astype(x.dtype)
 
 
+def soft_truncation_weights(n_critics: int, n_atoms: int, drop_per_critic) -> jax.Array:
+    """(C N,) float32 weights of the C N sorted pooled atoms for a fractional d (TQC's adaptive d,
+    `tqc_jax.agents.tqc.adaptive`): w_j = clip(C (N - d) - j, 0, 1). The C (N - d) smallest atoms keep weight 1,
+    the next one the fractional part, the rest 0: the number of atoms kept, sum(w) = C (N - d), moves linearly in
+    d. Where C d is an integer (so at every integer d) the weights are exactly 0 and 1, `truncation_mask` as
+    floats. `drop_per_critic` may be traced; it must lie in [0, N)."""
+    kept = n_critics * (n_atoms - jnp.asarray(drop_per_critic, jnp.float32))
+    return jnp.clip(kept - jnp.arange(n_critics * n_atoms, dtype=jnp.float32), 0.0, 1.0)
+
+
+def weighted_quantile_huber_loss(pred: jax.Array, target: jax.Array, weights: jax.Array,
+                                 kappa: float = 1.0) -> jax.Array:
+    """`quantile_huber_loss` with target atom j weighted by `weights[j]` (M,): the sum of weight * term over every
+    (batch, critic, quantile, target) quadruple divided by B C N sum(weights). With 0/1 weights (C d an integer in
+    `soft_truncation_weights`) this is `masked_quantile_huber_loss` with the mask `weights > 0`, bit for bit:
+    each term times 1.0 or 0.0 is the term or 0.0, summed in the same order, over the same count."""
+    if pred.ndim != 3 or target.ndim != 2 or pred.shape[0] != target.shape[0] or weights.shape != target.shape[-1:]:
+        raise ValueError(f"weighted_quantile_huber_loss wants pred (B, C, N), target (B, M) and weights (M,); got "
+                         f"{pred.shape}, {target.shape} and {weights.shape}")
+    target = jax.lax.stop_gradient(target)
+    weights = jax.lax.stop_gradient(weights).astype(pred.dtype)
+    tau = quantile_midpoints(pred.shape[-1], pred.dtype)
+    delta = target[:, None, None, :] - pred[:, :, :, None]  # (B, C, N, M)
+    weight = jnp.abs(tau[None, None, :, None] - (delta < 0).astype(pred.dtype))
+    terms = weight * huber(delta, kappa) * weights[None, None, None, :]
+    count = pred.shape[0] * pred.shape[1] * pred.shape[2] * jnp.sum(weights)
+    return jnp.sum(terms) / count
+
+
+def weighted_mean(x: jax.Array, weights: jax.Array) -> jax.Array:
+    """The mean of x (B, M) with entry j weighted by `weights[j]` (M,): sum(w x) / (B sum(w)). With 0/1 weights
+    and finite x this is `masked_mean` with the mask `weights > 0`, bit for bit."""
+    return jnp.sum(x * weights) / (x.shape[0] * jnp.sum(weights))
+
+
 def critic_target(
     reward: jax.Array,
     terminated: jax.Array,

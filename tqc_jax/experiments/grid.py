@@ -42,6 +42,9 @@ class GridConfig:
     """TQC d values (empty: the preset's)."""
     n_critics: Tuple[int, ...] = ()
     """TQC N_c values (empty: the preset's)."""
+    adaptive_drop: bool = False
+    """Every TQC cell with the adaptive d (`TQCConfig.adaptive_drop`, its other fields the defaults), starting from
+    the cell's d; labels end in "adaptive"."""
     tqc_grid: Literal["axes", "product"] = "axes"
     """axes: vary one TQC factor at a time around the preset; product: every combination."""
     order: Literal["main-first", "given"] = "main-first"
@@ -114,7 +117,7 @@ class Cell:
 
 
 def _tqc_label(a: TQCConfig) -> str:
-    return f"tqc N={a.n_quantiles} d={a.drop_per_critic} Nc={a.n_critics}"
+    return f"tqc N={a.n_quantiles} d={a.drop_per_critic} Nc={a.n_critics}" + (" adaptive" if a.adaptive_drop else "")
 
 
 def base_config(grid: GridConfig, base: Optional[TrainConfig] = None) -> TrainConfig:
@@ -132,6 +135,8 @@ def cells(grid: GridConfig, base: Optional[TrainConfig] = None) -> List[Cell]:
     """Every cell's TrainConfig, validated (an invalid combination raises ConfigError naming it)."""
     cfg = base_config(grid, base)
     tqc0 = cfg.agent if isinstance(cfg.agent, TQCConfig) else agent_config_for("tqc", cfg.agent)
+    if grid.adaptive_drop:
+        tqc0 = dataclasses.replace(tqc0, adaptive_drop=True)
     out: List[Cell] = []
     for algo in grid.algos:
         if algo != "tqc":

@@ -2,6 +2,8 @@
 
 * `loop`: the loop, once (`Loop`: `init`, `chunk`, evaluation inside the chunk), the one physics call per step;
 * `evaluation`: masked rollouts;
+* `returns`: Monte-Carlo returns of the training episodes' own state-action pairs, tracked on device for an agent
+  that asks for them (TQC's adaptive d);
 * `programs`: `Program`, `Trainer` (one run) and `SeedTrainer` (K vmapped seeds);
 * `parallel`: `DataParallelTrainer` (devices of one host, or of several processes);
 * `processes`: runs of several processes through `jax.distributed`;

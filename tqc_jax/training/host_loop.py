@@ -107,7 +107,7 @@ class HostTrainer(Program):
         key = jax.random.PRNGKey(self.seeds[0] if seed is None else seed)
         key, k_agent, _ = self.loop.split_init_key(key)
         return TrainCarry(agent=self.loop.init_agent(k_agent), env=None, buffer=jax.jit(self.loop.replay.init)(),
-                          key=key, vec_step=jnp.zeros((), jnp.int32))
+                          key=key, vec_step=jnp.zeros((), jnp.int32), returns=self.loop.init_returns())
 
     def evaluate(self, carry: TrainCarry, step: int):
         """Deterministic episodes on the host eval envs, seeded with seed + EVAL_KEY_OFFSET + step. Returns

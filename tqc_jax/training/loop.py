@@ -11,7 +11,9 @@ jittable functions of the carry:
   a single loop whose body runs the vectorised physics (`env.step`) and reset once each, on `num_envs`
   rows: the training iterations, then the evaluation episodes (see `chunk_phase` for the phases);
 * `act` / `learn` / `summarize`: the pieces of a training iteration, also used by the host-env path
-  (`tqc_jax.training.host_loop`), which steps a Gymnasium env on the host between them;
+  (`tqc_jax.training.host_loop`), which steps a Gymnasium env on the host between them; `learn` also feeds an
+  agent that asks for Monte-Carlo returns of its own episodes (`tqc_jax.agents.protocol.ReturnRequest`, TQC's
+  adaptive d) from the on-device tracker of `tqc_jax.training.returns` (`track_returns`, the carry's `returns`);
 * `evaluate(agent_state, key)`: the same evaluation as a separate rollout (`tqc_jax.training.evaluation`), the
   reference the in-program evaluation is tested against.
 
@@ -40,6 +42,7 @@ from tqc_jax.data.replay import ReplayBuffer, make_replay, uses_her
 from tqc_jax.agents import registry
 from tqc_jax.config import TrainConfig
 from tqc_jax.training.arguments import check_train_arguments
+from tqc_jax.training import returns as returns_lib
 from tqc_jax.training.evaluation import rollout_episodes
 from tqc_jax.core.normalizer import RunningNorm
 from tqc_jax.core.obs import flat_obs, flat_size
@@ -92,6 +95,9 @@ class TrainCarry(struct.PyTreeNode):
     buffer: rb.BufferState
     key: jax.Array
     vec_step: jax.Array  # () int32, vector env steps taken
+    # The Monte-Carlo return tracker (`tqc_jax.training.returns.ReturnTracker`, per env) where the agent asks for
+    # returns (`Loop.tracks_returns`), else None (no leaves).
+    returns: Optional[object] = None
 
 
 class EvalCarry(struct.PyTreeNode):
@@ -216,6 +222,10 @@ class Loop:
         self.eval_rounds = math.ceil(loop.num_eval_envs / loop.num_envs)
         self.eval_steps = 1 + self.eval_rounds * self.episode_length
         self.chunk_iterations = 1 + loop.steps_per_chunk + self.eval_steps  # see `chunk_phase`
+        # Monte-Carlo returns for an agent that asks for them (`tqc_jax.agents.protocol.ReturnRequest`).
+        request = getattr(self.agent, "return_request", lambda: None)()
+        self.tracks_returns = request is not None
+        self.return_pairs = request.pairs if self.tracks_returns else 0
 
     @property
     def plan(self) -> rb.BufferPlan:
@@ -245,7 +255,13 @@ class Loop:
         (`unreset_env`): the env's reset is compiled once, in the chunk's program, not here too."""
         key, k_agent, k_env = self.split_init_key(key)
         return TrainCarry(agent=self.init_agent(k_agent), env=self.unreset_env(k_env), buffer=self.replay.init(),
-                          key=key, vec_step=jnp.zeros((), jnp.int32))
+                          key=key, vec_step=jnp.zeros((), jnp.int32), returns=self.init_returns())
+
+    def init_returns(self):
+        """This shard's empty return tracker, or None where the agent asks for no returns."""
+        if not self.tracks_returns:
+            return None
+        return returns_lib.init(self.num_envs, self.return_pairs, self.obs_size, self.action_size)
 
     def unreset_env(self, key: jax.Array) -> VecState:
         """The vector env before its first reset: zeros shaped like its states, and the key `vec_env.reset`
@@ -264,7 +280,8 @@ class Loop:
         return jnp.where(carry.vec_step < self.learning_starts_vec, random_action, policy_action)
 
     def learn(self, carry: TrainCarry, tr, key: jax.Array, active=None) -> tuple[TrainCarry, dict]:
-        """Insert one vector step's transitions, update the normaliser, then G gradient updates (after warm-up).
+        """Insert one vector step's transitions, update the normaliser, step the Monte-Carlo return tracker where
+        the agent asks for returns (`track_returns`), then G gradient updates (after warm-up).
 
         `tr` is an `envs.Transition` (or anything with its fields). Returns the carry with the agent, buffer
         and step advanced (env and key untouched) and the per-step outputs `summarize` reduces. `active` (a
@@ -283,6 +300,10 @@ class Loop:
         if active is not None:
             norm = jax.tree_util.tree_map(lambda new, old: jnp.where(active, new, old), norm, carry.agent.obs_norm)
         agent = carry.agent.replace(obs_norm=norm)
+        updating = carry.vec_step + 1 >= self.learning_starts_vec
+        tracker = carry.returns
+        if self.tracks_returns:  # a key of its own (folded in): the default path's keys stay as they are
+            agent, tracker = self.track_returns(carry, agent, tr, jax.random.fold_in(key, 1), active, updating)
 
         def do_update(a):
             batches = self.replay.sample(buffer, k_sample, loop.grad_updates_per_step)
@@ -292,7 +313,6 @@ class Loop:
             zeros = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), self.agent.metric_shapes())
             return a, zeros
 
-        updating = carry.vec_step + 1 >= self.learning_starts_vec
         if active is not None:
             updating = updating & active
         agent, metrics = jax.lax.cond(updating, do_update, skip, agent)
@@ -306,7 +326,27 @@ class Loop:
             "reward": tr.reward,
         }
         step = carry.vec_step + (1 if active is None else jnp.asarray(active, jnp.int32))
-        return carry.replace(agent=agent, buffer=buffer, vec_step=step), out
+        return carry.replace(agent=agent, buffer=buffer, vec_step=step, returns=tracker), out
+
+    def track_returns(self, carry: TrainCarry, agent, tr, key: jax.Array, active, learning):
+        """The return tracker stepped by this vector step's transitions and the agent's `calibrate` given the
+        pairs that finished (`tqc_jax.training.returns`), before the updates: (agent, tracker). A branch taken
+        only where `active` (None: always), whose outputs are the tracker and the agent's small `calibration`
+        field alone (the agent is only read)."""
+        request = self.agent.return_request()  # this (possibly value-bound) agent's gamma
+        env_steps = (carry.vec_step + 1) * self.cfg.loop.num_envs  # after this vector step, all shards' envs
+
+        def run(tracker):
+            tracker, finished = returns_lib.observe(
+                tracker, flat_obs(tr.obs), tr.action, tr.reward, tr.terminated, tr.truncated, flat_obs(tr.next_obs),
+                tr.episode_length, request.gamma, request.horizon)
+            return self.agent.calibrate(agent, finished, key, learning, env_steps), tracker
+
+        if active is None:
+            calibration, tracker = run(carry.returns)
+        else:
+            calibration, tracker = jax.lax.cond(active, run, lambda t: (agent.calibration, t), carry.returns)
+        return agent.replace(calibration=calibration), tracker
 
     def chunk(self, carry: TrainCarry, do_train, do_eval, eval_key: jax.Array, seed_axis: Optional[str] = None):
         """One chunk: `steps_per_chunk` training iterations, then the evaluation of the agent they leave.

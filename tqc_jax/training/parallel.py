@@ -4,8 +4,9 @@
 (`tqc_jax.training.loop.Loop.chunk`, built for one device's share of the run with `axis_name="data"`) under
 `shard_map` on a 1-D mesh (axis "data") over the chosen devices:
 
-* **sharded along the env axis**: the vector env state (leading axis `num_envs`) and the replay buffer
-  (`[rows, num_envs, ...]`, axis 1). Device i owns envs `[i * E, (i + 1) * E)`, E = num_envs / n, and the
+* **sharded along the env axis**: the vector env state (leading axis `num_envs`), the replay buffer
+  (`[rows, num_envs, ...]`, axis 1) and the Monte-Carlo return tracker where the agent asks for one (leading axis
+  `num_envs`; `tqc_jax.training.returns`). Device i owns envs `[i * E, (i + 1) * E)`, E = num_envs / n, and the
   buffer entries those envs wrote; it samples its share `batch_size / n` of every batch from them (HER
   relabels within its own envs' episodes, which never cross devices).
 * **replicated**: the agent (params, target params, optimiser states, log-alpha, the observation
@@ -139,7 +140,7 @@ def carry_specs(batched: bool = False) -> TrainCarry:
     env_axis0, env_axis1, rep = P(*s, AXIS), P(*s, None, AXIS), P()
     buffer = ReplayBuffer.specs(per_entry=env_axis1, per_env=env_axis0, whole=rep)
     return TrainCarry(agent=rep, env=VecState(env=env_axis0, key=env_axis0), buffer=buffer, key=env_axis0,
-                      vec_step=rep)
+                      vec_step=rep, returns=env_axis0)
 
 
 def _is_spec(x) -> bool:
@@ -182,7 +183,7 @@ class DataParallelTrainer(Program):
             shard_map(local_chunk, self.mesh, (self.specs, P(), P(), P()), (self.specs, P(), P())),
             in_shardings=(self.shardings, rep, rep, rep), out_shardings=(self.shardings, rep, rep), donate_argnums=0)
         one = carry_specs(False)
-        self._local_init_fn = shard_map(self._local_init, self.mesh, (P(AXIS),), (one.env, one.buffer))
+        self._local_init_fn = shard_map(self._local_init, self.mesh, (P(AXIS),), (one.env, one.buffer, one.returns))
         init = jax.vmap(self._init_one, out_axes=seed_axes()) if self.batched else self._init_one
         self._init = jax.jit(init, out_shardings=self.shardings)
 
@@ -206,7 +207,8 @@ class DataParallelTrainer(Program):
 
     # ------------------------------------------------------------------------------------ init
     def _local_init(self, env_key):
-        return self.loop.unreset_env(env_key), self.loop.replay.init()  # the envs: reset by the first chunk
+        # The envs (reset by the first chunk), the buffer slice and the return tracker of this device's envs.
+        return self.loop.unreset_env(env_key), self.loop.replay.init(), self.loop.init_returns()
 
     def _init_one(self, key: jax.Array) -> TrainCarry:
         """The carry of the run started from `key`: the same keys as `Loop.init`; the agent replicated, env
@@ -214,9 +216,9 @@ class DataParallelTrainer(Program):
         per-device loop keys (`device_keys`)."""
         n = self.n_devices
         key, k_agent, k_env = self.loop.split_init_key(key)
-        env, buffer = self._local_init_fn(device_keys(k_env, n))
+        env, buffer, returns = self._local_init_fn(device_keys(k_env, n))
         return TrainCarry(agent=self.loop.init_agent(k_agent), env=env, buffer=buffer, key=device_keys(key, n),
-                          vec_step=jnp.zeros((), jnp.int32))
+                          vec_step=jnp.zeros((), jnp.int32), returns=returns)
 
     def init(self, seed: Optional[int] = None) -> TrainCarry:
         if seed is not None and not self.batched:

@@ -79,7 +79,7 @@ def flags(do_train: bool, do_eval: bool):
 
 def seed_axes() -> TrainCarry:
     """vmap axes of a seed-batched carry: 0 everywhere except the shared `vec_step` (None)."""
-    return TrainCarry(agent=0, env=0, buffer=0, key=0, vec_step=None)
+    return TrainCarry(agent=0, env=0, buffer=0, key=0, vec_step=None, returns=0)
 
 
 class Program:
@@ -245,6 +245,9 @@ class HParamTrainer(Program):
         self.seeds = seed_list(self.base_seed, num_seeds) * self.num_settings
         values = [loop.agent.hparam_values(a) for a in settings]
         check_nstep_gamma(loop.cfg, values)
+        check = getattr(loop.agent, "check_hparam_settings", None)  # an agent's own limits (TQC's adaptive d)
+        if check is not None:
+            check(values)
         self.hparams = {k: jnp.asarray(np.repeat(np.stack([v[k] for v in values]), num_seeds)) for k in values[0]}
         axes = seed_axes()
         self._init = jax.jit(jax.vmap(loop.init, out_axes=axes))

@@ -1,5 +1,6 @@
 """TQC in one folder: `config` (`TQCConfig`, JAX-free) and `agent` (`TQC`, `TQCState`: the networks it names,
-its truncated target, quantile loss and actor objective on `tqc_jax.agents.gaussian`'s update step).
+its truncated target, quantile loss and actor objective on `tqc_jax.agents.gaussian`'s update step) and
+`adaptive` (the adaptive d of `TQCConfig.adaptive_drop`: ACC's rule, its state and its update).
 
 Importing this package imports only the config; `from tqc_jax.agents.tqc import TQC` imports the agent (JAX).
 """
