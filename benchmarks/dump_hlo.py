@@ -25,7 +25,7 @@ warm-up compile so that the first value does not pay XLA's one-time start:
 The verdict per value ("unrolled?") compares the while loops before and after optimisation and looks for one
 whose trip count is the value. XLA flags: `XLA_EXTRA` (added to what this process would set: the CPU flag
 of `tqc_platform` where it applies, the dump flags) picks compiler levers; an unknown flag aborts XLA, so
-the GPU script checks each in a small process first (benchmarks/gpu_compile_g.sh).
+the GPU script checks each in a small process first (benchmarks/gpu/gpu_compile_g.sh).
 """
 
 from __future__ import annotations

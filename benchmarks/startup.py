@@ -17,7 +17,7 @@ The launches are interleaved (baseline, this, baseline, this, ...) after one dis
 median, min and max over ``--repeats``; the ratio this / baseline of the medians; and for this checkout the
 phases its own start line lists (`tqc_platform.startup`, medians). The baseline is ``git archive
 b8fc436`` unpacked into a temp dir unless ``--baseline DIR`` names one (a GPU call carries it: see
-benchmarks/gpu_startup.sh). JAX is never imported here (on a GPU this process would hold the card's memory).
+benchmarks/gpu/gpu_startup.sh). JAX is never imported here (on a GPU this process would hold the card's memory).
 Writes ``--out`` (JSON) and ``--out`` with ``.md`` (the table).
 """
 

@@ -20,7 +20,7 @@ Default points: N = 2048 and B = 4096 (the preset's) with G = 2, 8, 32, i.e. UTD
 knob that changes the update cost per collected transition with the physics unchanged (2048 envs), so the
 curve isolates it: G = 2 is a quarter of the preset's update work per vector step, G = 32 four times it.
 Six points fit one 10-minute device call only with compilation cached (`--compile-only` in parallel first,
-see benchmarks/gpu_sweep.sh) and ~50 s of training each; 0.95 success is not expected within that, so the
+see benchmarks/gpu/gpu_sweep.sh) and ~50 s of training each; 0.95 success is not expected within that, so the
 low threshold (0.5) and the final success carry the comparison (a longer call, or two, can run fewer points
 for longer with --minutes-per-point).
 """

@@ -23,7 +23,7 @@ commit in the same GPU call, unpack it into a git-ignored folder and carry it wi
 
 ``--table FILE`` prints the rows of a results file as a markdown table (settings, reached, env steps and
 seconds to the threshold, startup / compile / training seconds, final value, card, date, commit); a sweep of
-settings in one GPU call is benchmarks/gpu_sweep_tts.sh.
+settings in one GPU call is benchmarks/gpu/gpu_sweep_tts.sh.
 
 Each run appends one row to `--out` (a JSON list; default docs/results/gpu/time_to_solve.json):
 {env, threshold, reached, seconds_to_threshold, env_steps_to_threshold, compile_seconds, first_chunk_seconds,
@@ -56,7 +56,7 @@ POLL_S = 0.5
 
 
 def default_threshold(env: str) -> Optional[float]:
-    from campaign import THRESHOLDS
+    from tqc_jax.config.presets import SUCCESS_THRESHOLDS as THRESHOLDS
 
     return THRESHOLDS.get(env)
 
@@ -252,7 +252,7 @@ def main(argv: Optional[List[str]] = None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--env", default="FetchPush")
     p.add_argument("--threshold", type=float, default=None,
-                   help="main-metric threshold (default: the env's target in benchmarks/campaign.py THRESHOLDS)")
+                   help="main-metric threshold (default: the env's target in benchmarks/gpu/campaign.py THRESHOLDS)")
     p.add_argument("--max-minutes", type=float, default=4.5, help="give up after this long (counted from the start)")
     p.add_argument("--code", default=None, help="run this other checkout's scripts/train.py instead (see above)")
     p.add_argument("--run-dir", default=None, help="the run directory (default: a temporary one)")

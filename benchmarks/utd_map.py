@@ -2,7 +2,7 @@
 
     python benchmarks/utd_map.py --runs DIR [DIR ...] --out docs/results/experiments/utd_map [--steps 1000000]
 
-Each DIR holds cells named `<env>_utd<rate>_<algo>` (as `benchmarks/gpu_utd_map.sh` writes them): a run dir
+Each DIR holds cells named `<env>_utd<rate>_<algo>` (as `benchmarks/gpu/gpu_utd_map.sh` writes them): a run dir
 of K vmapped seeds (`seed_<s>/metrics.jsonl`, `summary.json`) and/or the run's log `<name>.log` (with the
 run's `<name>.summary.json` beside it, its last evaluation gets the seeds' spread). Per cell it
 reads the evaluation curve (env steps, seconds since the run started with compilation included, mean eval

@@ -307,7 +307,7 @@ def test_grid_out_dir_below_a_file_and_bad_flags(capsys, tmp_path):
 # ---------------------------------------------------------------------------------------- campaign
 @pytest.fixture(scope="module")
 def campaign():
-    spec = importlib.util.spec_from_file_location("campaign_under_test", ROOT / "benchmarks" / "campaign.py")
+    spec = importlib.util.spec_from_file_location("campaign_under_test", ROOT / "benchmarks" / "gpu" / "campaign.py")
     module = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = module  # its dataclasses look their module up
     try:

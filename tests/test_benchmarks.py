@@ -1,7 +1,7 @@
 """Smoke tests of the benchmark scripts: each runs end to end in a subprocess at tiny sizes, JSON checked.
 
 The scripts run on the toy envs (tests/run_with_toys.py registers them) or, for the Brax comparison, on Brax's
-inverted_pendulum; the GPU sizes are their defaults (benchmarks/gpu_*.sh)."""
+inverted_pendulum; the GPU sizes are their defaults (benchmarks/gpu/gpu_*.sh)."""
 
 import json
 import os
@@ -15,7 +15,8 @@ import pytest
 import tiny
 
 ROOT = Path(__file__).resolve().parents[1]
-BENCH = ROOT / "benchmarks"
+BENCH = ROOT / "benchmarks"  # the benchmarks a user runs
+HARNESS = BENCH / "gpu"  # the harness of 10-minute GPU calls (campaign.py, gpu_*.sh, QUEUE.md)
 TINY_AGENT = tiny.flags("--agent.actor-hidden", "--agent.critic-hidden", "--agent.n-quantiles")
 TINY_LOOP = [*tiny.flags("--loop.steps-per-chunk", "--loop.learning-starts", "--loop.num-eval-envs"),
              "--buffer.capacity", "2000"]
@@ -29,7 +30,7 @@ def env_vars():
 
 
 def run(script, *args, toys=True, timeout=900):  # timeout: only a guard against a hung script
-    cmd = [sys.executable] + ([str(ROOT / "tests" / "run_with_toys.py")] if toys else []) + [str(BENCH / script)]
+    cmd = [sys.executable] + ([str(ROOT / "tests" / "run_with_toys.py")] if toys else []) + [str(BENCH / script if (BENCH / script).exists() else HARNESS / script)]
     proc = subprocess.run(cmd + [str(a) for a in args], capture_output=True, text=True, timeout=timeout,
                           env=env_vars(), cwd=str(ROOT))
     assert proc.returncode == 0, f"{script} failed ({proc.returncode}):\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"
@@ -220,13 +221,14 @@ def test_brax_sac_compare_runs_brax_through_the_shim(tmp_path):
 
 
 def _import_bench(name):
-    sys.path.insert(0, str(BENCH))
+    folder = BENCH if (BENCH / f"{name}.py").exists() else HARNESS
+    sys.path.insert(0, str(folder))
     try:
         import importlib
 
         return importlib.import_module(name)
     finally:
-        sys.path.remove(str(BENCH))
+        sys.path.remove(str(folder))
 
 
 def test_brax_compare_shim_matches_the_pmap_layout():
@@ -311,7 +313,7 @@ def test_campaign_run_and_collect(tmp_path):
     collected = json.loads((tmp_path / "docs" / "campaign.json").read_text())
     assert collected["results"][0]["original_env"]["episodes"] == 2
     # Bad input is one line, exit 2, nothing started.
-    bad = subprocess.run([sys.executable, str(BENCH / "campaign.py"), "run", "--out", tmp_path / "o2",
+    bad = subprocess.run([sys.executable, str(HARNESS / "campaign.py"), "run", "--out", tmp_path / "o2",
                           "FetchPush:zero"], capture_output=True, text=True, env=env_vars())
     assert bad.returncode == 2 and bad.stderr.strip() == "error: task 'FetchPush:zero': the seed count 'zero' is not an integer"
 
@@ -349,7 +351,7 @@ def test_campaign_curves_from_metrics_files(tmp_path):
         == [0.90, 0.90, 0.95, None]
     # Bad input: one line, exit 2, nothing written.
     for spec, msg in ((str(push), "expected NAME=METRICS.jsonl"), (f"x={tmp_path / 'none.jsonl'}", "is not a file")):
-        bad = subprocess.run([sys.executable, str(BENCH / "campaign.py"), "curves", "--docs", str(tmp_path / "d2"), spec],
+        bad = subprocess.run([sys.executable, str(HARNESS / "campaign.py"), "curves", "--docs", str(tmp_path / "d2"), spec],
                              capture_output=True, text=True, env=env_vars())
         assert bad.returncode == 2 and msg in bad.stderr and len(bad.stderr.strip().splitlines()) == 1
     assert not (tmp_path / "d2").exists()
@@ -416,7 +418,7 @@ def test_campaign_archive_parts_carry_and_resume_unpack(tmp_path, monkeypatch):
 
 @pytest.mark.slow  # two campaign calls of a tiny PointMaze run (each compiles its programs)
 def test_campaign_continues_a_run_from_the_carried_archive(tmp_path):
-    # The queue's procedure for a task that needs several calls (benchmarks/QUEUE.md): call 1 with
+    # The queue's procedure for a task that needs several calls (benchmarks/gpu/QUEUE.md): call 1 with
     # --keep-checkpoints; `carry` the parts that came back into a folder; call 2 with --resume-from it and the same
     # task spec: the run continues from its checkpoint and its metrics go on from where call 1 stopped.
     maze = ("PointMaze_UMaze:2:--num-envs 8 --total-steps {} --loop.learning-starts 200 --loop.batch-size 32 "

@@ -1,4 +1,4 @@
-"""The library evaluators (tqc_jax/analysis/evaluation.py), which scripts/evaluate.py and benchmarks/campaign.py
+"""The library evaluators (tqc_jax/analysis/evaluation.py), which scripts/evaluate.py and benchmarks/gpu/campaign.py
 call: the original-env evaluation is `run_episode` repeated, and its statistics are the ones worked out here."""
 
 import math

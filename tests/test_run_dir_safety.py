@@ -482,11 +482,11 @@ def test_a_run_dirs_files_get_the_modes_of_the_users_umask(mask, tmp_path):
 
 
 def test_the_campaigns_figure_gets_the_umask_mode(tmp_path):
-    sys.path.insert(0, str(HERE.parent / "benchmarks"))
+    sys.path.insert(0, str(HERE.parent / "benchmarks" / "gpu"))
     try:
         import campaign
     finally:
-        sys.path.remove(str(HERE.parent / "benchmarks"))
+        sys.path.remove(str(HERE.parent / "benchmarks" / "gpu"))
     old = os.umask(0o022)
     try:
         path = campaign.plot([], tmp_path / "campaign.png")

@@ -1,5 +1,5 @@
 """Evaluating and looking into a trained agent: an exported policy evaluated in MJX or in the original env
-(`evaluation`, what `scripts/evaluate.py` and `benchmarks/campaign.py` run), the return distribution a TQC run
+(`evaluation`, what `scripts/evaluate.py` and `benchmarks/gpu/campaign.py` run), the return distribution a TQC run
 learned (`return_distribution`), the critic's overestimation against Monte-Carlo returns (`overestimation`),
 pictures of the episodes a Fetch policy fails in the original env beside MJX's from the same start
 (`failures`); and the tables generated from result files (`tables`: a registry of tables, each built from its

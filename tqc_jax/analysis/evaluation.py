@@ -1,5 +1,5 @@
 """Evaluating an exported policy (`tqc_jax.run.policy`), as `scripts/evaluate.py` (`tqc_jax.cli.evaluate`) and
-`benchmarks/campaign.py` both do:
+`benchmarks/gpu/campaign.py` both do:
 
 * `evaluate_mjx`: in our MJX env, the episodes in parallel batches on the device (one compiled function,
   `tqc_jax.training.evaluation.rollout_episodes`, the training loop's evaluation);

@@ -8,7 +8,7 @@ shown comes from that file (or, for the original-env success, from the task's `p
   `kind` is one of
   - ``"time_to_solve"``: a list of `benchmarks/time_to_solve.py` rows; the row with `env` == task and
     `git_rev` == `from.git_rev`: seconds from process start to the threshold, env steps, card, date;
-  - ``"campaign"``: a `benchmarks/campaign.py` campaign.json; the result named `from.name` (default the task):
+  - ``"campaign"``: a `benchmarks/gpu/campaign.py` campaign.json; the result named `from.name` (default the task):
     seeds that reached the threshold, the slowest reaching seed's seconds since launch, its env steps; the best
     evaluation when none reached it; the card from its `device`, the date from `started_at`;
   - ``"metrics_csv"``: one run's metrics.csv: the first evaluation at or above the threshold (`run_time`:

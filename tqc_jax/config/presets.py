@@ -153,4 +153,10 @@ def host_preset(gym_id: str) -> TrainConfig:
     return dataclasses.replace(HOST, env=gym_id)
 
 
-__all__ = ["PRESETS", "preset", "host_preset"]
+SUCCESS_THRESHOLDS = {"FetchReach": 0.99, "FetchPush": 0.95, "FetchPickAndPlace": 0.90, "FetchSlide": 0.80,
+                      "PointMaze_UMaze": 0.95, "PointMaze_Open": 0.95, "PointMaze_Medium": 0.95, "PointMaze_Large": 0.90}
+"""The eval success each goal task counts as solved at (docs/RESULTS.md's targets): what the campaigns' and the
+time-to-solve benchmarks' "reached" means."""
+
+
+__all__ = ["SUCCESS_THRESHOLDS", "PRESETS", "preset", "host_preset"]

@@ -4,14 +4,14 @@
 # preset (scripts/train.py, no persistent compilation cache, seed 0, MIN minutes on the run's clock, compilation
 # included), with XLA_FLAGS=--xla_gpu_autotune_level=L ("default": XLA_FLAGS unset, XLA's own level). Per level:
 # the compile seconds of the training chunk and of the evaluation (measured by the run), the first chunk's end,
-# the steady env steps/s of the chunks after it (benchmarks/campaign.py seed_result) and the last eval success.
+# the steady env steps/s of the chunks after it (benchmarks/gpu/campaign.py seed_result) and the last eval success.
 # Expected ~150 s per level at MIN=1.8 (imports and env build ~20 s, ~86 s to the first chunk, a few chunks, the
 # final evaluation); a level that would not finish before 570 s is skipped and says so.
 # Run from the repo root with .whl carried (bash ../shared/gpu/fetch-wheels.sh). Files back: gpu.txt,
 # autotune.log, autotune.json, autotune.md. CPU check: GPU_SETUP_NO_INSTALL=1 ENV_NAME=inverted_pendulum
 # TRAIN_ARGS="--total-steps 400" OUT=/tmp/x (the flag is accepted by the CPU backend and changes nothing there).
 set -uo pipefail
-source benchmarks/gpu_setup.sh
+source benchmarks/gpu/gpu_setup.sh
 T0=$(date +%s)
 LEVELS=${LEVELS:-default 0 2}
 MIN=${MIN:-1.8}
@@ -31,7 +31,7 @@ done
 python3 - "$OUT" $LEVELS <<'PY' 2>&1 | tee -a "$OUT/autotune.log"
 import json, sys
 from pathlib import Path
-sys.path.insert(0, "benchmarks")
+sys.path.insert(0, "benchmarks/gpu")
 from campaign import _rows, seed_result
 out, levels = Path(sys.argv[1]), sys.argv[2:]
 rows_out, md = [], ["| autotune level | compile: chunk / evaluation | first chunk done | steady env steps/s | env steps | last eval |",

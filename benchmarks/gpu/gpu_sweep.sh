@@ -6,7 +6,7 @@
 # (cache loads instead of compiles): expected ~9 min. Another list: POINTS="8192x4096x8 512x4096x8" bash ...
 # Files back: gpu.txt, sweep_fetch.json, sweep_fetch.png, sweep.log, phase1.log.
 set -uo pipefail
-GPU_SETUP_CACHE=1 source benchmarks/gpu_setup.sh
+GPU_SETUP_CACHE=1 source benchmarks/gpu/gpu_setup.sh
 T0=$(date +%s)
 ENVS=(FetchPush FetchPickAndPlace)
 read -r -a PTS <<< "${POINTS:-2048x4096x2 2048x4096x8 2048x4096x32}"

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # One device call: cells of the updates-per-env-step map (issue 34), each one 5-seed vmapped run of
 # scripts/train.py. Run from the repo root with .whl carried.
-# Usage: DEADLINE_S=570 bash benchmarks/gpu_utd_map.sh ENV:ALGO:UTD[:EXTRA ARGS] ...
+# Usage: DEADLINE_S=570 bash benchmarks/gpu/gpu_utd_map.sh ENV:ALGO:UTD[:EXTRA ARGS] ...
 # UTD is one of 0.008 0.03 0.125 0.5; each names one combination of the loop's settings (below: only the updates
 # per vector step change, at 128 envs and batch 1024), the same table as tqc_jax/experiments/utd.py.
 # Every cell gets --max-minutes from what is left of DEADLINE_S (seconds since the script started), so the
@@ -9,7 +9,7 @@
 # What comes back: gpu.txt and utd_runs.tgz (each cell's log, summary.json, metrics; no checkpoints).
 set -uo pipefail
 t0=$(date +%s)
-source benchmarks/gpu_setup.sh
+source benchmarks/gpu/gpu_setup.sh
 DEADLINE_S=${DEADLINE_S:-570}; STEPS=${STEPS:-1000000}; SEEDS=${SEEDS:-5}; MIN_LEFT_S=${MIN_LEFT_S:-100}
 R=/tmp/utd; mkdir -p "$R"
 # The device's copy of the tree may hold another .git than the commit sent: REVISION (set by the caller) wins.

@@ -3,7 +3,7 @@
 # puts them and the repo on PYTHONPATH, and records the card in $OUT/gpu.txt. Never sets XLA_FLAGS (jax 0.11
 # aborts on the CPU-only flag). With GPU_SETUP_CACHE=1 it also turns on a persistent XLA compilation cache.
 # GPU_SETUP_NO_INSTALL=1 skips the wheel install (the packages are importable already): a CPU check of a script
-# with tiny arguments, as benchmarks/QUEUE.md does it; gpu.txt then says that no card was there.
+# with tiny arguments, as benchmarks/gpu/QUEUE.md does it; gpu.txt then says that no card was there.
 OUT=${OUT:-/tmp/out}; mkdir -p "$OUT"
 if [ "${GPU_SETUP_NO_INSTALL:-0}" = 1 ]; then
   echo "GPU_SETUP_NO_INSTALL=1: no wheel install (CPU check)"

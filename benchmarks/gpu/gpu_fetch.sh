@@ -4,7 +4,7 @@
 # Phase 1 compiles each task's variants in parallel processes into a persistent XLA cache (timings thrown
 # away, 1 repeat); phase 2 times every task alone on the GPU, hitting the cache. Results: $OUT/fetch.json.
 set -uo pipefail
-GPU_SETUP_CACHE=1 source benchmarks/gpu_setup.sh
+GPU_SETUP_CACHE=1 source benchmarks/gpu/gpu_setup.sh
 T0=$(date +%s)
 (
   export XLA_PYTHON_CLIENT_MEM_FRACTION=0.2

@@ -11,7 +11,7 @@
 # e.g. GPU_SETUP_NO_INSTALL=1 ENV_NAME=inverted_pendulum THRESHOLD=0 TRAIN_ARGS="--total-steps 400" MIN=4 OUT=/tmp/x.
 set -uo pipefail
 T0=$(date +%s)  # the call's start: the wheel install counts against its 600 s
-source benchmarks/gpu_setup.sh
+source benchmarks/gpu/gpu_setup.sh
 MIN=${MIN:-4.4}
 ENV_NAME=${ENV_NAME:-FetchPush}
 THRESHOLD=${THRESHOLD:-0.95}

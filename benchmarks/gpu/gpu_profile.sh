@@ -8,7 +8,7 @@
 # TRACE=0 skips the jax.profiler trace of one FetchPush chunk + evaluation ($OUT/trace_FetchPush.tgz[.partNN]).
 # Files back: gpu.txt, profile.log, profile_<task>.json x3 (markdown table inside), phase1.tgz, trace parts.
 set -uo pipefail
-GPU_SETUP_CACHE=1 source benchmarks/gpu_setup.sh
+GPU_SETUP_CACHE=1 source benchmarks/gpu/gpu_setup.sh
 T0=$(date +%s)
 TASKS=(FetchPush FetchPickAndPlace FetchSlide)
 mkdir -p /tmp/prof

@@ -3,12 +3,12 @@
 # (tqc_jax/training/parallel.py) on Brax MJX ant, docs/BENCHMARKS.md "Several GPUs". Two runs of MIN minutes each (default
 # 3.5, compilation included): weak scaling (4096 envs and batch 4096 per GPU) and strong scaling (8192 envs,
 # batch 8192 in all), no evaluation; then env steps per second over each whole run. Run N=1 on a one-GPU machine
-# for the baseline. Run from the repo root with .whl carried. Usage: bash benchmarks/gpu_scaling.sh N
+# for the baseline. Run from the repo root with .whl carried. Usage: bash benchmarks/gpu/gpu_scaling.sh N
 # Files back: gpu.txt, topo.txt, scaling.log, scaling.json. CPU check of the plumbing:
-#   GPU_SETUP_NO_INSTALL=1 OUT=/tmp/x ENV_NAME=inverted_pendulum PER_GPU=4 STRONG=8 MIN=0.5 bash benchmarks/gpu_scaling.sh 1
+#   GPU_SETUP_NO_INSTALL=1 OUT=/tmp/x ENV_NAME=inverted_pendulum PER_GPU=4 STRONG=8 MIN=0.5 bash benchmarks/gpu/gpu_scaling.sh 1
 set -uo pipefail
-source benchmarks/gpu_setup.sh
-N=${1:?usage: bash benchmarks/gpu_scaling.sh N}
+source benchmarks/gpu/gpu_setup.sh
+N=${1:?usage: bash benchmarks/gpu/gpu_scaling.sh N}
 T0=$(date +%s)
 MIN=${MIN:-3.5}
 ENV_NAME=${ENV_NAME:-ant}

@@ -20,7 +20,7 @@
 #   --loop.batch-size 64 --loop.steps-per-chunk 10 --loop.num-eval-envs 16 --buffer.capacity 20000" OUT=/tmp/x
 set -uo pipefail
 T0=$(date +%s)
-source benchmarks/gpu_setup.sh
+source benchmarks/gpu/gpu_setup.sh
 ENV_NAME=${ENV_NAME:-FetchPush}
 VALUES=${VALUES:-8 16 32 64}
 FLAG=${FLAG:---loop.grad-updates-per-step}

@@ -1,9 +1,9 @@
 """A results campaign: as many training results as fit in one time-limited call, several runs sharing one card.
 
-    python benchmarks/campaign.py run --budget-s 540 --out $OUT FetchPush:3 FetchPickAndPlace:3 \\
+    python benchmarks/gpu/campaign.py run --budget-s 540 --out $OUT FetchPush:3 FetchPickAndPlace:3 \\
         "PointMaze_Medium:3:--total-steps 20000000"
-    python benchmarks/campaign.py collect --from DIR --docs docs/results/campaign [--original-episodes 1000]
-    python benchmarks/campaign.py curves --docs DIR FetchPush=path/to/metrics.jsonl ...
+    python benchmarks/gpu/campaign.py collect --from DIR --docs docs/results/campaign [--original-episodes 1000]
+    python benchmarks/gpu/campaign.py curves --docs DIR FetchPush=path/to/metrics.jsonl ...
 
 `run` starts every task ``ENV:K[:EXTRA ARGS]`` at once as its own `scripts/train.py --env ENV --num-seeds K`
 process (K vmapped seeds; K = 1 is an ordinary run with checkpoints), each with an equal share of the GPU
@@ -66,9 +66,9 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Dict, List, Optional
 
-ROOT = Path(__file__).resolve().parents[1]
-THRESHOLDS = {"FetchReach": 0.99, "FetchPush": 0.95, "FetchPickAndPlace": 0.90, "FetchSlide": 0.80,
-              "PointMaze_UMaze": 0.95, "PointMaze_Open": 0.95, "PointMaze_Medium": 0.95, "PointMaze_Large": 0.90}
+ROOT = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(ROOT))  # the checkout's packages, where it is not installed
+from tqc_jax.config.presets import SUCCESS_THRESHOLDS as THRESHOLDS  # noqa: E402
 MAX_OUT_FILES = 8
 MAX_OUT_BYTES = 64 * 1024 * 1024  # the device call's limit on the files back, together
 PART_BYTES = 15 * 1024 * 1024

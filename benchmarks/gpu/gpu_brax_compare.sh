@@ -5,7 +5,7 @@
 # x 70 s (+ up to one epoch or chunk and one evaluation past it) + set-up: expected ~8.5-9 min. Run from the repo root with .whl carried (bash ../shared/gpu/fetch-wheels.sh;
 # NO_ROBOTICS=1 is enough here). Files back: gpu.txt, brax_compare.json (markdown table inside), .md, .log.
 set -uo pipefail
-source benchmarks/gpu_setup.sh
+source benchmarks/gpu/gpu_setup.sh
 T0=$(date +%s)
 BUDGET=${BUDGET:-70}
 timeout 560 python3 benchmarks/brax_sac_compare.py --envs ant halfcheetah --num-envs 1024 --batch-size 4096 \

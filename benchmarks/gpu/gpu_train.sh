@@ -2,11 +2,11 @@
 # One device call: short TQC+HER training runs with the presets, for docs/RESULTS.md. Run from the repo root
 # with .whl carried: bash ../shared/gpu/fetch-wheels.sh gymnasium-robotics==1.4.2 pettingzoo==1.28.0
 # (the Fetch models are built from gymnasium-robotics's MJCF files; its __init__ imports pettingzoo).
-# Usage: bash benchmarks/gpu_train.sh "ENV:MINUTES[:EXTRA ARGS]" ...
+# Usage: bash benchmarks/gpu/gpu_train.sh "ENV:MINUTES[:EXTRA ARGS]" ...
 # A MuJoCo Playground env keeps its prefix ("playground:CheetahRun:8:--algo sac"; wheels: add playground==0.2.0
 # lxml to fetch-wheels.sh, docs/ENV_PLAYGROUND.md); its run dir and log are named playground_CheetahRun.
 set -uo pipefail
-source benchmarks/gpu_setup.sh
+source benchmarks/gpu/gpu_setup.sh
 mkdir -p /tmp/runs
 for spec in "$@"; do
   prefix=""

@@ -14,7 +14,7 @@
 # OUT=/tmp/x (with .baseline unpacked as above).
 set -uo pipefail
 T0=$(date +%s)
-source benchmarks/gpu_setup.sh
+source benchmarks/gpu/gpu_setup.sh
 ENV_NAME=${ENV_NAME:-FetchPush}
 REPEATS=${REPEATS:-3}
 if [ ! -f .baseline/scripts/train.py ]; then

@@ -6,7 +6,7 @@
 # (bash ../shared/gpu/fetch-wheels.sh). 12 compilations of ~20 s and a few seconds of timing each:
 # expected ~4-5 min. Files back: gpu.txt, update.json (markdown table inside), update.md, update.log.
 set -uo pipefail
-source benchmarks/gpu_setup.sh
+source benchmarks/gpu/gpu_setup.sh
 T0=$(date +%s)
 timeout 540 python3 benchmarks/bench_update.py --env FetchPush --batches 4096 1024 --updates 8 --repeats 5 \
   --out "$OUT/update.json" 2>&1 | grep -v -i warp | tee "$OUT/update.log"

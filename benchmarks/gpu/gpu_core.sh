@@ -6,7 +6,7 @@
 # into a persistent XLA cache (their timings are thrown away) and phase 2 times everything sequentially,
 # alone on the GPU, hitting the cache.
 set -uo pipefail
-GPU_SETUP_CACHE=1 source benchmarks/gpu_setup.sh
+GPU_SETUP_CACHE=1 source benchmarks/gpu/gpu_setup.sh
 cd benchmarks
 T0=$(date +%s)
 (

@@ -17,7 +17,7 @@
 #   SETTINGS="--num-envs 8 --total-steps 160 --loop.steps-per-chunk 10 --loop.eval-every 80 --loop.num-eval-envs 8 --loop.learning-starts 40 --loop.batch-size 32|--num-envs 8 --total-steps 160 --loop.steps-per-chunk 10 --loop.eval-every 80 --loop.num-eval-envs 8 --loop.learning-starts 40 --loop.batch-size 32 --loop.grad-updates-per-step 2"
 set -uo pipefail
 T0=$(date +%s)
-source benchmarks/gpu_setup.sh
+source benchmarks/gpu/gpu_setup.sh
 ENV_NAME=${ENV_NAME:-FetchPush}
 THRESHOLD=${THRESHOLD:-0.95}
 CAP_MIN=${CAP_MIN:-3.6}
