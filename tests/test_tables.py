@@ -114,7 +114,8 @@ def test_register_refuses_a_second_table_of_a_name_and_odd_names():
         register(table)
     with pytest.raises(TableError, match="a table name is letters, digits, '_', '.' or '-', got 'a b'"):
         register(Table("a b", "x.md", lambda root: [], lambda files: ""))
-    assert list(REGISTRY) == ["policies", "headline_goal", "headline_tqc_sac", "utd_map"]
+    assert list(REGISTRY) == ["policies", "headline_goal", "headline_tqc_sac", "utd_map", "time_to_solve",
+                              "brax_compare"]
 
 
 # ------------------------------------------------------------------------------------ a tree of its own

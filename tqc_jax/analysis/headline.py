@@ -77,8 +77,10 @@ def problems(root: Path) -> List[str]:
 
 
 def _link(path: str, target_dir: str = "") -> str:
-    """A link from the README (the repository root) to `path`."""
-    return f"[{Path(path).name}]({path})"
+    """A link to `path` (from the root) from a file in `target_dir` (default: the root, the README)."""
+    import os
+
+    return f"[{Path(path).name}]({os.path.relpath(path, target_dir) if target_dir else path})"
 
 
 def _card(device: str | None) -> str:
@@ -176,3 +178,26 @@ def included(path: str, link_from: str):
         return files[path].rstrip("\n") + f"\n\nGenerated from [{Path(path).name}]({rel}) (and its folder's files)."
 
     return sources, render
+
+
+TIME_TO_SOLVE_GLOB = "docs/results/gpu/*/time_to_solve*.json"
+
+
+def time_to_solve_sources(root: Path) -> List[str]:
+    """Every `benchmarks/time_to_solve.py` results file under docs/results/gpu/, in the order of their paths."""
+    return [p.relative_to(root).as_posix() for p in sorted(Path(root).glob(TIME_TO_SOLVE_GLOB))]
+
+
+def render_time_to_solve(files: Mapping[str, Any]) -> str:
+    """One row per time-to-solve run: seconds from process start to the threshold, compile included."""
+    lines = ["| env | threshold | commit | settings | card | date | seconds to threshold (from process start) | "
+             "env steps to it | chunk compile (s) | file |", "|---|---|---|---|---|---|---|---|---|---|"]
+    rows = [(path, r) for path, data in files.items() for r in data]
+    for path, r in sorted(rows, key=lambda x: (x[1]["date"], x[1]["git_rev"])):
+        when = f"**{r['seconds_to_threshold']:.1f}**" if r["reached"] else f"not reached (final {r['final_value']:.3f})"
+        steps = f"{r['env_steps_to_threshold']:,}" if r["reached"] else "-"
+        comp = f"{r['compile_seconds']:.1f}" if r.get("compile_seconds") else "-"
+        args = " ".join(r.get("train_args") or []) or "the preset"
+        lines.append(f"| {r['env']} | {r['threshold']} | `{r['git_rev']}` | `{args}` | {r['card'].replace('NVIDIA ', '')} | "
+                     f"{r['date'][:10]} | {when} | {steps} | {comp} | {_link(path, 'docs')} |")
+    return "\n".join(lines)
