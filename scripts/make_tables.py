@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 from typing import Tuple
 
+from tqc_jax.analysis import headline
 from tqc_jax.analysis.tables import REGISTRY, update
 from tqc_jax.cli.common import report_input_error, tyro_cli
 from tqc_platform.errors import InputError
@@ -35,7 +36,10 @@ def main(argv=None) -> int:
         if unknown:
             raise InputError(f"--tables {unknown[0]}: no such table (one of {', '.join(REGISTRY)})")
         chosen = [REGISTRY[t] for t in args.tables] if args.tables else None
-        changed = update(args.root, write=not args.check, tables=chosen)
+        changed = []
+        if not args.tables or "figure_headline" in args.tables:  # first: the figure's table cites its data
+            changed += headline.update_figure(args.root, write=not args.check)
+        changed += update(args.root, write=not args.check, tables=chosen)
     except InputError as e:
         return report_input_error(e)
     if args.check and changed:

@@ -74,3 +74,16 @@ def test_a_missing_file_or_kind_is_named(tmp_path):
     (tmp_path / headline.SPEC).write_text(json.dumps(spec))
     got = headline.problems(tmp_path)
     assert any("'guess'" in p for p in got) and any("r/nope.json" in p for p in got)
+
+
+def test_the_pictures_data_by_hand(tmp_path):
+    example(tmp_path)
+    put(tmp_path, headline.UTD_MAP, {"steps": 1000, "rows": [
+        {"env": "ant", "utd": 0.03, "ratio_at_steps": 0.5, "steps": 1020, "card": "H100"},
+        {"env": "hopper", "utd": 0.125, "ratio_at_steps": 1.3, "steps": 410, "card": "H200"},  # stopped early: left out
+        {"env": "ant", "utd": 0.5, "ratio_at_steps": None, "steps": 1020}]})
+    d = headline.figure_data(tmp_path)
+    assert d["tqc_over_sac"] == [{"env": "ant", "utd": 0.03, "ratio": 0.5, "card": "H100"}]
+    assert [(g["task"], g["seconds"]) for g in d["goal"]] == [("Push", 90.4), ("Pick", 250.0), ("Slide", None),
+                                                               ("Maze", 3.5)]
+    assert headline.update_figure(tmp_path, write=False) == [f"the headline picture's data in {headline.FIGURE_DATA}"]

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from tqc_jax.analysis import provenance
+from tqc_jax.analysis import headline, provenance
 from tqc_jax.analysis.tables import (REGISTRY, Table, TableError, block, build, cited_paths, markers,
                                      missing_citations, register, splice, update)
 
@@ -21,6 +21,7 @@ ROOT = Path(__file__).resolve().parent.parent
 def test_committed_tables_are_the_build_of_their_files():
     assert provenance.problems(ROOT) == []
     assert update(ROOT, write=False) == []  # run python scripts/make_tables.py
+    assert headline.update_figure(ROOT, write=False) == []  # the picture's data is its files' (the same command)
 
 
 @pytest.mark.parametrize("name", sorted(REGISTRY))
@@ -114,7 +115,8 @@ def test_register_refuses_a_second_table_of_a_name_and_odd_names():
         register(table)
     with pytest.raises(TableError, match="a table name is letters, digits, '_', '.' or '-', got 'a b'"):
         register(Table("a b", "x.md", lambda root: [], lambda files: ""))
-    assert list(REGISTRY) == ["policies", "headline_goal", "headline_tqc_sac", "utd_map", "time_to_solve",
+    assert list(REGISTRY) == ["policies", "headline_goal", "headline_tqc_sac", "utd_map", "figure_headline",
+                              "time_to_solve",
                               "brax_compare"]
 
 

@@ -160,8 +160,6 @@ def render_tqc_sac(files: Mapping[str, Any]) -> str:
     return "\n".join(lines)
 
 
-__all__ = ["SPEC", "KINDS", "goal_sources", "tqc_sac_sources", "problems", "read_goal", "render_goal",
-           "render_tqc_sac"]
 
 
 def included(path: str, link_from: str):
@@ -201,3 +199,93 @@ def render_time_to_solve(files: Mapping[str, Any]) -> str:
         lines.append(f"| {r['env']} | {r['threshold']} | `{r['git_rev']}` | `{args}` | {r['card'].replace('NVIDIA ', '')} | "
                      f"{r['date'][:10]} | {when} | {steps} | {comp} | {_link(path, 'docs')} |")
     return "\n".join(lines)
+
+
+FIGURE = "docs/results/headline.png"
+FIGURE_DATA = "docs/results/headline_figure.json"
+UTD_MAP = "docs/results/experiments/utd_map/utd_map.json"
+
+
+def figure_data(root: Path) -> Dict[str, Any]:
+    """What the README's picture plots, from the same files as its tables: per goal task the seconds to its
+    threshold (or the best success when not reached), and TQC/SAC at equal env steps per updates per env step."""
+    root = Path(root)
+    spec = _spec(root)
+    goal = []
+    for row in spec["goal"]:
+        src = root / row["from"]["file"]
+        data = src.read_text() if row["from"]["kind"] == "metrics_csv" else json.loads(src.read_text())
+        g = read_goal(row, data)
+        goal.append({"task": row["task"], "seconds": g["seconds"], "best": g["best"], "threshold": row["threshold"]})
+    m = json.loads((root / UTD_MAP).read_text()) if (root / UTD_MAP).exists() else {"rows": [], "steps": 0}
+    ratio = [{"env": r["env"], "utd": r["utd"], "ratio": r["ratio_at_steps"], "card": r.get("card")}
+             for r in m["rows"] if r.get("ratio_at_steps") is not None and r["steps"] >= m["steps"]]  # cells to 1M
+    return {"sources": [SPEC, UTD_MAP], "goal": goal, "tqc_over_sac": ratio}
+
+
+def draw_figure(data: Mapping[str, Any], path: Path) -> None:
+    """Two panels: seconds to each goal task's threshold (a task not reached: its best success, hatched), and
+    TQC / SAC eval return at equal env steps against updates per env step, a line per env. Written whole."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from tqc_platform.files import save_png_atomic
+
+    fig, (a, b) = plt.subplots(1, 2, figsize=(11, 3.6), dpi=100)
+    goal = data["goal"]
+    reached = [g for g in goal if g["seconds"] is not None]
+    a.barh([g["task"] for g in reached], [g["seconds"] for g in reached], color="tab:blue")
+    for g in reached:
+        a.text(g["seconds"], g["task"], f" {g['seconds']:.0f} s", va="center", fontsize=8)
+    for g in goal:
+        if g["seconds"] is None:
+            a.barh(g["task"], 0)
+            a.text(0, g["task"], f" not yet: best {g['best']:.2f} of {g['threshold']}", va="center", fontsize=8,
+                   color="tab:red")
+    a.invert_yaxis()
+    a.set_xlabel("seconds from launch to the success threshold, one GPU")
+    for env in sorted({r["env"] for r in data["tqc_over_sac"]}):
+        pts = sorted((r["utd"], r["ratio"]) for r in data["tqc_over_sac"] if r["env"] == env)
+        b.plot(*zip(*pts), "o-", label=env)
+    b.axhline(1.0, color="grey", lw=0.8)
+    b.set_xscale("log")
+    b.set_xlabel("updates per env step")
+    b.set_ylabel("TQC / SAC eval return, 1M env steps")
+    b.legend(fontsize=8)
+    fig.tight_layout()
+    save_png_atomic(fig, path)
+    plt.close(fig)
+
+
+def figure_sources(root: Path) -> List[str]:
+    return [FIGURE_DATA]
+
+
+def render_figure(files: Mapping[str, Any]) -> str:
+    return (f"![seconds to solve per goal task; TQC / SAC per updates per env step]({FIGURE})\n\n"
+            f"Drawn by `python scripts/make_tables.py` from [{Path(FIGURE_DATA).name}]({FIGURE_DATA}), "
+            "the numbers of the tables above.")
+
+
+def update_figure(root: Path, write: bool = True) -> List[str]:
+    """The picture's data computed afresh against the committed FIGURE_DATA: with `write`, a differing one (or a
+    missing picture) is written and drawn again. Returns one phrase when they differ (as `tables.update`)."""
+    root = Path(root)
+    data = figure_data(root)
+    path = root / FIGURE_DATA
+    old = json.loads(path.read_text()) if path.exists() else None
+    if old == data and (root / FIGURE).exists():
+        return []
+    if write:
+        from tqc_platform.files import atomic_write_text
+
+        atomic_write_text(path, json.dumps(data, indent=1) + "\n")
+        draw_figure(data, root / FIGURE)
+    return [f"the headline picture's data in {FIGURE_DATA}"]
+
+
+__all__ = ["SPEC", "KINDS", "goal_sources", "tqc_sac_sources", "problems", "read_goal", "render_goal",
+           "render_tqc_sac", "included", "time_to_solve_sources", "render_time_to_solve", "FIGURE", "FIGURE_DATA",
+           "figure_data", "draw_figure", "figure_sources", "render_figure", "update_figure"]

@@ -180,6 +180,7 @@ register(Table("policies", "policies/README.md", provenance.source_files, proven
 register(Table("headline_goal", "README.md", headline.goal_sources, headline.render_goal, headline.problems))
 register(Table("headline_tqc_sac", "README.md", headline.tqc_sac_sources, headline.render_tqc_sac, headline.problems))
 register(Table("utd_map", "docs/EXPERIMENTS.md", *headline.included("docs/results/experiments/utd_map/utd_map.md", "docs")))
+register(Table("figure_headline", "README.md", headline.figure_sources, headline.render_figure))
 register(Table("time_to_solve", "docs/BENCHMARKS.md", headline.time_to_solve_sources, headline.render_time_to_solve))
 register(Table("brax_compare", "docs/BENCHMARKS.md",
                *headline.included("docs/results/gpu/2026-12-21_h200/brax_compare_ant_165s.md", "docs")))
