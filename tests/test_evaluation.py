@@ -55,8 +55,15 @@ def test_a_video_is_written_or_the_reason_is_said(tmp_path, capsys):
     env = make_gym("PointMaze_UMaze")
     length = run_episode(env, policy, seed=3)["length"]
     env.close()
+    # Pillow's GIF writer merges identical consecutive frames into one of their summed duration (a ball at rest
+    # at the goal), so the episode's 1 + length frames show as the GIF's total duration at 25 fps (40 ms each).
     with Image.open(res["video"]) as gif:
-        assert gif.n_frames == 1 + length and gif.size == (64, 48)
+        assert gif.size == (64, 48) and 1 <= gif.n_frames <= 1 + length
+        total = 0
+        for i in range(gif.n_frames):
+            gif.seek(i)
+            total += gif.info["duration"]
+    assert total == 40 * (1 + length)
 
 
 def test_env_names_for_the_original_envs():
