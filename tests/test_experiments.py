@@ -224,22 +224,30 @@ def test_grid_cli_dry_run_and_bad_env(capsys):
 
 
 def test_grid_prints_its_gpu_time_estimate(capsys):
-    """The estimate from one run's measured env steps/s (tqc_jax/experiments/rates.py): ant's 5M env steps per run
-    round up to 5,017,600 (whole chunks of 100 vector steps x 1024 envs); TQC at 93,688 env steps/s on the H200, 5
-    seeds: 5 x 5,017,600 / 93,688 = 267.8 s = 4.5 min; SAC on the H100 has no rate."""
+    """The estimate from measured env steps/s at the cells' sizes (tqc_jax/experiments/rates.py): ant's 5M env steps
+    per run round up to 5,017,600 (whole chunks of 100 vector steps x 1024 envs), 5 seeds at the preset's sizes.
+    TQC on the H200: the 2026-12-22 grid's 5-seed cell, measured at 5,017,600 / (197.1 - 33.8) env steps/s per
+    run, so 163.3 s + its 33.8 s compile = 197.1 s = 3.3 min (compile 0.6 min). TQC on the H100: only one run's
+    111,394 env steps/s, so 5 x 5,017,600 / (1.40 x 111,394) = 160.9 s = 2.7 min, no compile measured. SAC on the
+    H200: 102.8 + 27.0 = 129.8 s = 2.2 min; on the H100 none. Totals: H100 2.7 min + 1 unmeasured, H200
+    197.1 + 129.8 = 326.9 s = 5.4 min."""
     from tqc_jax.experiments.grid import main
 
     assert main(["--env", "ant", "--algos", "tqc", "sac", "--num-seeds", "5", "--total-steps", "5000000",
                  "--dry-run"]) == 0
     out = capsys.readouterr().out
-    assert "  tqc N=25 d=2 Nc=3: 5 runs x 5,017,600 env steps: H100 3.8 min, H200 4.5 min" in out
-    assert "  sac: 5 runs x 5,017,600 env steps: H200 3.1 min" in out
-    assert "  total on H100: 3.8 min + 1 unmeasured program(s)" in out and "  total on H200: 7.6 min" in out
+    assert ("  tqc N=25 d=2 Nc=3: 5 runs x 5,017,600 env steps at 1024 envs, batch 4096, G 8: H100 2.7 min (one run's "
+            "rate x 1.40 for vmapped runs, compile not measured); H200 3.3 min (rate of 5 vmapped runs, compile 0.6 "
+            "min of it)") in out
+    assert ("  sac: 5 runs x 5,017,600 env steps at 1024 envs, batch 4096, G 8: H200 2.2 min (rate of 5 vmapped runs, "
+            "compile 0.5 min of it)") in out
+    assert "  total on H100: 2.7 min + 1 unmeasured program(s)" in out and "  total on H200: 5.4 min" in out
     assert main(["--env", "walker2d", "--algos", "tqc", "--drop-per-critic", "0", "1", "2", "3", "5", "--num-seeds",
                  "5", "--vmap-values", "--total-steps", "1000000", "--dry-run"]) == 0
     out = capsys.readouterr().out
     # main-first: the preset's d = 2 leads the group.
     assert ("  tqc N=25 d=2 Nc=3 | tqc N=25 d=0 Nc=3 | tqc N=25 d=1 Nc=3 | tqc N=25 d=3 Nc=3 | tqc N=25 d=5 Nc=3  "
             "(one vmapped program)") in out
-    assert "25 runs x 1,024,000 env steps: unmeasured (no rate for this task and algorithm)" in out
+    assert ("25 runs x 1,024,000 env steps at 1024 envs, batch 4096, G 8: unmeasured (no rate for this task and "
+            "algorithm at these sizes)") in out
     assert "  total on H200: unmeasured (1 program(s) without a rate)" in out

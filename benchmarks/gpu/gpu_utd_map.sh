@@ -16,7 +16,7 @@ R=/tmp/utd; mkdir -p "$R"
 if [ -n "${REVISION:-}" ]; then echo "$REVISION" > "$R/REVISION"; else git rev-parse --short HEAD > "$R/REVISION" 2> /dev/null || echo unknown > "$R/REVISION"; fi
 for cell in "$@"; do
   IFS=: read -r env algo utd extra <<< "$cell"
-  case "$utd" in
+  case "$utd" in  # the table of tqc_jax/experiments/utd.py (TABLE), read against this one by tests/test_utd.py
     0.008) g=1 ;;
     0.03) g=4 ;;
     0.125) g=16 ;;

@@ -11,6 +11,11 @@ OUT_DIR/cells/<label>/ (per-seed logs, exported policies, checkpoints); OUT_DIR 
 results.md (rewritten after every cell), curves.png, bias.png and a log line per evaluation on stdout.
 A grid continues where it stopped: finished cells are kept (never re-run), a cell stopped by `--max-minutes`
 resumes from its checkpoint, and a cell directory without checkpoint or summary is refused, not overwritten.
+
+`--utd 0.008 0.03 0.125 0.5` adds updates per env step as an axis: every cell above at each value's loop settings
+(`tqc_jax.experiments.utd`: 128 envs, batch 1024, 1 / 4 / 16 / 64 updates per vector step, the preset's
+learning_starts), value by value in the order given; labels, cell directories and results entries name the value
+(`tqc N=25 d=2 Nc=3 utd0.125`, cells/tqc_N=25_d=2_Nc=3_utd0.125/, "utd": 0.125).
 """
 
 from __future__ import annotations
@@ -27,6 +32,7 @@ from typing import Any, Callable, Dict, List, Literal, Optional, Sequence, Tuple
 from tqc_jax.agents import registry
 from tqc_jax.config import (CheckpointConfig, ConfigError, LogConfig, TQCConfig, TrainConfig,
                             agent_config_for)
+from tqc_jax.experiments import utd
 from tqc_platform.errors import InputError
 
 
@@ -56,6 +62,11 @@ class GridConfig:
     total_steps: Optional[int] = None
     """Env steps per run (default: the preset's)."""
     num_envs: Optional[int] = None
+    """Envs per seed (default: the preset's); not with `utd`, whose values set it."""
+    utd: Tuple[float, ...] = ()
+    """Updates per env step as an axis (empty: the preset's loop): each value one combination of num_envs, batch_size,
+    grad_updates_per_step and learning_starts from the table of `tqc_jax.experiments.utd` (0.008, 0.03, 0.125, 0.5);
+    every cell at every value, each value its own program."""
     eval_every: Optional[int] = None
     num_eval_envs: Optional[int] = None
     overestimation: bool = True
@@ -108,12 +119,18 @@ class GridConfig:
             raise ConfigError(f"GridConfig.order must be main-first or given, got {self.order!r}")
         if self.tqc_grid not in ("axes", "product"):
             raise ConfigError(f"GridConfig.tqc_grid must be axes or product, got {self.tqc_grid!r}")
+        utd.check(self.utd)
+        if self.utd and self.num_envs is not None:
+            raise ConfigError(f"--num-envs {self.num_envs} and --utd: each --utd value sets the envs per seed "
+                              "(tqc_jax/experiments/utd.py); leave out --num-envs")
 
 
 @dataclass(frozen=True)
 class Cell:
     label: str
     cfg: TrainConfig
+    utd: Optional[float] = None
+    """The cell's --utd value (None: the preset's loop)."""
 
 
 def _tqc_label(a: TQCConfig) -> str:
@@ -132,8 +149,20 @@ def base_config(grid: GridConfig, base: Optional[TrainConfig] = None) -> TrainCo
 
 
 def cells(grid: GridConfig, base: Optional[TrainConfig] = None) -> List[Cell]:
-    """Every cell's TrainConfig, validated (an invalid combination raises ConfigError naming it)."""
+    """Every cell's TrainConfig, validated (an invalid combination raises ConfigError naming it): the algorithm and
+    TQC cells (`algo_cells`), at each `utd` value in turn when there are any."""
     cfg = base_config(grid, base)
+    if not grid.utd:
+        return algo_cells(grid, cfg)
+    out: List[Cell] = []
+    for value in grid.utd:
+        at = dataclasses.replace(cfg, loop=utd.apply(cfg.loop, value))
+        out += [Cell(f"{c.label} {utd.label(value)}", c.cfg, value) for c in algo_cells(grid, at)]
+    return out
+
+
+def algo_cells(grid: GridConfig, cfg: TrainConfig) -> List[Cell]:
+    """The cells of `grid.algos` and the TQC factors around `cfg`, in the grid's order."""
     tqc0 = cfg.agent if isinstance(cfg.agent, TQCConfig) else agent_config_for("tqc", cfg.agent)
     if grid.adaptive_drop:
         tqc0 = dataclasses.replace(tqc0, adaptive_drop=True)
@@ -172,6 +201,9 @@ def cell_dir(grid: GridConfig, cell: Cell) -> Path:
     slug = re.sub(r"[^A-Za-z0-9_.=-]+", "_", cell.label).strip("_")
     return Path(grid.out_dir) / "cells" / slug
 
+
+LOOP_SETTINGS = ("num_envs", "batch_size", "grad_updates_per_step", "learning_starts")
+"""The loop settings a results entry records (those a --utd value sets)."""
 
 PROBE = "probe_"  # prefix of the bias probe's statistics in the cells' metric logs
 
@@ -360,11 +392,9 @@ def gpu_estimate(grid: GridConfig, todo: List[Cell]) -> List[str]:
         if state == "done":
             continue
         done = latest_checkpoint(cell_dir(grid, cell)) if state == "partial" else 0
-        loop = cell.cfg.loop
-        sizes = {"num_envs": loop.num_envs, "batch_size": loop.batch_size,
-                 "grad_updates_per_step": loop.grad_updates_per_step}
         out.append(rates.estimate(" | ".join(c.label for c in group), cell.cfg.env, cell.cfg.algo,
-                                  len(group) * grid.num_seeds, planned_env_steps(cell.cfg) - done, sizes))
+                                  len(group) * grid.num_seeds, planned_env_steps(cell.cfg) - done,
+                                  utd.sizes_of(cell.cfg.loop)))
     return rates.describe(out)
 
 
@@ -382,6 +412,7 @@ def cell_entry(cell: Cell, grid: GridConfig, histories, program, wall_time_s: fl
     curve = stats.seed_curves(histories, metric)
     entry: Dict[str, Any] = {
         "label": cell.label, "metric": metric, "algo": cell.cfg.algo, "agent": dataclasses.asdict(cell.cfg.agent),
+        "utd": cell.utd, "loop": {k: getattr(cell.cfg.loop, k) for k in LOOP_SETTINGS},
         "seeds": program.seeds, "env_steps": int(histories[0][-1]["env_steps"]) if histories[0] else 0,
         "wall_time_s": (histories[0][-1].get("wall_time") if histories[0] else None) or wall_time_s,
         "run_dir": str(cell_dir(grid, cell)),
@@ -558,6 +589,27 @@ def interrupted_line(grid: GridConfig) -> str:
     return line + "; the same command continues the grid"
 
 
+def print_dry_run(grid: GridConfig) -> None:
+    """`--dry-run`'s listing: the cells (a vmapped group on one line; a --utd cell with its loop sizes) and the GPU
+    time estimate."""
+    from tqc_jax.experiments.rates import sizes_text
+
+    todo = cells(grid)
+    loop = todo[0].cfg.loop
+    envs_per_seed = "the --utd values' envs" if grid.utd else f"{loop.num_envs} envs"
+    print(f"{len(todo)} cells x {grid.num_seeds} seeds (seeds {grid.seed}..{grid.seed + grid.num_seeds - 1}), "
+          f"{loop.total_steps:,} env steps each, {envs_per_seed} per seed:")
+    for group in value_groups(grid, todo):
+        line = " | ".join(c.label for c in group) + ("  (one vmapped program)" if len(group) > 1 else "")
+        if group[0].utd is not None:
+            at = group[0].cfg.loop
+            line += (f"  ({sizes_text(utd.sizes_of(at))}: {at.grad_updates_per_step}/{at.num_envs} updates per "
+                     f"env step, learning_starts {at.learning_starts:,})")
+        print("  " + line)
+    for line in gpu_estimate(grid, todo):
+        print(line)
+
+
 def main(argv: Optional[Sequence[str]] = None) -> int:
     """The grid's command line. Bad input (`tqc_platform.errors.InputError`) is one line and exit status 2, before
     anything is written; Ctrl-C is one line saying what the cells hold, exit status 130; anything else keeps its
@@ -578,15 +630,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         check_results(Path(grid.out_dir))
         check_cells(grid, cells(grid))  # every cell's config, validated, and its directory usable
         if grid.dry_run:
-            todo = cells(grid)
-            loop = todo[0].cfg.loop
-            print(f"{len(todo)} cells x {grid.num_seeds} seeds (seeds {grid.seed}..{grid.seed + grid.num_seeds - 1}), "
-                  f"{loop.total_steps:,} env steps each, {loop.num_envs} envs per seed:")
-            for group in value_groups(grid, todo):
-                print("  " + (" | ".join(c.label for c in group) + "  (one vmapped program)" if len(group) > 1
-                              else group[0].label))
-            for line in gpu_estimate(grid, todo):
-                print(line)
+            print_dry_run(grid)
             return 0
         run_grid(grid)
     except InputError as e:  # anything else is a bug: its traceback stays
