@@ -86,7 +86,7 @@ def split_train_args(argv: list[str]) -> tuple[list[str], list[str]]:
 
 
 CONFIG_FLAGS = ("--agent.", "--buffer.", "--her.", "--normalizer.", "--loop.", "--algo", "--num-envs", "--total-steps",
-                "--seed", "--episode-length")
+                "--seed", "--episode-length", "--physics")
 
 
 def flag_name(arg: str) -> str:

@@ -150,3 +150,13 @@ def test_the_vmap_gain_is_the_documented_measurement():
     assert lone.runs == 1 and lone.per_run == 93_688
     assert round(5 * 26_189 / lone.per_run, 2) == rates.VMAP_GAIN == 1.40
     assert "26,189" in (ROOT / "docs" / "EXPERIMENTS.md").read_text()
+
+
+def test_rates_are_per_physics():
+    # hopper at --utd 0.125 is measured with the default physics only: --physics cheap is unmeasured there.
+    sizes = utd.TABLE[0.125].sizes
+    assert rates.estimate("h", "hopper", "tqc", 5, 1_011_200, sizes).per_card["H200"] is not None
+    cheap = rates.estimate("h", "hopper", "tqc", 5, 1_011_200, sizes, physics="cheap")
+    assert cheap.per_card == {"H100": None, "H200": None}
+    assert ("  h: 5 runs x 1,011,200 env steps at 128 envs, batch 1024, G 16, physics cheap: unmeasured (no rate for "
+            "this task and algorithm at these sizes)") in rates.describe([cheap])

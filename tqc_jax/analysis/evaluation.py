@@ -78,16 +78,18 @@ def check_env_spaces(policy, env, env_name: str) -> None:
         raise EvalError(f"{where}: the env takes {int(env.action_size)} action(s), the policy gives {policy.action_size}")
 
 
-def evaluate_mjx(policy, env_name: str, episodes: int = 100, seed: int = 0, batch: int = 250) -> dict:
-    """`episodes` deterministic episodes of `policy` in our MJX env `env_name` (with its time limit), in batches
-    of at most `batch` envs; batch i starts from `fold_in(PRNGKey(seed), i)`."""
+def evaluate_mjx(policy, env_name: str, episodes: int = 100, seed: int = 0, batch: int = 250,
+                 physics: str = "default") -> dict:
+    """`episodes` deterministic episodes of `policy` in our MJX env `env_name` (with its time limit) under the solver
+    options `physics` (`TrainConfig.physics`), in batches of at most `batch` envs; batch i starts from
+    `fold_in(PRNGKey(seed), i)`."""
     import jax
 
     import envs
     from tqc_jax.run.policy import jax_policy
     from tqc_jax.training.evaluation import rollout_episodes
 
-    env = envs.TimeLimit(envs.make(env_name))
+    env = envs.TimeLimit(envs.make(env_name, **({} if physics == "default" else {"physics": physics})))
     check_env_spaces(policy, env, env_name)
     fn = jax_policy(policy)
 
@@ -97,7 +99,7 @@ def evaluate_mjx(policy, env_name: str, episodes: int = 100, seed: int = 0, batc
              for i in range(math.ceil(episodes / size))]
     ret, length, success = (np.concatenate([p[k] for p in parts])[:episodes] for k in ("return", "length", "success"))
     out = episode_stats(ret, length, success if env.is_goal_env else None)
-    out.update(backend="mjx", env=env_name, episodes=episodes, policy=str(policy.path))
+    out.update(backend="mjx", env=env_name, episodes=episodes, physics=physics, policy=str(policy.path))
     return out
 
 

@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import Literal, Optional
 
 from tqc_jax.analysis.evaluation import EvalError, check_env_spaces, env_name_for, evaluate_gym, evaluate_mjx, gym_id
+from tqc_jax.config import Physics
 from tqc_platform.errors import InputError
 
 @dataclass(frozen=True)
@@ -48,6 +49,10 @@ class EvalArgs:
     episodes: int = 100
     batch: int = 250
     """--backend mjx: episodes run in parallel batches of at most this many envs (one compiled function)."""
+    physics: Physics = "default"
+    """--backend mjx: the MJX solver options to evaluate under (`TrainConfig.physics`, docs/ENV_LOCOMOTION.md):
+    default (the task's own, whatever the policy was trained with), playground or cheap (hopper, walker2d and
+    halfcheetah only)."""
     seed: int = 0
     video: Optional[Path] = None
     """Write a video of the first episode(s) here (.mp4 needs imageio-ffmpeg; .gif always works)."""
@@ -118,6 +123,9 @@ def check_args(args: EvalArgs) -> None:
         if Path(args.failures).exists() and not Path(args.failures).is_dir():
             raise EvalError(f"--failures {args.failures}: exists and is not a folder")
         check_can_create(Path(args.failures) / "failures.json", "--failures", is_file=True)
+    if args.physics != "default" and (args.backend != "mjx" or args.failures or args.plot_distribution):
+        raise EvalError(f"--physics {args.physics} sets our MJX env's solver options: only for an evaluation with "
+                        "--backend mjx (not --backend gym, --failures or --plot-distribution)")
     if args.video is not None and args.backend == "gym":
         check_can_create(Path(args.video), "--video", is_file=True)
         if Path(args.video).suffix.lower() != ".gif" and importlib.util.find_spec("imageio") is None:
@@ -125,9 +133,13 @@ def check_args(args: EvalArgs) -> None:
                             "`pip install imageio imageio-ffmpeg` (or ask for a .gif)")
 
 
-def check_env_name(env_name: str, backend: str) -> None:
-    """The env exists for `backend` (the registry's error lists the valid names; `gym_id` those of gym)."""
+def check_env_name(env_name: str, backend: str, physics: str = "default") -> None:
+    """The env exists for `backend` (the registry's error lists the valid names; `gym_id` those of gym) and offers
+    `physics` (`envs.locomotion.check_physics`)."""
     import envs
+    from envs.locomotion import check_physics
+
+    check_physics(env_name, physics)
 
     if backend == "gym":
         gym_id(env_name)
@@ -159,18 +171,23 @@ def evaluate(args: EvalArgs) -> int:
     env_name = env_name_for(args.env or policy.config.get("env"), args.backend)
     if not env_name:
         raise EvalError("the policy does not name its env; pass --env")
-    check_env_name(env_name, args.backend)
+    check_env_name(env_name, args.backend, args.physics)
     if args.failures is not None:
         return _failures(args, policy, env_name)
     if args.backend == "mjx":
         if args.video is not None:
             print("note: videos are rendered with the original env (--backend gym); evaluating in MJX without one",
                   file=sys.stderr)
-        res = evaluate_mjx(policy, env_name, args.episodes, args.seed, args.batch)
+        trained = (policy.config.get("train_config") or {}).get("physics", "default")
+        if trained != args.physics:
+            print(f"note: the policy was trained with --physics {trained}; evaluating with --physics {args.physics}",
+                  file=sys.stderr)
+        res = evaluate_mjx(policy, env_name, args.episodes, args.seed, args.batch, args.physics)
     else:
         res = evaluate_gym(policy, env_name, args.episodes, args.seed, args.video, args.video_episodes,
                            args.width or 480, args.height or 360)
-    line = f"{res['env']} ({res['backend']}), {res['episodes']} episodes: return {res['return_mean']:.2f} ± {res['return_std']:.2f}"
+    physics = f", physics {res['physics']}" if res.get("physics", "default") != "default" else ""
+    line = f"{res['env']} ({res['backend']}{physics}), {res['episodes']} episodes: return {res['return_mean']:.2f} ± {res['return_std']:.2f}"
     if "success_rate" in res:
         line += f", success {res['success_rate']:.3f} ± {res['success_stderr']:.3f}"
     print(line)

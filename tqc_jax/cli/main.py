@@ -26,6 +26,7 @@ from tqc_jax.config import (
     LogConfig,
     LoopConfig,
     NormalizerConfig,
+    Physics,
     TQCConfig,
     TrainConfig,
     agent_config_for,
@@ -67,6 +68,12 @@ class TrainArgs(Generic[A]):
     (CPU simulator) with the same device-side update, buffer and HER. --env is then ignored."""
     episode_length: Optional[int] = None
     """Time limit override; None uses the env's own."""
+    physics: Physics = "default"
+    """MJX solver options of hopper, walker2d and halfcheetah (docs/ENV_LOCOMOTION.md; the timestep and frames per
+    env step never change): default (Brax's: Newton, 4 iterations, 50 line-search iterations, Euler damping on),
+    playground (MuJoCo Playground's per-task values, Euler damping off: hopper 4 iterations / 10 line-search,
+    walker2d 2 / 5, halfcheetah 4 / 8) or cheap (Brax's ant choice: 1 iteration, 4 line-search, Euler damping off).
+    Other envs: default only."""
     num_seeds: int = 1
     """Train this many seeds (--seed, --seed + 1, ...) at once, vmapped in one jitted program
     (tqc_jax/training/programs.py); RUN_DIR then holds seed_<s>/ per seed plus metrics.csv (with a seed column),
@@ -107,8 +114,8 @@ class TrainArgs(Generic[A]):
 
     @classmethod
     def from_config(cls, cfg: TrainConfig, **kw) -> "TrainArgs":
-        return cls(env=cfg.env, algo=cfg.algo, episode_length=cfg.episode_length, agent=cfg.agent, buffer=cfg.buffer, her=cfg.her,
-                   normalizer=cfg.normalizer, loop=cfg.loop, **kw)
+        return cls(env=cfg.env, algo=cfg.algo, episode_length=cfg.episode_length, physics=cfg.physics, agent=cfg.agent,
+                   buffer=cfg.buffer, her=cfg.her, normalizer=cfg.normalizer, loop=cfg.loop, **kw)
 
     @property
     def config(self) -> TrainConfig:
@@ -117,7 +124,7 @@ class TrainArgs(Generic[A]):
                    if v is not None}
         loop = dataclasses.replace(self.loop, **changes) if changes else self.loop
         return TrainConfig(env=self.env, algo=self.algo, agent=self.agent, buffer=self.buffer, her=self.her, normalizer=self.normalizer,
-                           loop=loop, episode_length=self.episode_length)
+                           loop=loop, episode_length=self.episode_length, physics=self.physics)
 
 
 def train_args_type(agent_type: type) -> type:
@@ -228,6 +235,23 @@ def _stored_config(run_dir: Path):
         raise CLIError(f"--resume {run_dir}: its stored config is unreadable ({type(e).__name__}: {e})") from e
 
 
+def with_checked_env(args: TrainArgs, resume: bool) -> TrainArgs:
+    """`args` with --host-env as its env; an unknown --env is the registry's one line (it lists the valid names), a
+    --physics the env does not offer one line too (`envs.locomotion.check_physics`)."""
+    import envs
+    from envs.locomotion import check_physics
+
+    if args.host_env:
+        args = dataclasses.replace(args, env=args.host_env)
+    elif args.env not in envs.list_envs() and not (resume and "-v" in args.env):
+        envs.make(args.env)  # raises the registry's error, which lists the valid names
+    if args.physics != "default":
+        if args.host_env:
+            raise CLIError(f"--physics {args.physics} sets MJX solver options; not with --host-env (Gymnasium's simulator)")
+        check_physics(args.env, args.physics)
+    return args
+
+
 def parse_train_args(argv: Sequence[str]) -> TrainArgs:
     from tqc_jax.config import presets
 
@@ -249,13 +273,7 @@ def parse_train_args(argv: Sequence[str]) -> TrainArgs:
         raise CLIError(f"--algo {peek.algo} does not match the resumed run's algo {cfg.algo!r}")
     check_agent_flags(argv, cfg.algo)
     arg_type = train_args_type(algo_config_class(cfg.algo))
-    args = tyro_cli(arg_type, argv, "tqc-train", default=arg_type.from_config(cfg))
-    import envs
-
-    if args.host_env:
-        args = dataclasses.replace(args, env=args.host_env)
-    elif args.env not in envs.list_envs() and not (peek.resume and "-v" in args.env):
-        envs.make(args.env)  # raises the registry's error, which lists the valid names
+    args = with_checked_env(tyro_cli(arg_type, argv, "tqc-train", default=arg_type.from_config(cfg)), bool(peek.resume))
     args.config  # noqa: B018 - validates the shortcuts now
     if args.max_minutes is not None and not args.max_minutes > 0:
         raise CLIError(f"--max-minutes must be positive, got {args.max_minutes}")

@@ -20,6 +20,7 @@ from tqc_jax.config.schema import (
     LogConfig,
     LoopConfig,
     NormalizerConfig,
+    Physics,
     TrainConfig,
     agent_config_for,
     algo_config_class,
@@ -30,6 +31,6 @@ from tqc_jax.config.schema import (
 __all__ = [
     "MAX_SEED", "AgentCommon", "BufferConfig", "CheckpointConfig", "ConfigError", "DDPGConfig",
     "DeterministicActorCommon", "GaussianActorCommon", "HerConfig", "LogConfig", "LoopConfig", "NormalizerConfig",
-    "SACConfig", "TD3Config", "TQCConfig", "TrainConfig", "agent_config_for", "algo_config_class", "from_dict",
+    "Physics", "SACConfig", "TD3Config", "TQCConfig", "TrainConfig", "agent_config_for", "algo_config_class", "from_dict",
     "to_dict",
 ]

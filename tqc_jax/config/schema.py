@@ -11,11 +11,14 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
-from typing import Literal, Optional
+from typing import Literal, Optional, get_args
 
 from tqc_jax.agents import registry
 from tqc_jax.agents.config_base import AgentCommon, ConfigError, in_range, nonneg_int, positive_float, positive_int
 from tqc_jax.agents.tqc.config import TQCConfig
+
+Physics = Literal["default", "playground", "cheap"]
+"""The MJX solver options of hopper, walker2d and halfcheetah (`envs.locomotion.PHYSICS`, which a test holds equal)."""
 
 MAX_SEED = 2**32 - 1
 """The largest seed: jax's PRNGKey keeps only a seed's low 32 bits (without jax_enable_x64), so seeds s and
@@ -170,10 +173,18 @@ class TrainConfig:
     loop: LoopConfig = field(default_factory=LoopConfig)
     episode_length: Optional[int] = None
     """Time limit override; None uses the env's own."""
+    physics: Physics = "default"
+    """MJX solver options of hopper, walker2d and halfcheetah (envs/locomotion.py, docs/ENV_LOCOMOTION.md); the
+    timestep and frames per env step never change. default: Brax's (Newton, 4 iterations, 50 line-search iterations,
+    Euler damping on); playground: MuJoCo Playground's per-task values, Euler damping off (hopper 4 iterations and 10
+    line-search, walker2d 2 and 5, halfcheetah 4 and 8); cheap: Brax's ant choice (1 iteration, 4 line-search, Euler
+    damping off). Other envs: default only."""
 
     def __post_init__(self):
         if self.episode_length is not None:
             positive_int(self, "episode_length")
+        if self.physics not in get_args(Physics):
+            raise ConfigError(f"TrainConfig.physics must be one of {', '.join(get_args(Physics))}, got {self.physics!r}")
         cls = algo_config_class(self.algo, "TrainConfig.algo")
         if not isinstance(self.agent, cls):
             raise ConfigError(

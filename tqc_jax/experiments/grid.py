@@ -30,7 +30,7 @@ from pathlib import Path
 from typing import Any, Callable, Dict, List, Literal, Optional, Sequence, Tuple
 
 from tqc_jax.agents import registry
-from tqc_jax.config import (CheckpointConfig, ConfigError, LogConfig, TQCConfig, TrainConfig,
+from tqc_jax.config import (CheckpointConfig, ConfigError, LogConfig, Physics, TQCConfig, TrainConfig,
                             agent_config_for)
 from tqc_jax.experiments import utd
 from tqc_platform.errors import InputError
@@ -69,6 +69,9 @@ class GridConfig:
     every cell at every value, each value its own program."""
     eval_every: Optional[int] = None
     num_eval_envs: Optional[int] = None
+    physics: Physics = "default"
+    """Every cell's MJX solver options (`TrainConfig.physics`): default, playground or cheap, the last two for hopper,
+    walker2d and halfcheetah only (envs/locomotion.py)."""
     overestimation: bool = True
     """Measure the critic's bias (Q - MC return) at every evaluation (`overestimation.BiasProbe`)."""
     bias_episodes: int = 8
@@ -145,7 +148,7 @@ def base_config(grid: GridConfig, base: Optional[TrainConfig] = None) -> TrainCo
     changes = {k: v for k, v in (("total_steps", grid.total_steps), ("num_envs", grid.num_envs),
                                  ("eval_every", grid.eval_every), ("num_eval_envs", grid.num_eval_envs)) if v is not None}
     loop = dataclasses.replace(cfg.loop, seed=grid.seed, **changes)
-    return dataclasses.replace(cfg, loop=loop)
+    return dataclasses.replace(cfg, loop=loop, physics=grid.physics)
 
 
 def cells(grid: GridConfig, base: Optional[TrainConfig] = None) -> List[Cell]:
@@ -394,7 +397,7 @@ def gpu_estimate(grid: GridConfig, todo: List[Cell]) -> List[str]:
         done = latest_checkpoint(cell_dir(grid, cell)) if state == "partial" else 0
         out.append(rates.estimate(" | ".join(c.label for c in group), cell.cfg.env, cell.cfg.algo,
                                   len(group) * grid.num_seeds, planned_env_steps(cell.cfg) - done,
-                                  utd.sizes_of(cell.cfg.loop)))
+                                  utd.sizes_of(cell.cfg.loop), physics=cell.cfg.physics))
     return rates.describe(out)
 
 
@@ -623,9 +626,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         start_platform(argv)  # XLA_FLAGS and the backend, before anything uses JAX
         grid = tyro_cli(GridConfig, argv, "tqc-grid")
         import envs
+        from envs.locomotion import check_physics
 
         if grid.env not in envs.list_envs():
             envs.override_names(grid.env)  # resolves the name without building the env: the registry's error
+        check_physics(grid.env, grid.physics)
         check_can_create(Path(grid.out_dir), "--out-dir")
         check_results(Path(grid.out_dir))
         check_cells(grid, cells(grid))  # every cell's config, validated, and its directory usable

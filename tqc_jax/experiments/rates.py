@@ -3,8 +3,9 @@
 Each `Rate` is one measured program of this project's loop: `runs` vmapped runs (1: a lone run) of a task and
 algorithm on a card, at loop sizes `sizes` (num_envs, batch_size, grad_updates_per_step; `tqc_jax.experiments.utd`),
 each run at `per_run` env steps/s with the compile left out (evaluations included where the source has them), and
-the program's compile seconds where they were measured. A program is estimated only from rates at its own sizes; a
-task, algorithm or size without one is "unmeasured", and the estimate says so instead of guessing.
+the program's compile seconds where they were measured; all with the env's default physics (`TrainConfig.physics`).
+A program is estimated only from rates at its own sizes and physics; a task, algorithm, size or physics without one
+is "unmeasured", and the estimate says so instead of guessing.
 
 A program of R runs from a rate measured with K runs (the K nearest R; on a tie the larger):
 * K > 1: max(R / K, 1) x env_steps / per_run. Fewer runs than measured are taken to run no faster each, more runs
@@ -52,6 +53,8 @@ class Rate:
     per_run: float
     source: str
     compile_s: Optional[float] = None
+    physics: str = "default"
+    """The env's MJX solver options (`TrainConfig.physics`) it was measured with."""
 
 
 _BRAX = "shared/gpu-evidence/2026-12-21_h200 (brax_compare_ant_165s, commit b8fc436, one run of 165 s, steady rate)"
@@ -107,17 +110,19 @@ class Estimate:
     env_steps: int
     sizes: Sizes
     per_card: Dict[str, Optional[CardTime]]
+    physics: str = "default"
 
 
 def cards() -> List[str]:
     return sorted({r.card for r in RATES})
 
 
-def find_rate(env: str, algo: str, card: str, sizes: Sizes, runs: int,
-              rates: Sequence[Rate] = RATES) -> Optional[Rate]:
-    """The rate measured for (env, algo, card) at exactly `sizes` with the run count nearest `runs` (a tie: the
-    larger), or None."""
-    found = [r for r in rates if (r.env, r.algo, r.card, tuple(r.sizes)) == (env, algo, card, tuple(sizes))]
+def find_rate(env: str, algo: str, card: str, sizes: Sizes, runs: int, rates: Sequence[Rate] = RATES,
+              physics: str = "default") -> Optional[Rate]:
+    """The rate measured for (env, algo, card) at exactly `sizes` and `physics` with the run count nearest `runs` (a
+    tie: the larger), or None."""
+    key = (env, algo, card, tuple(sizes), physics)
+    found = [r for r in rates if (r.env, r.algo, r.card, tuple(r.sizes), r.physics) == key]
     return min(found, key=lambda r: (abs(r.runs - runs), -r.runs)) if found else None
 
 
@@ -129,13 +134,13 @@ def training_seconds(rate: Rate, runs: int, env_steps: int) -> float:
 
 
 def estimate(label: str, env: str, algo: str, runs: int, env_steps: int, sizes: Sizes,
-             rates: Sequence[Rate] = RATES) -> Estimate:
-    """A program of `runs` runs of `env_steps` each at loop `sizes`, on every card with a rate for it."""
+             rates: Sequence[Rate] = RATES, physics: str = "default") -> Estimate:
+    """A program of `runs` runs of `env_steps` each at loop `sizes` and `physics`, on every card with a rate for it."""
     per_card: Dict[str, Optional[CardTime]] = {}
     for card in sorted({r.card for r in rates}):
-        rate = find_rate(env, algo, card, sizes, runs, rates)
+        rate = find_rate(env, algo, card, sizes, runs, rates, physics)
         per_card[card] = None if rate is None else CardTime(training_seconds(rate, runs, env_steps), rate.compile_s, rate)
-    return Estimate(label, runs, env_steps, Sizes(*sizes), per_card)
+    return Estimate(label, runs, env_steps, Sizes(*sizes), per_card, physics)
 
 
 def _card_text(card: str, t: CardTime, runs: int) -> str:
@@ -155,8 +160,9 @@ def describe(estimates: Sequence[Estimate]) -> List[str]:
              "tqc_jax/experiments/rates.py; compiles added where measured):"]
     for e in estimates:
         known = [_card_text(card, t, e.runs) for card, t in e.per_card.items() if t is not None]
+        physics = f", physics {e.physics}" if e.physics != "default" else ""
         what = "; ".join(known) if known else "unmeasured (no rate for this task and algorithm at these sizes)"
-        lines.append(f"  {e.label}: {e.runs} runs x {e.env_steps:,} env steps at {sizes_text(e.sizes)}: {what}")
+        lines.append(f"  {e.label}: {e.runs} runs x {e.env_steps:,} env steps at {sizes_text(e.sizes)}{physics}: {what}")
     for card in sorted({c for e in estimates for c in e.per_card}):
         known = [e.per_card[card].total_s for e in estimates if e.per_card.get(card) is not None]
         missing = sum(e.per_card.get(card) is None for e in estimates)

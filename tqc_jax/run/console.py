@@ -34,7 +34,8 @@ def start_lines(spec: RunSpec, program, device: str, process_count: int = 1, her
 
     cfg, k = spec.cfg, spec.num_seeds
     what = f", {k} seeds {program.seeds} vmapped" if k > 1 else ""
-    lines = [f"tqc-jax {cfg.algo} on {cfg.env}{what} | device: {device}"]
+    physics = f" (physics {cfg.physics})" if cfg.physics != "default" else ""
+    lines = [f"tqc-jax {cfg.algo} on {cfg.env}{physics}{what} | device: {device}"]
     lines += [line for line in [startup.CLOCK.report()] if line]  # the first run of a process only
     if program.num_devices > 1 or spec.host_env:
         lines.append(program.describe())

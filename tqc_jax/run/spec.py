@@ -209,6 +209,8 @@ def build_program(spec: RunSpec):
         if n_devices > 1:
             raise RunError(f"--host-env is not supported with --devices {spec.devices} (multi-device runs step MJX "
                            "envs only); use --devices 1 for it")
+        if cfg.physics != "default":
+            raise RunError(f"--physics {cfg.physics} sets MJX solver options; not with --host-env (Gymnasium's simulator)")
         from tqc_jax.training.host_loop import HostTrainer
 
         return HostTrainer(cfg, spec.host_env)

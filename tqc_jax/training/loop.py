@@ -170,6 +170,11 @@ def masked_mean(x, mask):
     return jnp.where(n > 0, jnp.sum(x * mask) / jnp.maximum(n, 1), jnp.nan)
 
 
+def env_options(cfg: TrainConfig) -> Dict[str, str]:
+    """The `envs.make` overrides `cfg` asks for: its `physics`, where not the default (which every env has)."""
+    return {} if cfg.physics == "default" else {"physics": cfg.physics}
+
+
 def make_agent(cfg: TrainConfig, obs_size: int, action_size: int, axis_name: Optional[str] = None):
     """The agent of `cfg.algo` (its `tqc_jax.agents.registry` entry) for these input sizes."""
     return registry.agent_class(cfg.algo)(cfg.agent, obs_size, action_size, axis_name=axis_name)
@@ -190,7 +195,7 @@ class Loop:
         loop = cfg.loop
         self.axis_name = axis_name
         self.num_shards = int(num_shards)
-        self.env = env if env is not None else envs_lib.make(cfg.env)
+        self.env = env if env is not None else envs_lib.make(cfg.env, **env_options(cfg))
         self.num_envs = loop.num_envs // self.num_shards  # this shard's envs
         self.batch_size = loop.batch_size // self.num_shards  # per sampling call, this shard's share
         self.vec_env = VectorEnv(self.env, self.num_envs, cfg.episode_length)
