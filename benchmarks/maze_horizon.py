@@ -6,13 +6,14 @@
 1. Runs an exported policy in the original Gymnasium-Robotics env (`PointMaze_<maze>-v3`, C MuJoCo) and
    records, per episode, the shortest path in cells from the start cell to the goal cell (breadth-first on
    the map, 4-connected), the first step at which the ball is within the goal threshold, and whether the
-   episode ended in success. From these: success rate per path length, and env steps per cell of path.
+   episode ended in success (the episodes and the geometry are the library's: `tqc_jax.analysis.maze_failures`,
+   `tqc_jax.analysis.maze_paths`). From these: success rate per path length, and env steps per cell of path.
 2. For every maze map, the path lengths of the reset distribution (goal cell uniform, reset cell uniform among
    the free cells whose centre is more than 0.5 from the goal: every other cell), converted to env steps with
    the measured steps per cell, and what a sparse reward of 1 per step at the goal is worth from there:
    gamma**k / (1 - gamma) at k steps, for the discounts of the presets and a few others.
 
-Plain NumPy and gymnasium-robotics: no JAX, no training.
+NumPy and gymnasium-robotics: nothing runs in JAX, no training.
 """
 
 from __future__ import annotations
@@ -20,7 +21,6 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from collections import deque
 from pathlib import Path
 
 import numpy as np
@@ -29,88 +29,20 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from envs.point_maze.maps import EPISODE_LENGTHS, MAPS  # noqa: E402
+from tqc_jax.analysis.maze_paths import by_path_length, path_cells, reset_path_lengths, steps_per_cell  # noqa: E402
 
 GAMMAS = (0.95, 0.98, 0.99, 0.995)
 
 
-def cell_of(xy, maze: str):
-    """The (row, col) cell of a position (maps.py geometry: x = j + 0.5 - W/2, y = H/2 - (i + 0.5))."""
-    rows = MAPS[maze]
-    h, w = len(rows), len(rows[0])
-    j = int(np.floor(xy[0] + w / 2))
-    i = int(np.floor(h / 2 - xy[1]))
-    return i, j
-
-
-def bfs(maze: str, start):
-    """Shortest path lengths in cells from `start` to every free cell (4-connected)."""
-    rows = MAPS[maze]
-    dist = {start: 0}
-    q = deque([start])
-    while q:
-        i, j = q.popleft()
-        for di, dj in ((1, 0), (-1, 0), (0, 1), (0, -1)):
-            n = (i + di, j + dj)
-            if rows[n[0]][n[1]] == "." and n not in dist:
-                dist[n] = dist[(i, j)] + 1
-                q.append(n)
-    return dist
-
-
-def free_cells(maze: str):
-    return [(i, j) for i, r in enumerate(MAPS[maze]) for j, c in enumerate(r) if c == "."]
-
-
-def reset_path_lengths(maze: str) -> np.ndarray:
-    """Path lengths (cells) over the reset distribution: every (goal cell, other free cell) pair, equally likely."""
-    cells = free_cells(maze)
-    out = []
-    for g in cells:
-        d = bfs(maze, g)
-        out += [d[c] for c in cells if c != g]
-    return np.asarray(out)
-
-
 def run_policy(policy_dir: Path, maze: str, episodes: int, seed: int) -> list:
-    from envs.gymrobotics_compat import robotics_gym
-    from tqc_jax.run.policy import load_policy, rescale_action
+    """Per episode of the policy in the original env (`maze_failures.original_episodes`: episode i reset with
+    seed + i): the shortest path in cells, the first step within the goal radius, the final success, the steps."""
+    from tqc_jax.analysis.maze_failures import original_episodes
+    from tqc_jax.run.policy import load_policy
 
-    policy = load_policy(policy_dir)
-    env = robotics_gym().make(f"PointMaze_{maze}-v3")
-    low, high = env.action_space.low, env.action_space.high
-    rows = []
-    for ep in range(episodes):
-        obs, _ = env.reset(seed=seed + ep)
-        start, goal = cell_of(obs["achieved_goal"], maze), cell_of(obs["desired_goal"], maze)
-        first, success, steps = None, 0.0, 0
-        while True:
-            obs, _, term, trunc, info = env.step(rescale_action(policy(obs), low, high))
-            steps += 1
-            success = float(info.get("success", info.get("is_success", 0.0)))
-            if success and first is None:
-                first = steps
-            if term or trunc:
-                break
-        rows.append({"path_cells": bfs(maze, start).get(goal), "first_success_step": first, "success": success,
-                     "steps": steps})
-    env.close()
-    return rows
-
-
-def by_path_length(rows: list) -> list:
-    out = []
-    for n in sorted({r["path_cells"] for r in rows}):
-        sel = [r for r in rows if r["path_cells"] == n]
-        firsts = [r["first_success_step"] for r in sel if r["first_success_step"] is not None]
-        out.append({"path_cells": n, "episodes": len(sel), "success": float(np.mean([r["success"] for r in sel])),
-                    "median_first_success_step": float(np.median(firsts)) if firsts else None})
-    return out
-
-
-def steps_per_cell(rows: list) -> float:
-    """Median of (first success step / path cells) over the episodes that reached the goal from another cell."""
-    v = [r["first_success_step"] / r["path_cells"] for r in rows if r["first_success_step"] and r["path_cells"]]
-    return float(np.median(v))
+    eps = original_episodes(load_policy(policy_dir), f"PointMaze_{maze}", episodes, seed)
+    return [{"path_cells": path_cells(maze, e["start"], e["goal"]), "first_success_step": e["first_success_step"],
+             "success": e["success"], "steps": len(e["path"]) - 1} for e in eps]
 
 
 def horizon_table(spc: float) -> list:

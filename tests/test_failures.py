@@ -20,8 +20,11 @@ def test_bad_failures_input_is_one_line(tmp_path, capsys):
     a_file.write_text("x")
     reach = str(POLICIES / "FetchReach")
     cases = [
-        (["--policy", str(POLICIES / "PointMaze_UMaze"), "--failures", str(tmp_path / "f")],
-         "--failures: pictures of failed episodes are drawn for the Fetch envs only"),
+        (["--policy", str(POLICIES / "PointMaze_UMaze"), "--env", "inverted_pendulum",
+          "--failures", str(tmp_path / "f")],
+         "--failures: pictures of failed episodes are drawn for the Fetch envs (FetchReach, FetchPush, FetchSlide, "
+         "FetchPickAndPlace) and the PointMaze envs (PointMaze_UMaze, _Open, _Medium, _Large), sparse or Dense, got "
+         "'inverted_pendulum'"),
         (["--policy", reach, "--failures", str(a_file)], f"--failures {a_file}: exists and is not a folder"),
         (["--policy", reach, "--failures", str(tmp_path / "f"), "--failure-count", "0"],
          "--failure-count must be positive, got 0"),
@@ -38,6 +41,11 @@ def test_bad_failures_input_is_one_line(tmp_path, capsys):
 
 
 def test_fetch_task_names_and_frame_steps():
+    names = ("FetchSlide", "FetchReachDense", "PointMaze_Medium", "PointMaze_UMazeDense")
+    assert [fl.failure_family(n) for n in names] == ["fetch", "fetch", "point_maze", "point_maze"]
+    for bad in ("FetchPushy", "PointMaze_Huge", "ant", "", None):
+        with pytest.raises(fl.FailuresError):
+            fl.failure_family(bad)
     assert fl.fetch_task("FetchPush") == ("Push", False)
     assert fl.fetch_task("FetchPickAndPlaceDense") == ("PickAndPlace", True)
     for bad in ("FetchPushy", "PointMaze_UMaze", "", None):

@@ -1,4 +1,5 @@
-"""Why a trained Fetch policy fails in the original env, in pictures (`scripts/evaluate.py --failures DIR`).
+"""Why a trained Fetch policy fails in the original env, in pictures (`scripts/evaluate.py --failures DIR`; the
+PointMaze envs' are drawn from the map by `maze_failures`, `failure_family` says which module an env takes).
 
 For `episodes` start states drawn by our MJX env (`sample_reset`: the object's xy and the goal, as the
 original's ``_reset_sim`` and ``_sample_goal`` draw them), the policy runs closed-loop from each state twice:
@@ -32,6 +33,7 @@ from typing import Callable, List, Tuple
 
 import numpy as np
 
+from tqc_jax.analysis.maze_paths import maze_of
 from tqc_platform.errors import InputError
 from tqc_platform.files import atomic_write_text, save_gif_atomic, save_png_atomic
 
@@ -58,12 +60,28 @@ class Episodes:
     mjx_distance: np.ndarray
 
 
+FETCH_NAMES = r"Fetch(Reach|Push|Slide|PickAndPlace)(Dense)?"
+
+
+def failure_family(env_name: str) -> str:
+    """Which module draws `env_name`'s failures: "fetch" (`failure_pictures` here) or "point_maze"
+    (`maze_failures.maze_failure_pictures`); `FailuresError` naming both families for any other env."""
+    if re.fullmatch(FETCH_NAMES, env_name or ""):
+        return "fetch"
+    if maze_of(env_name) is not None:
+        return "point_maze"
+    raise FailuresError(f"--failures: pictures of failed episodes are drawn for the Fetch envs (FetchReach, FetchPush, "
+                        f"FetchSlide, FetchPickAndPlace) and the PointMaze envs (PointMaze_UMaze, _Open, _Medium, "
+                        f"_Large), sparse or Dense, got {env_name!r}")
+
+
 def fetch_task(env_name: str) -> Tuple[str, bool]:
     """("Push", False) for "FetchPush", ("Push", True) for "FetchPushDense"; `FailuresError` for other envs."""
-    m = re.fullmatch(r"Fetch(Reach|Push|Slide|PickAndPlace)(Dense)?", env_name or "")
+    m = re.fullmatch(FETCH_NAMES, env_name or "")
     if m is None:
-        raise FailuresError(f"--failures: pictures of failed episodes are drawn for the Fetch envs only (FetchReach, "
-                            f"FetchPush, FetchSlide, FetchPickAndPlace and their Dense variants), got {env_name!r}")
+        raise FailuresError(f"--failures: these pictures (MuJoCo frames) are drawn for the Fetch envs only "
+                            f"(FetchReach, FetchPush, FetchSlide, FetchPickAndPlace and their Dense variants), "
+                            f"got {env_name!r}")
     return m.group(1), m.group(2) is not None
 
 

@@ -5,6 +5,7 @@
     python scripts/evaluate.py --policy policies/FetchReach --backend gym --video reach.mp4
     python scripts/evaluate.py --run runs/maze --plot-distribution dist.png --episodes 1000  # TQC's atoms vs MC
     MUJOCO_GL=egl python scripts/evaluate.py --policy policies/FetchSlide --failures slide_failures/ --episodes 200
+    python scripts/evaluate.py --policy policies/PointMaze_Medium --failures medium_failures/ --episodes 300 --seed 123
 
 Videos are rendered headless with MuJoCo's renderer: set MUJOCO_GL=egl on a GPU machine or MUJOCO_GL=osmesa
 on a CPU one (needs libOSMesa). Without a working GL context the evaluation still runs and the video is
@@ -14,6 +15,10 @@ skipped with a message saying why.
 `--failure-count` episodes that fail in the original, a strip of frames (original above, MJX below) and a
 side-by-side GIF go to DIR, with every episode's outcome in both envs in DIR/failures.json
 (`tqc_jax/analysis/failures.py`). It needs an OpenGL context as the videos do (Mesa's EGL works on a CPU).
+PointMaze envs: --episodes episodes in the original env (reset with --seed + i, as --backend gym resets them) and
+the same start states in our (analytic) env, drawn from the map with matplotlib (no OpenGL): every failed path on
+the maze, the first --failure-count failures one by one, success against the shortest path in cells, and
+DIR/failures.json (`tqc_jax/analysis/maze_failures.py`).
 
 The evaluations are the library's (`tqc_jax.analysis.evaluation`: `evaluate_mjx`, `evaluate_gym`); this module
 parses, checks and reports. Every argument is checked before anything is evaluated (the policy against the env's
@@ -63,13 +68,14 @@ class EvalArgs:
     evaluating (pooled atoms along one episode; at its start state, against --episodes Monte-Carlo returns),
     its numbers as JSON next to it. See tqc_jax/analysis/return_distribution.py."""
     failures: Optional[Path] = None
-    """Fetch envs: run --episodes start states in the original env and in MJX, and draw up to --failure-count
-    episodes that fail in the original (original above, MJX below; PNG strips, GIFs and failures.json) in this
-    folder instead of evaluating. --width / --height are then per frame (default 240 x 180)."""
+    """Run --episodes start states in the original env and in ours, and draw up to --failure-count episodes that
+    fail in the original in this folder, with failures.json, instead of evaluating. Fetch envs: original above,
+    MJX below (PNG strips and GIFs; --width / --height are per frame, default 240 x 180). PointMaze envs: the
+    paths on the maze from above, and success by path length in cells (PNGs drawn from the map)."""
     failure_count: int = 4
     """With --failures: how many failed episodes to draw."""
-    failure_frames: int = 8
-    """With --failures: frames per strip, spread over the episode."""
+    failure_frames: Optional[int] = None
+    """With --failures, Fetch envs: frames per strip, spread over the episode (default 8)."""
 
 
 def _resolve_policy(args: EvalArgs):
@@ -135,15 +141,36 @@ def check_env_name(env_name: str, backend: str) -> None:
         envs.override_names(env_name)  # resolves the name without building the env: the registry's error if unknown
 
 
+def _maze_failures(args: EvalArgs, policy, env_name: str) -> int:
+    import envs
+    from tqc_jax.analysis.maze_failures import maze_failure_pictures
+
+    for flag, value in (("--width", args.width), ("--height", args.height), ("--failure-frames", args.failure_frames)):
+        if value is not None:
+            raise EvalError(f"{flag} {value}: {env_name}'s failure pictures are drawn from the map, not from rendered "
+                            f"frames; {flag} applies to the Fetch envs' strips only")
+    env = envs.make(env_name)
+    check_env_spaces(policy, env, env_name)
+    s = maze_failure_pictures(policy, env_name, Path(args.failures), episodes=args.episodes, count=args.failure_count,
+                              seed=args.seed, env=env)
+    last = args.seed + args.episodes - 1
+    print(f"{env_name}, {args.episodes} episodes (original env reset with seeds {args.seed}..{last}, "
+          f"the same start states in ours, {s['ours']['physics']}): success {s['original_success']:.3f} in the "
+          f"original, {s['ours_success']:.3f} in ours; {len(s['failed_in_original'])} failed in the original, "
+          f"{len(s['drawn'])} drawn one by one in {args.failures} (failures.json lists every episode)")
+    return 0
+
+
 def _failures(args: EvalArgs, policy, env_name: str) -> int:
     import envs
-    from tqc_jax.analysis.failures import fetch_task, failure_pictures
+    from tqc_jax.analysis.failures import failure_family, failure_pictures
 
-    fetch_task(env_name)  # a Fetch env, before anything is built
+    if failure_family(env_name) == "point_maze":  # a Fetch or PointMaze env, before anything is built
+        return _maze_failures(args, policy, env_name)
     env = envs.make(env_name)
     check_env_spaces(policy, env, env_name)
     s = failure_pictures(policy, env_name, Path(args.failures), episodes=args.episodes, count=args.failure_count,
-                         seed=args.seed, frames=args.failure_frames, width=args.width or 240,
+                         seed=args.seed, frames=args.failure_frames or 8, width=args.width or 240,
                          height=args.height or 180, env=env)
     print(f"{env_name}, {args.episodes} episodes from the same start states: success {s['original_success']:.3f} in "
           f"the original, {s['mjx_success']:.3f} in MJX; {len(s['failed_in_original'])} failed in the original, "
