@@ -18,6 +18,14 @@ UMAZE = POLICIES / "PointMaze_UMaze"
 CORRIDOR = [(1, 1), (1, 2), (1, 3), (2, 3), (3, 3), (3, 2), (3, 1)]  # UMaze's free cells, end to end
 
 
+@pytest.fixture(autouse=True)
+def default_mujoco_gl(monkeypatch):
+    """`--failures` sets MUJOCO_GL=egl where none is set (the Fetch pictures render), and MuJoCo fixes its GL when it
+    is first imported: "glfw", what an unset MUJOCO_GL gives, keeps this process as the other tests expect it (the
+    maze pictures render nothing); the variable is restored afterwards."""
+    monkeypatch.setenv("MUJOCO_GL", "glfw")
+
+
 def still_export(path: Path) -> Path:
     """The UMaze export with zero weights: its action is tanh(0) = 0 in every state, so the ball (at rest after the
     reset, no force) never moves in either env. Every reset puts it in another cell than the goal's, at least
