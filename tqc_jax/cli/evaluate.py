@@ -58,9 +58,9 @@ class EvalArgs:
     """Write a video of the first episode(s) here (.mp4 needs imageio-ffmpeg; .gif always works)."""
     video_episodes: int = 1
     width: Optional[int] = None
-    """Frame width in pixels (default 480; 240 with --failures)."""
+    """Frame width in pixels (default 480; 240 with --failures in a Fetch env, where a PointMaze env refuses it)."""
     height: Optional[int] = None
-    """Frame height in pixels (default 360; 180 with --failures)."""
+    """Frame height in pixels (default 360; 180 with --failures in a Fetch env, where a PointMaze env refuses it)."""
     out: Optional[Path] = None
     """Also write the results as JSON here."""
     plot_distribution: Optional[Path] = None
