@@ -195,3 +195,22 @@ def train_with_env_override(train_args: list[str], name: str, value, env_ok: Cal
     (result.run_dir / f"{name}.json").write_text(json.dumps({"env": spec.cfg.env, name: value}) + "\n")
     print(f"trained {spec.cfg.env} with {name}={value}: {result.run_dir}")
     return 0
+
+
+def env_override_main(argv, doc: str, flag: str, kind, helptext: str, check, accepts, label: str) -> int:
+    """The whole `main` of a script that trains with one env override (`fetch_slide_train.py`,
+    `fetch_substeps_train.py`): parse `--FLAG VALUE` before ``--``, check VALUE with `check` (a ValueError is one
+    line, exit 2), then `train_with_env_override` with the rest of the command line."""
+    import argparse
+    import sys
+
+    own, train_args = split_train_args(sys.argv[1:] if argv is None else list(argv))
+    p = argparse.ArgumentParser(description=doc.split("\n\n")[0])
+    p.add_argument(f"--{flag.replace('_', '-')}", type=kind, required=True, help=helptext)
+    value = getattr(p.parse_args(own), flag)
+    try:
+        check(value)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    return train_with_env_override(train_args, flag, value, accepts, label)

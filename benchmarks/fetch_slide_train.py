@@ -12,7 +12,6 @@ shape. The measure is the exported policy's success in the original env against 
 
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 
@@ -22,20 +21,11 @@ import common  # noqa: E402,F401  (sets the CPU XLA flag before jax starts)
 
 
 def main(argv=None) -> int:
-    own, train_args = common.split_train_args(sys.argv[1:] if argv is None else list(argv))
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--puck-hand", required=True, help="what the hand touches: sphere (the default env) or cylinder")
-    args = p.parse_args(own)
-
     from envs.fetch import model as fm
 
-    try:
-        fm.check_puck_hand(args.puck_hand)
-    except ValueError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    return common.train_with_env_override(train_args, "puck_hand", args.puck_hand,
-                                          lambda env: env in ("FetchSlide", "FetchSlideDense"), "FetchSlide")
+    return common.env_override_main(argv, __doc__, "puck_hand", str,
+                                    "what the hand touches: sphere (the default env) or cylinder", fm.check_puck_hand,
+                                    lambda env: env in ("FetchSlide", "FetchSlideDense"), "FetchSlide")
 
 
 if __name__ == "__main__":

@@ -11,7 +11,6 @@ device (the MJX path); RUN_DIR/substeps.json records N. The exported policy is e
 
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 
@@ -21,20 +20,10 @@ import common  # noqa: E402,F401  (sets the CPU XLA flag before jax starts)
 
 
 def main(argv=None) -> int:
-    own, train_args = common.split_train_args(sys.argv[1:] if argv is None else list(argv))
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--substeps", type=int, required=True, help="physics substeps per env step (20: the default)")
-    args = p.parse_args(own)
-
     from envs.fetch import model as fm
 
-    try:
-        fm.check_substeps(args.substeps)
-    except ValueError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    return common.train_with_env_override(train_args, "substeps", args.substeps, lambda env: env.startswith("Fetch"),
-                                          "the Fetch envs")
+    return common.env_override_main(argv, __doc__, "substeps", int, "physics substeps per env step (20: the default)",
+                                    fm.check_substeps, lambda env: env.startswith("Fetch"), "the Fetch envs")
 
 
 if __name__ == "__main__":
