@@ -8,6 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import tiny
 from tqc_jax.config import ConfigError, LoopConfig, TQCConfig, TrainConfig
 from tqc_jax.analysis import overestimation as oe
 from tqc_jax.run import stats
@@ -87,12 +88,7 @@ def test_q_estimates():
     np.testing.assert_allclose(qs["min"], both.min(-1), rtol=1e-6)
 
 
-BASE = TrainConfig(
-    env="toy_counting",
-    agent=TQCConfig(n_quantiles=5, n_critics=2, drop_per_critic=1, actor_hidden=(8,), critic_hidden=(8,), gamma=0.5),
-    loop=LoopConfig(num_envs=4, total_steps=200, learning_starts=40, batch_size=16, grad_updates_per_step=1,
-                    steps_per_chunk=25, eval_every=100, num_eval_envs=2),
-)
+BASE = tiny.GRID_BASE
 
 
 def test_grid_cells_and_bad_input():

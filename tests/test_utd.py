@@ -8,18 +8,14 @@ from types import SimpleNamespace
 
 import pytest
 
+import tiny
 from tqc_jax.config import ConfigError, LoopConfig, TQCConfig, TrainConfig
 from tqc_jax.experiments import rates, utd
 from tqc_jax.experiments.grid import GridConfig, cell_dir, cell_entry, cells, value_groups
 
 ROOT = Path(__file__).resolve().parent.parent
 
-BASE = TrainConfig(
-    env="toy_counting",
-    agent=TQCConfig(n_quantiles=5, n_critics=2, drop_per_critic=1, actor_hidden=(8,), critic_hidden=(8,), gamma=0.5),
-    loop=LoopConfig(num_envs=4, total_steps=200, learning_starts=40, batch_size=16, grad_updates_per_step=1,
-                    steps_per_chunk=25, eval_every=100, num_eval_envs=2),
-)
+BASE = tiny.GRID_BASE
 
 
 def test_the_table_by_hand():

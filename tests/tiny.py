@@ -81,3 +81,12 @@ def args(env: Optional[str] = "toy_point_goal", *changes, drop=()) -> list:
 def flags(*names) -> list:
     """Just the tiny run's `names` flags with their values (for scripts that pass them on to the CLI)."""
     return [x for name in names for x in ([name] if FLAGS[name] is None else [name, FLAGS[name]])]
+
+
+# The grid tests' base cell (tests/test_experiments.py, tests/test_utd.py): a tiny TQC on the counting toy env.
+GRID_BASE = TrainConfig(
+    env="toy_counting",
+    agent=TQCConfig(n_quantiles=5, n_critics=2, drop_per_critic=1, actor_hidden=(8,), critic_hidden=(8,), gamma=0.5),
+    loop=LoopConfig(num_envs=4, total_steps=200, learning_starts=40, batch_size=16, grad_updates_per_step=1,
+                    steps_per_chunk=25, eval_every=100, num_eval_envs=2),
+)
