@@ -1,17 +1,19 @@
 #!/usr/bin/env bash
-# One device call (issue 29, item 1): seconds from process start to the run's start lines on the GPU, FetchPush
-# preset, this checkout against b8fc436 (the code the 35 s of 2026-12-21 were measured on), cold (--compile-cache
-# off: a fresh machine) and warm (a compile cache filled by one launch first), REPEATS (default 3) interleaved
-# launches each, medians and the ratio (benchmarks/startup.py; each launch is killed at its start line, so nothing
-# is compiled or allocated but the env's constants). This checkout's launches also print their own phases
+# One device call (issue 35, item 1; queue item h1): seconds from process start to the run's start lines on the
+# GPU, FetchPush preset, this checkout against .baseline (ca0b679: the code of issue 35's 37.5 s cold start, 26.1 s
+# of it the Fetch env constants compiled in MJX), cold (--compile-cache off: a fresh machine) and warm (a
+# compile cache filled by one launch first: ca0b679 then loads its constants from it; this checkout compiles
+# no MJX program before its start lines, so its two modes are alike), REPEATS (default 3) interleaved launches each,
+# medians and the ratio (benchmarks/startup.py; each launch is killed at its start line, so nothing is compiled
+# or allocated but the baseline's env constants). This checkout's launches also print their own phases
 # (tqc_platform.startup: imports, arguments, backend, env and program with the mujoco.mjx import and the env
-# constants). Before the call, on the CPU, from the repo root:
+# constants, now C MuJoCo on the host). Before the call, on the CPU, from the repo root:
 #   bash ../shared/gpu/fetch-wheels.sh && rm -f .whl/pyopengl-*.whl .whl/glfw-*.whl
-#   rm -rf .baseline && mkdir -p .baseline && git archive b8fc436 scripts tqc_jax envs tqc_platform | tar -x -C .baseline && echo b8fc436 > .baseline/REVISION
+#   rm -rf .baseline && mkdir -p .baseline && git archive ca0b679 scripts tqc_jax envs tqc_platform | tar -x -C .baseline && echo ca0b679 > .baseline/REVISION
 # and carry [".whl", ".baseline"] (.baseline is git-ignored, 0.6 MB). Expected device time: wheel install ~30 s,
-# then 2 + 4 x REPEATS launches of ~35 s (baseline) and ~10-20 s (this checkout): ~6 min at REPEATS=3.
-# Files back: gpu.txt, startup.{json,md,log}. CPU check: GPU_SETUP_NO_INSTALL=1 ENV_NAME=inverted_pendulum REPEATS=1
-# OUT=/tmp/x (with .baseline unpacked as above).
+# then 2 + 4 x REPEATS launches of ~37 s (baseline cold), ~10 s (baseline warm, this checkout): ~5 min at
+# REPEATS=3. Files back: gpu.txt, startup.{json,md,log}. CPU check: GPU_SETUP_NO_INSTALL=1 ENV_NAME=inverted_pendulum
+# REPEATS=1 OUT=/tmp/x (with .baseline unpacked as above).
 set -uo pipefail
 T0=$(date +%s)
 source benchmarks/gpu_setup.sh

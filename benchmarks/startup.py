@@ -1,6 +1,6 @@
 """Startup: seconds from process start to the run's start lines, this checkout against a baseline, in one run.
 
-    python benchmarks/startup.py                                  # FetchPush, 3 repeats, baseline b8fc436
+    python benchmarks/startup.py                                  # FetchPush, 3 repeats, baseline ca0b679
     python benchmarks/startup.py --env PointMaze_UMaze --repeats 5 --baseline .baseline --out /tmp/s.json
 
 Each launch is ``CODE/scripts/train.py --env ENV --run-dir TMP --compile-cache C`` in a child process (CODE
@@ -10,14 +10,17 @@ plan are built; the replay buffer is not allocated and nothing is compiled yet),
 
 * ``cold``: ``--compile-cache off`` (a fresh machine: every constant computed, nothing loaded);
 * ``warm``: ``--compile-cache DIR``, DIR filled by one launch of the same code first (a second run on the
-  same machine; the baseline computes its constants op by op and so caches none of them).
+  same machine: ca0b679 loads its Fetch env constants from DIR; since then they are computed on the host
+  with C MuJoCo and no MJX program is compiled before the start lines, so this checkout's two modes are alike).
 
 The launches are interleaved (baseline, this, baseline, this, ...) after one discarded launch of each code
 (the OS file cache), so that load from other processes falls on both alike. Reported per code and mode: the
 median, min and max over ``--repeats``; the ratio this / baseline of the medians; and for this checkout the
 phases its own start line lists (`tqc_platform.startup`, medians). The baseline is ``git archive
-b8fc436`` unpacked into a temp dir unless ``--baseline DIR`` names one (a GPU call carries it: see
-benchmarks/gpu_startup.sh). JAX is never imported here (on a GPU this process would hold the card's memory).
+ca0b679`` (the code of issue 35's 37.5 s GPU start) unpacked into a temp dir unless ``--baseline DIR`` names
+one (a GPU call carries it: see benchmarks/gpu_startup.sh). This checkout's ``git_rev`` ends in ``+changes``
+when its tracked files differ from that commit. JAX is never imported here (on a GPU this process would hold
+the card's memory).
 Writes ``--out`` (JSON) and ``--out`` with ``.md`` (the table).
 """
 
@@ -39,7 +42,7 @@ from pathlib import Path
 from typing import Dict, List, Optional
 
 ROOT = Path(__file__).resolve().parents[1]
-BASELINE_REV = "b8fc436"
+BASELINE_REV = "ca0b679"
 BASELINE_PATHS = ("scripts", "tqc_jax", "envs", "tqc_platform")  # what its train.py needs
 START_LINE = re.compile(r"^tqc-jax \S+ on \S+")
 PHASES_LINE = re.compile(r"^startup: ([\d.]+) s from process start to the run \((.*)\)$")
@@ -187,6 +190,9 @@ def run(args) -> dict:
     from tqc_platform import package_versions  # importlib.metadata only: no JAX
 
     rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
+    changed = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=ROOT, capture_output=True,
+                             text=True).stdout.strip()
+    rev = f"{rev}+changes" if rev and changed else rev
     return {"benchmark": "startup", "env": args.env, "repeats": args.repeats, "modes": args.modes,
             "date": dt.datetime.now().isoformat(timespec="seconds"), "machine": machine(),
             "versions": package_versions(), "git_rev": rev or None, "baseline_rev": (base / "REVISION").read_text().strip()

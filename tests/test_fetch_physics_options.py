@@ -4,7 +4,8 @@
   `FetchEnv.reset_to_full` runs ``mjx.kinematics`` + ``mjx.com_pos`` on the whole tree (what the env did
   before, and what the original's ``mj_forward`` does). From the same keys both give the same observation
   and the same next env steps; every field of the MJX data outside the position stage is identical, and
-  every position-stage field agrees to float32 rounding.
+  every position-stage field agrees to float32 rounding. The cached stage is MJX's own here
+  (`mjx_constant_env`); the env's, from C MuJoCo, is checked against it in tests/test_fetch_positions.py.
 * ``substeps``: the control period stays 0.04 s (timestep x substeps), bad values are refused with a one-line
   error naming the value, and the default is the original's 20 x 0.002 s, the model untouched.
 
@@ -38,10 +39,19 @@ def _leaves(tree) -> dict:
     return {jax.tree_util.keystr(p): np.asarray(v) for p, v in jax.tree_util.tree_flatten_with_path(tree)[0]}
 
 
+def mjx_constant_env(task: str):
+    """The env with its setup state from MJX's own position stage (compiled), so that `reset_to`'s rewrite of
+    the object's entries is all that differs from `reset_to_full` (the env's setup state from C MuJoCo against
+    MJX's: tests/test_fetch_positions.py)."""
+    env = make_fetch(task)
+    env._setup_positions = jax.jit(env._refresh_positions)(env._data0)
+    return env
+
+
 @pytest.fixture(scope="module", params=list(TASKS))
 def resets(request):
     task = request.param
-    env = make_fetch(task)
+    env = mjx_constant_env(task)
     keys = jax.random.split(jax.random.PRNGKey(42), B)
     new = jax.jit(jax.vmap(env.reset))(keys)
     full = jax.jit(jax.vmap(lambda k: env.reset_to_full(*env.sample_reset(k))))(keys)
@@ -75,7 +85,7 @@ def test_cheap_reset_gives_the_full_reset_state(resets):
 @pytest.mark.parametrize("task", ["Push", "Slide"])
 def test_cheap_reset_gives_the_same_next_steps(task):
     """K random env steps from both resets (one compiled rollout, called on each): the same observations."""
-    env = make_fetch(task)
+    env = mjx_constant_env(task)
     keys = jax.random.split(jax.random.PRNGKey(7), B)
     actions = jax.random.uniform(jax.random.PRNGKey(8), (B, K, 4), minval=-1.0, maxval=1.0)
     new = jax.jit(jax.vmap(env.reset))(keys)

@@ -1,19 +1,15 @@
-"""Startup (issue 29): the phase clock the run's start lines print (`tqc_platform.startup`), the env constants
-computed once and kept on disk (`envs.constants`), and the parsing helpers of the startup and HLO benchmarks.
+"""Startup (issue 29): the phase clock the run's start lines print (`tqc_platform.startup`) and the parsing
+helpers of the startup and HLO benchmarks. The Fetch envs' setup state, which no longer compiles anything, is
+tests/test_fetch_positions.py's.
 
-Times here are set by hand (no test depends on how fast anything runs); the env constants are checked on a
-small pure function, whose values the compiled program, the disk file and plain JAX must give bit for bit."""
+Times here are set by hand (no test depends on how fast anything runs)."""
 
 import json
 import sys
 from pathlib import Path
 
-import jax
-import jax.numpy as jnp
-import numpy as np
 import pytest
 
-from envs import constants
 from tqc_platform import startup
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -60,73 +56,6 @@ def test_startup_benchmark_reads_the_phases_line():
     assert not bench.START_LINE.match("compilation cache: /tmp/x")
 
 
-# ----------------------------------------------------------------------------------- env constants
-def _positions(d):
-    return {"a": jnp.sin(d["a"]) * 3.0 + d["b"][0], "b": d["b"] * 2}
-
-
-ARG = {"a": jnp.linspace(0.0, 1.0, 7, dtype=jnp.float32), "b": jnp.arange(3, dtype=jnp.int32)}
-
-
-def test_env_constant_is_concrete_inside_a_trace_and_exact():
-    seen = {}
-
-    def reset(k):
-        value = constants.env_constant(_positions, ARG)  # no key: computed, never stored
-        seen["value"] = value
-        return value["a"] + k
-
-    jax.eval_shape(reset, jnp.zeros((7,), jnp.float32))
-    value = seen["value"]
-    assert not isinstance(value["a"], jax.core.Tracer)
-    want = jax.jit(_positions)(ARG)
-    for k in ("a", "b"):
-        np.testing.assert_array_equal(np.asarray(value[k]), np.asarray(want[k]))
-        assert value[k].dtype == want[k].dtype
-
-
-def test_env_constant_kept_on_disk_below_the_compile_cache(tmp_path):
-    old = jax.config.jax_compilation_cache_dir
-    jax.config.update("jax_compilation_cache_dir", str(tmp_path))
-    try:
-        key = constants.array_bytes(ARG)
-        first = constants.env_constant(_positions, ARG, key)
-        files = list((tmp_path / constants.CACHE_SUBDIR).glob("*.npz"))
-        assert len(files) == 1
-        # the file is what is loaded next time: change it and the change comes back (no recomputation)
-        with np.load(files[0]) as f:
-            stored = {n: f[n] for n in f.files}
-        stored["a0"] = stored["a0"] + 1.0
-        np.savez(files[0], **stored)
-        again = constants.env_constant(_positions, ARG, key)
-        np.testing.assert_array_equal(np.asarray(again["a"]), np.asarray(first["a"]) + 1.0)
-        # another key (another model or input) is another file
-        constants.env_constant(_positions, ARG, key + b"other")
-        assert len(list((tmp_path / constants.CACHE_SUBDIR).glob("*.npz"))) == 2
-        # a file not shaped like the input is recomputed, not used
-        np.savez(files[0], a0=np.zeros((2,), np.float32), a1=np.zeros((3,), np.int32))
-        fixed = constants.env_constant(_positions, ARG, key)
-        np.testing.assert_array_equal(np.asarray(fixed["a"]), np.asarray(first["a"]))
-    finally:
-        jax.config.update("jax_compilation_cache_dir", old)
-
-
-def test_env_constant_cache_key_names_the_function_and_the_input():
-    a = constants.cache_key(_positions, b"x")
-    assert a == constants.cache_key(_positions, b"x")
-    assert a != constants.cache_key(_positions, b"y")
-    assert a != constants.cache_key(test_env_constant_cache_key_names_the_function_and_the_input, b"x")
-
-
-def test_no_disk_cache_when_the_compile_cache_is_off():
-    old = jax.config.jax_compilation_cache_dir
-    jax.config.update("jax_compilation_cache_dir", None)
-    try:
-        assert constants.cache_dir() is None
-    finally:
-        jax.config.update("jax_compilation_cache_dir", old)
-
-
 # ------------------------------------------------------------------------------- HLO and table helpers
 def test_dump_hlo_parses_instructions_by_hand():
     import dump_hlo
@@ -164,27 +93,3 @@ def test_time_to_solve_table_and_phase_seconds():
     assert "| --loop.grad-updates-per-step 32 | yes | 1,024,000 | 219.5 | 35.0 | 94.9 | 89.6 | 0.988 |" in md
     assert "| preset | no | - | - | - | - | - | - | cpu |" in md
     json.dumps(row)
-
-
-@pytest.mark.slow
-def test_fetch_setup_constant_from_disk_gives_the_same_resets(tmp_path):
-    """A second FetchPush env in a process with the compile cache on loads its setup state from the file the
-    first one wrote: the same 84 leaves and the same reset states, bit for bit."""
-    from envs.fetch import make_fetch
-
-    old = jax.config.jax_compilation_cache_dir
-    jax.config.update("jax_compilation_cache_dir", str(tmp_path))
-    try:
-        first = make_fetch("Push")
-        keys = jax.random.split(jax.random.PRNGKey(3), 4)
-        a = jax.vmap(first.reset)(keys)
-        assert len(list((tmp_path / constants.CACHE_SUBDIR).glob("*.npz"))) == 1
-        second = make_fetch("Push")
-        b = jax.vmap(second.reset)(keys)
-        assert len(list((tmp_path / constants.CACHE_SUBDIR).glob("*.npz"))) == 1  # loaded, not written again
-        for x, y in zip(jax.tree_util.tree_leaves(first._setup_data()), jax.tree_util.tree_leaves(second._setup_data())):
-            np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
-        for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
-            np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
-    finally:
-        jax.config.update("jax_compilation_cache_dir", old)

@@ -12,7 +12,8 @@ Phases (marked by `tqc_jax.cli.main` and `tqc_jax.run.training_run`): ``imports`
 argument parsing), ``arguments`` (the preset and tyro, the compile cache), ``backend`` (JAX's first device
 lookup: the accelerator's start), ``env and program`` (the env, its MJX model and constants, the agent,
 the buffer plan). A phase not marked (a script that calls `train_spec` itself) folds into the next one.
-Spans: ``mujoco.mjx import`` (`tqc_platform.import_mjx`), ``env constants`` (`envs.constants`). Below
+Spans: ``mujoco.mjx import`` (`tqc_platform.import_mjx`), ``env constants`` (the Fetch envs' setup state,
+`envs.fetch.env`: C MuJoCo on the host since issue 35, ~0.0 s). Below
 `envs` and `tqc_jax` (it imports neither, nor JAX); `benchmarks/startup.py` measures the same span from
 outside the process.
 """

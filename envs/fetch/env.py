@@ -14,7 +14,8 @@ One env step is what ``MujocoFetchEnv.step`` does:
 
 Reset restores the state ``_env_setup`` reached (computed once with C MuJoCo on the original model), moves
 the object to a random xy at least 0.1 from the gripper and samples a goal, with the original's ranges. The
-setup state's position stage (``mjx.kinematics`` + ``mjx.com_pos``) is computed once; a reset rewrites only
+setup state's position stage (what ``mjx.kinematics`` + ``mjx.com_pos`` give) is computed once, with C MuJoCo on
+the host (`envs.fetch.positions`: no XLA compile; MJX's values to float32 rounding); a reset rewrites only
 the entries that depend on the object's xy (`FetchEnv.reset_to`), which gives the state the full position
 stage gives (`FetchEnv.reset_to_full`, the reference; tests/test_fetch_physics_options.py).
 
@@ -36,10 +37,11 @@ from mujoco import mjx
 
 from mujoco.mjx._src import math as mjx_math
 
-from envs import constants
 from envs.core import GoalEnv, State, make_state
 from envs.fetch import model as fm
 from envs.fetch.physics import BoxBoxContacts, ObjectIsland, make_step
+from envs.fetch.positions import position_stage
+from tqc_platform.startup import timed_span
 
 # rotations.mat2euler's threshold (4 x float64 eps), kept as in the original.
 _EPS4 = float(np.finfo(np.float64).eps * 4.0)
@@ -207,16 +209,18 @@ class FetchEnv(GoalEnv):
             self._object = _FreeBody(m, fm.OBJECT_JOINT)
 
         # Template data: what mj_resetData + the restored qpos/qvel/time give (mocap at the model's pose,
-        # ctrl, act and warm start zero).
-        data0 = mjx.make_data(self.mjx_model)
+        # ctrl, act and warm start zero). Made from the MjModel and cast with NumPy, then transferred: from
+        # `self.mjx_model` (device arrays) MJX gathers the mocap rows with eager JAX ops, and a jnp cast is one
+        # more, each an XLA compile of its own (the same values: tests/test_fetch_positions.py).
+        data0 = mjx.make_data(m)
         self._data0 = data0.replace(
-            qpos=jnp.asarray(setup.qpos, data0.qpos.dtype),
-            qvel=jnp.asarray(setup.qvel, data0.qvel.dtype),
-            time=jnp.asarray(setup.time, data0.time.dtype),
+            qpos=jax.device_put(np.asarray(setup.qpos, data0.qpos.dtype)),
+            qvel=jax.device_put(np.asarray(setup.qvel, data0.qvel.dtype)),
+            time=jax.device_put(np.asarray(setup.time, data0.time.dtype)),
         )
         self._setup_positions = None  # the position stage of _data0, computed on first use (`_setup_data`)
-        self._grip0 = jnp.asarray(self.initial_gripper_xpos, jnp.float32)
-        self._target_offset = jnp.asarray(self.spec.target_offset, jnp.float32)
+        self._grip0 = np.asarray(self.initial_gripper_xpos, np.float32)  # constants of the traced reset
+        self._target_offset = np.asarray(self.spec.target_offset, np.float32)
 
     # -- GoalEnv ------------------------------------------------------------------------------------------
     @property
@@ -285,11 +289,14 @@ class FetchEnv(GoalEnv):
 
     def _setup_data(self) -> mjx.Data:
         """The setup state through the position stage, object where ``_env_setup`` left it: a constant,
-        computed once (also when first asked for inside a trace) by the same jitted MJX code, as one compiled
-        program or from the disk cache of `envs.constants`."""
+        computed once (also when first asked for inside a trace, where it is baked into the program) with C
+        MuJoCo on the host (`envs.fetch.positions`: no JAX program compiled; MJX's `_refresh_positions` to
+        float32 rounding, tests/test_fetch_positions.py)."""
         if self._setup_positions is None:
-            key = constants.model_bytes(self.mj_model) + constants.array_bytes(self._data0)
-            self._setup_positions = constants.env_constant(self._refresh_positions, self._data0, key)
+            with timed_span("env constants"):
+                host = position_stage(self.mj_model, self._data0)
+                with jax.ensure_compile_time_eval():
+                    self._setup_positions = jax.device_put(host)
         return self._setup_positions
 
     def _reset_state(self, data: mjx.Data, goal: jax.Array) -> State:

@@ -154,7 +154,10 @@ class CapsuleAsCylinder:
         self.box_size = np.asarray(model.geom_size, np.float64)
 
     def collision_model(self, mx: mjx.Model) -> mjx.Model:
-        return mx.replace(geom_size=mx.geom_size.at[self.geom, 0].add(self.margin))
+        """`mx` with the capsule's radius grown by `margin` (NumPy, then one transfer: no XLA compile)."""
+        size = np.array(mx.geom_size)
+        size[self.geom, 0] += size.dtype.type(self.margin)
+        return mx.replace(geom_size=jax.device_put(size))
 
     def apply(self, d: mjx.Data) -> mjx.Data:
         c = d._impl.contact
@@ -347,9 +350,12 @@ class BoxBoxContacts:
         self.inflate = np.where(self.is_box, margin, 0.0)
 
     def collision_model(self, mx: mjx.Model) -> mjx.Model:
-        """`mx` with the margin-carrying boxes grown by their margin (used by collision detection only)."""
-        grow = jnp.asarray(self.inflate, mx.geom_size.dtype)[:, None] * jnp.asarray(self.is_box)[:, None]
-        return mx.replace(geom_size=mx.geom_size + grow)
+        """`mx` with the margin-carrying boxes grown by their margin (used by collision detection only). NumPy in
+        `mx`'s dtype, then one transfer: no XLA compile, and the bits eager JAX gives (one multiply by 0 or 1, one
+        correctly rounded add per entry)."""
+        size = np.asarray(mx.geom_size)
+        grow = self.inflate.astype(size.dtype)[:, None] * self.is_box[:, None]
+        return mx.replace(geom_size=jax.device_put(size + grow))
 
     def apply(self, d: mjx.Data) -> mjx.Data:
         c = d._impl.contact
