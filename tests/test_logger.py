@@ -98,7 +98,11 @@ def test_resume_appends_and_drops_steps_after_the_checkpoint(tmp_path):
     first = RunLogger(tmp_path, CONFIG)
     for step in (100, 200, 300, 400, 500):
         first.log(step, {"loss": step / 100, "run": 1})
-    # Killed: never closed. The resumed run restarts from its checkpoint at step 300.
+    # Killed: never closed. tensorboardX writes events from its own thread (its flush() does not wait for the
+    # queue), so what a kill leaves in the event file depends on timing: drain the first writer's queue, as a
+    # process that lived a moment longer would have, so that the purge below is what is tested.
+    first._tb.close()
+    # The resumed run restarts from its checkpoint at step 300.
     second = RunLogger(tmp_path, CONFIG, resume_step=300)
     assert [r["step"] for r in read_jsonl(tmp_path / "metrics.jsonl")] == [100, 200, 300]
     assert [r["step"] for r in read_jsonl(tmp_path / "metrics.discarded.jsonl")] == [400, 500]
@@ -118,6 +122,7 @@ def test_resume_without_resume_step_drops_at_the_first_repeated_step(tmp_path):
     first = RunLogger(tmp_path, CONFIG)
     for step in (1, 2, 3, 4):
         first.log(step, {"x": step})
+    first._tb.close()  # its queued events on disk (tensorboardX writes from a thread: see the test above)
     second = RunLogger(tmp_path, CONFIG)
     assert second.last_step == 4
     second.log(3, {"x": 30})
