@@ -6,9 +6,12 @@
 The raw env step through the project's env interface, as the training program takes it: `envs.VectorEnv` of
 `--num-envs` envs with auto-reset, vmapped over `--seeds` seeds (the reset's predicate reduced over the seed axis,
 as `tqc_jax.training.programs` does), uniform random actions, `--steps` vector steps per jitted call (a
-`lax.scan`). Every program is compiled and run once first (its warm-up, timed apart as compile_s and left out),
-then the repeats go round all programs in turn (repeat 1 of each, then repeat 2 of each, ...), so each option is
-measured under the same conditions as the others; env steps/s is the median repeat's. Beside the speed, each
+`lax.scan`). The envs are measured one at a time: each of an env's programs (one per option) is compiled and run
+once first (its warm-up, timed apart as compile_s and left out), then the repeats go round that env's programs in
+turn (repeat 1 of each, then repeat 2 of each, ...), so each option is measured under the same conditions as the
+others; env steps/s is the median repeat's. `--out` is rewritten after every env: a call stopped by its time
+limit keeps the envs it finished (on the H200 of 2026-12-25 each program took 42-68 s to compile and warm up, and
+a call that compiled all nine first was stopped before it timed any). Beside the speed, each
 program's random-policy statistics over its timed calls (mean reward per env step, episodes ended per 1,000 env
 steps, all states finite) show how far the option moves the physics. `--out` writes JSON and a markdown table
 (.md) with each option's speed as a multiple of the default's (`docs/ENV_LOCOMOTION.md`).
@@ -117,7 +120,7 @@ def parse(argv=None):
     p.add_argument("--seeds", type=int, default=5)
     p.add_argument("--steps", type=int, default=1000, help="vector steps per timed call")
     p.add_argument("--repeats", type=int, default=5)
-    p.add_argument("--out", default=None, help="JSON here, the table beside it (.md)")
+    p.add_argument("--out", default=None, help="JSON here, the table beside it (.md); rewritten after every env")
     args = p.parse_args(argv)
     for flag in ("num_envs", "seeds", "steps", "repeats"):
         if getattr(args, flag) <= 0:
@@ -135,11 +138,17 @@ def main(argv=None) -> dict:
     args = parse(argv)
     parts = {f"{e}:{ph}": (e, ph) for e in args.envs for ph in args.physics}
     print(f"{len(parts)} programs: {', '.join(parts)}", flush=True)
-    programs = {name: make_program(e, ph, args.num_envs, args.seeds, args.steps) for name, (e, ph) in parts.items()}
-    rows = summarise(parts, measure(programs, args.repeats), args)
-    head = common.header()
-    res = dict(head, command=common.command_line(), git_rev=common.git_rev(), args=vars(args), results=rows)
-    return common.finish(args.out, res, markdown(rows, args, head["device"]))
+    head, measured, res = common.header(), {}, {}
+    for env_name in args.envs:  # one env at a time, its options side by side; the files rewritten after each
+        group = {name: make_program(e, ph, args.num_envs, args.seeds, args.steps)
+                 for name, (e, ph) in parts.items() if e == env_name}
+        measured.update(measure(group, args.repeats))
+        done = {name: parts[name] for name in measured}
+        rows = summarise(done, measured, args)
+        res = dict(head, command=common.command_line(), git_rev=common.git_rev(), args=vars(args), results=rows,
+                   envs_done=[e for e in args.envs if any(d[0] == e for d in done.values())])
+        common.finish(args.out, res, markdown(rows, args, head["device"]))
+    return res
 
 
 if __name__ == "__main__":

@@ -216,10 +216,15 @@ def figure(rows, cells, path: Path) -> None:
             a.plot(*zip(*pts), "s--", label=f"{env}, equal wall-clock")
     a.axhline(1.0, color="grey", lw=0.8)
     a.set_xscale("log"), a.set_xlabel("updates per env step"), a.set_ylabel("TQC / SAC eval return"), a.legend(fontsize=7)
+    # One colour per rate, the line's style per algorithm (TQC solid, SAC dashed), a marker per env.
+    rates = sorted({utd for (_, utd, _) in cells})
+    colour = {u: plt.cm.viridis(i / max(1, len(rates) - 1) * 0.9) for i, u in enumerate(rates)}
+    marker = {e: m for e, m in zip(sorted({env for (env, _, _) in cells}), "o^sDvP*")}
     for (env, utd, algo), c in sorted(cells.items()):
         pts = [(p["run_time"], p["mean"]) for p in c["curve"] if p["run_time"] is not None]
         if pts:
-            b.plot(*zip(*pts), "-" if algo == "tqc" else "--", label=f"{env} {algo} {utd}")
+            b.plot(*zip(*pts), "-" if algo == "tqc" else "--", color=colour[utd], marker=marker[env], ms=3,
+                   label=f"{env} {algo} {utd}")
     b.set_xlabel("seconds since the run started (compile included)"), b.set_ylabel("eval return"), b.legend(fontsize=6)
     fig.tight_layout()
     fig.savefig(path, dpi=110)

@@ -10,6 +10,7 @@ Euler-damping bit of opt.disableflags is mjDSBL_EULERDAMP = 1 << 15 = 32768."""
 from __future__ import annotations
 
 import dataclasses
+import json
 from pathlib import Path
 from typing import get_args
 
@@ -208,6 +209,28 @@ def test_physics_speed_summary_by_hand():
     assert c["env_steps_per_s"] == pytest.approx(800.0) and c["speed_vs_default"] == pytest.approx(3.0)
     md = ps.markdown(rows, args, "CPU")
     assert "| hopper | cheap | 800 | 400 | 3.00 | 4.0 | 1.000 | 0.00 | yes |" in md
+
+
+def test_physics_speed_writes_its_file_after_every_env(tmp_path, monkeypatch):
+    # A call stopped by its time limit keeps the envs it finished: hopper's two programs are measured and written,
+    # then walker2d's measurement dies (as a `timeout` kill would end it) and the file still holds hopper's rows.
+    ps = bench("physics_speed")
+    stats = {"reward": 1.0, "episodes_ended": 0, "finite": True}
+    monkeypatch.setattr(ps, "make_program", lambda e, ph, *a: (e, ph))
+
+    def measure(group, repeats):
+        if any(e == "walker2d" for e, _ in group.values()):
+            raise KeyboardInterrupt
+        return {name: (1.0, [0.5] * repeats, [stats] * repeats) for name in group}
+
+    monkeypatch.setattr(ps, "measure", measure)
+    out = tmp_path / "speed.json"
+    with pytest.raises(KeyboardInterrupt):
+        ps.main(["--envs", "hopper", "walker2d", "--physics", "default", "cheap", "--num-envs", "2", "--seeds", "1",
+                 "--steps", "5", "--repeats", "2", "--out", str(out)])
+    written = json.loads(out.read_text())
+    assert sorted(written["results"]) == ["hopper:cheap", "hopper:default"] and written["envs_done"] == ["hopper"]
+    assert "| hopper | cheap | 20 | 20 | 1.00 |" in out.with_suffix(".md").read_text()
 
 
 def test_physics_speed_refuses_an_option_a_task_does_not_offer(capsys):

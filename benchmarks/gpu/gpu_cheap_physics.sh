@@ -3,10 +3,13 @@
 # envs/locomotion.py, docs/ENV_LOCOMOTION.md) worth making the default of hopper, walker2d and halfcheetah? Both must
 # hold: env steps/s >= 3x the default's, and policies trained with them keep >= 0.95 of their return under the
 # default options. Run from the repo root with .whl carried; PARTS picks what the call measures:
-#   PARTS=speed (the default; ~5 min)   (a) benchmarks/physics_speed.py: env steps/s of every ENVS x PHYSICS program
+#   PARTS=speed (the default; ~6.5 min)  (a) benchmarks/physics_speed.py: env steps/s of every ENVS x PHYSICS program
 #       in one process, side by side: the raw env step through envs.VectorEnv (auto-reset) at NUM_ENVS envs x SEEDS
 #       seeds vmapped, random actions, STEPS vector steps per timed call, warm-up excluded, the median of REPEATS
-#       repeats taken round all programs in turn; with each program's random-policy statistics.
+#       repeats taken round each env's programs in turn; with each program's random-policy statistics. One env at a
+#       time, its files rewritten after each: on the H200 of 2026-12-25 every program took 42-68 s to compile and
+#       warm up, and the call that compiled all nine (3 envs x 3 options) first was stopped at 350 s before it timed
+#       any. So PHYSICS defaults to "default cheap" (6 programs); PHYSICS=playground is a call of its own.
 #   PARTS=transfer (~9.5 min)            (b) TRANSFER_TASK trained with --physics CHEAP, TRANSFER_SEEDS seeds vmapped,
 #       TRAIN_ARGS (default: --utd 0.125's sizes, 128 envs, batch 1024, 16 updates per vector step, 1M env steps),
 #       its --max-minutes from what is left of DEADLINE_S less EVAL_S; then benchmarks/physics_transfer.py evaluates
@@ -24,8 +27,8 @@ set -uo pipefail
 T0=$(date +%s)
 source benchmarks/gpu/gpu_setup.sh
 DEADLINE_S=${DEADLINE_S:-570}; PARTS=${PARTS:-speed}
-ENVS=${ENVS:-"hopper walker2d halfcheetah"}; PHYSICS=${PHYSICS:-"default playground cheap"}
-NUM_ENVS=${NUM_ENVS:-128}; SEEDS=${SEEDS:-5}; STEPS=${STEPS:-200}; REPEATS=${REPEATS:-5}
+ENVS=${ENVS:-"hopper walker2d halfcheetah"}; PHYSICS=${PHYSICS:-"default cheap"}
+NUM_ENVS=${NUM_ENVS:-128}; SEEDS=${SEEDS:-5}; STEPS=${STEPS:-200}; REPEATS=${REPEATS:-3}
 TRANSFER_TASK=${TRANSFER_TASK:-hopper}; CHEAP=${CHEAP:-cheap}; TRANSFER_SEEDS=${TRANSFER_SEEDS:-3}
 EPISODES=${EPISODES:-100}; EVAL_S=${EVAL_S:-150}; MIN_TRAIN_S=${MIN_TRAIN_S:-180}
 TRAIN_ARGS=${TRAIN_ARGS:-"--num-envs 128 --loop.batch-size 1024 --loop.grad-updates-per-step 16 --loop.eval-every 100000 --total-steps 1000000"}
