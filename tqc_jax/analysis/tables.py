@@ -13,8 +13,13 @@ A table is a `Table`:
 A generated block's relative links (``[text](path)``, from the target's folder) are what it cites: `update`
 refuses a block whose citations name no file. Adding a table is one `register(Table(...))` below.
 
-Imports nothing of `tqc_jax` but the policies' provenance and the README's headline
-(`tqc_jax.analysis.provenance`, `tqc_jax.analysis.headline`), and no JAX.
+The tables of each group of documents are specs in their own module (`tables_results`: README, RESULTS,
+EXPERIMENTS; `tables_benchmarks`: BENCHMARKS; `tables_envs`: the env and reference documents), registered here;
+a table whose measurement kept no results file of its own is a record (`tqc_jax.analysis.records`). Those modules
+also name the tables that hold no results (`DESCRIPTIVE`): `hand_typed(root)` lists every other table of
+README.md and docs/*.md that stands outside a generated block, and a test requires that list to be empty.
+
+Imports nothing of `tqc_jax` but the analysis modules named above, and no JAX.
 """
 
 from __future__ import annotations
@@ -28,7 +33,7 @@ from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence, Tuple
 from tqc_platform.errors import InputError
 from tqc_platform.files import atomic_write_text
 
-from tqc_jax.analysis import headline, provenance
+from tqc_jax.analysis import headline, provenance, tables_benchmarks, tables_envs, tables_results
 
 
 class TableError(InputError):
@@ -185,5 +190,48 @@ register(Table("time_to_solve", "docs/BENCHMARKS.md", headline.time_to_solve_sou
 register(Table("brax_compare", "docs/BENCHMARKS.md",
                *headline.included("docs/results/gpu/2026-12-21_h200/brax_compare_ant_165s.md", "docs")))
 
+for _spec in tables_results.TABLES + tables_benchmarks.TABLES + tables_envs.TABLES:
+    register(Table(**_spec))
+
+DESCRIPTIVE: Dict[Tuple[str, str], str] = {**tables_results.DESCRIPTIVE, **tables_benchmarks.DESCRIPTIVE,
+                                           **tables_envs.DESCRIPTIVE}
+"""(target, header line) -> why that table holds no results (a map of files, options, envs)."""
+
+
+def documents(root: Path) -> List[str]:
+    """The Markdown files whose tables must be generated or descriptive: README.md and docs/*.md."""
+    root = Path(root)
+    return ["README.md"] + sorted(p.relative_to(root).as_posix() for p in (root / "docs").glob("*.md"))
+
+
+def tables_outside_blocks(text: str) -> List[Tuple[int, str]]:
+    """(line number, header line) of every Markdown table of `text` outside the generated blocks (the marker
+    comments of `markers`) and outside fenced code."""
+    out, inside, fenced, previous = [], False, False, False
+    for number, line in enumerate(text.splitlines(), 1):
+        stripped = line.strip()
+        if stripped.startswith("```"):
+            fenced = not fenced
+        if re.match(r"<!-- table:[A-Za-z0-9_.-]+ -->", stripped):
+            inside = True
+        elif re.match(r"<!-- /table:[A-Za-z0-9_.-]+ -->", stripped):
+            inside = False
+        is_row = stripped.startswith("|") and not fenced
+        if is_row and not previous and not inside:
+            out.append((number, stripped))
+        previous = is_row
+    return out
+
+
+def hand_typed(root: Path) -> List[str]:
+    """"FILE:LINE: header" for every table of `documents(root)` neither generated nor in `DESCRIPTIVE`."""
+    out = []
+    for rel in documents(root):
+        text = (Path(root) / rel).read_text(encoding="utf-8")
+        out += [f"{rel}:{n}: {head[:100]}" for n, head in tables_outside_blocks(text) if (rel, head) not in DESCRIPTIVE]
+    return out
+
+
 __all__ = ["Table", "TableError", "REGISTRY", "register", "markers", "block", "splice", "cited_paths",
-           "missing_citations", "read_sources", "build", "update"]
+           "missing_citations", "read_sources", "build", "update", "DESCRIPTIVE", "documents",
+           "tables_outside_blocks", "hand_typed"]

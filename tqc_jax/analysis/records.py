@@ -1,0 +1,105 @@
+"""Recorded tables: a results table whose numbers live in one JSON file under `docs/results/records/`, rendered
+into its Markdown file by `python scripts/make_tables.py` (`tqc_jax.analysis.tables`), never typed by hand.
+
+A record is for a measurement whose own script wrote no results file (the older benchmarks printed a table, and
+the table was what was kept). Where a script's JSON or Markdown output exists, the table is built from that
+instead. A record holds:
+
+* ``columns``: the header cells; ``rows``: one list of cells per row, as many as the columns (strings are kept
+  as written, with their units and markup; numbers are written as Python writes them);
+* ``provenance``: at least ``date`` and ``machine`` (the card or CPU), and where known ``commit``, ``command``
+  and ``versions``;
+* ``source``: one sentence on where the numbers come from (the run's log, or the commit whose document first
+  held them when the raw output was not kept);
+* optional ``files``: raw outputs the record was read from, relative to the repository root (each must exist),
+  and ``note``: one line printed under the table.
+
+`record_table(path, link_from)` gives the (sources, render, validate) of a `tables.Table` for one record.
+Imports nothing of `tqc_jax`.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any, Callable, List, Mapping, Tuple
+
+REQUIRED = ("columns", "rows", "provenance", "source")
+PROVENANCE_REQUIRED = ("date", "machine")
+
+
+def problems(record: Any, root: Path) -> List[str]:
+    """What is wrong with a parsed record, one line each (empty: it renders)."""
+    if not isinstance(record, dict):
+        return [f"a record is a JSON object, got {type(record).__name__}"]
+    out = [f"the field {k!r} is missing" for k in REQUIRED if k not in record]
+    if out:
+        return out
+    cols, rows = record["columns"], record["rows"]
+    if not (isinstance(cols, list) and cols and all(isinstance(c, str) for c in cols)):
+        out.append("'columns' must be a non-empty list of strings")
+    elif not isinstance(rows, list) or not rows:
+        out.append("'rows' must be a non-empty list of rows")
+    else:
+        for i, row in enumerate(rows):
+            if not isinstance(row, list) or len(row) != len(cols):
+                out.append(f"row {i + 1} must be a list of {len(cols)} cells, got {row!r:.80}")
+            elif any(not isinstance(c, (str, int, float)) or isinstance(c, bool) for c in row):
+                out.append(f"row {i + 1}: every cell is a string or a number")
+    prov = record["provenance"]
+    if not isinstance(prov, dict):
+        out.append("'provenance' must be an object")
+    else:
+        out += [f"'provenance' needs {k!r}" for k in PROVENANCE_REQUIRED if not prov.get(k)]
+    if not isinstance(record["source"], str) or not record["source"].strip():
+        out.append("'source' must be a sentence")
+    for f in record.get("files", []):
+        if not (Path(root) / f).exists():
+            out.append(f"'files' names {f}, which does not exist")
+    return out
+
+
+def cell(value: Any) -> str:
+    """One table cell: a string as written ('|' escaped), a number as Python writes it."""
+    return (value if isinstance(value, str) else repr(value)).replace("|", "\\|")
+
+
+def render(record: Mapping[str, Any], link: str, link_from: str) -> str:
+    """The Markdown table of `record`, then one line citing the record file (`link`, relative to the target's
+    folder) and what it says of the numbers' source; raw `files` are cited relative to `link_from`."""
+    cols = record["columns"]
+    lines = ["| " + " | ".join(cell(c) for c in cols) + " |", "|" + "---|" * len(cols)]
+    lines += ["| " + " | ".join(cell(c) for c in row) + " |" for row in record["rows"]]
+    prov = record["provenance"]
+    where = ", ".join(str(prov[k]) for k in ("machine", "date", "commit") if prov.get(k))
+    files = record.get("files", [])
+    raw = ("; raw: " + ", ".join(f"[{Path(f).name}]({os.path.relpath(f, link_from)})" for f in files)) if files else ""
+    tail = [f"Recorded in [{Path(link).name}]({link}) ({where}): {record['source'].strip()}{raw}"]
+    if record.get("note"):
+        tail.append(f"{record['note'].strip()}")
+    return "\n".join(lines) + "\n\n" + "\n".join(tail)
+
+
+def record_table(path: str, link_from: str) -> Tuple[Callable, Callable, Callable]:
+    """(sources, render, validate) of a table built from the record at `path` (relative to the repository root),
+    placed in a Markdown file in the folder `link_from` (relative to the root)."""
+    link = os.path.relpath(path, link_from)
+
+    def sources(root: Path) -> List[str]:
+        return [path]
+
+    def render_files(files: Mapping[str, Any]) -> str:
+        return render(files[path], link, link_from)
+
+    def validate(root: Path) -> List[str]:
+        try:
+            record = json.loads((Path(root) / path).read_text(encoding="utf-8"))
+        except (OSError, ValueError) as e:
+            return [f"{path}: {e}"]
+        return [f"{path}: {p}" for p in problems(record, root)]
+
+    return sources, render_files, validate
+
+
+__all__ = ["REQUIRED", "PROVENANCE_REQUIRED", "problems", "cell", "render", "record_table"]
