@@ -82,3 +82,14 @@ def test_hand_typed_lists_what_is_neither_generated_nor_descriptive(tmp_path, mo
     (tmp_path / "docs" / "R.md").write_text("x\n| run | return |\n|---|---|\n")
     monkeypatch.setattr(tables, "DESCRIPTIVE", {("README.md", "| you want | read |"): "a map of the docs"})
     assert tables.hand_typed(tmp_path) == ["docs/R.md:2: | run | return |"]
+
+
+def test_a_table_in_a_list_item_keeps_its_indentation():
+    # The block between indented markers is the table's own text (the closing marker's indentation is not part of
+    # it), and a new block is put back with the closing marker indented as the opening one: the list item goes on.
+    text = "1. item\n\n   <!-- table:t -->\n   | a |\n   |---|\n   <!-- /table:t -->\n\n   more of the item\n"
+    assert tables.block(text, "t") == "   | a |\n   |---|"
+    assert tables.splice(text, "t", "   | b |\n   |---|") == (
+        "1. item\n\n   <!-- table:t -->\n   | b |\n   |---|\n   <!-- /table:t -->\n\n   more of the item\n")
+    flush = "<!-- table:t -->\n| a |\n<!-- /table:t -->\n"
+    assert tables.splice(flush, "t", "| b |") == "<!-- table:t -->\n| b |\n<!-- /table:t -->\n"

@@ -115,9 +115,13 @@ def test_register_refuses_a_second_table_of_a_name_and_odd_names():
         register(table)
     with pytest.raises(TableError, match="a table name is letters, digits, '_', '.' or '-', got 'a b'"):
         register(Table("a b", "x.md", lambda root: [], lambda files: ""))
+    # The engine's own seven, then each group's specs in their modules' order.
+    from tqc_jax.analysis import tables_benchmarks, tables_envs, tables_results
+
+    groups = tables_results.TABLES + tables_benchmarks.TABLES + tables_envs.TABLES
     assert list(REGISTRY) == ["policies", "headline_goal", "headline_tqc_sac", "utd_map", "figure_headline",
-                              "time_to_solve",
-                              "brax_compare"]
+                              "time_to_solve", "brax_compare"] + [spec["name"] for spec in groups]
+    assert len(tables_benchmarks.TABLES) >= 20 and len(tables_envs.TABLES) >= 20
 
 
 # ------------------------------------------------------------------------------------ a tree of its own

@@ -83,7 +83,17 @@ def _span(text: str, name: str, where: str) -> Tuple[int, int]:
     start, stop = text.index(begin) + len(begin), text.index(end)
     if stop < start:
         raise TableError(f"{where}: {end} comes before {begin}")
+    while stop > start and text[stop - 1] in " \t":  # the closing marker's indentation is not the block's
+        stop -= 1
     return start, stop
+
+
+def _indent(text: str, name: str) -> str:
+    """The spaces and tabs before the opening marker of table `name` on its line (a table in a list item)."""
+    at = text.index(markers(name)[0])
+    line_start = text.rfind("\n", 0, at) + 1
+    prefix = text[line_start:at]
+    return prefix if not prefix.strip(" \t") else ""
 
 
 def block(text: str, name: str, where: str = "the file") -> str:
@@ -93,9 +103,11 @@ def block(text: str, name: str, where: str = "the file") -> str:
 
 
 def splice(text: str, name: str, new_block: str, where: str = "the file") -> str:
-    """`text` with the block of table `name` replaced by `new_block`, one newline after and before the markers."""
+    """`text` with the block of table `name` replaced by `new_block`, one newline after and before the markers;
+    the closing marker gets the opening one's indentation (a table inside a list item stays in it)."""
     start, stop = _span(text, name, where)
-    return text[:start] + "\n" + new_block.strip("\n") + "\n" + text[stop:]
+    rest = text[stop:].lstrip(" \t")
+    return text[:start] + "\n" + new_block.strip("\n") + "\n" + _indent(text, name) + rest
 
 
 def cited_paths(markdown: str) -> List[str]:
