@@ -117,7 +117,10 @@ def test_register_refuses_a_second_table_of_a_name_and_odd_names():
         register(Table("a b", "x.md", lambda root: [], lambda files: ""))
     assert list(REGISTRY) == ["policies", "headline_goal", "headline_tqc_sac", "utd_map", "figure_headline",
                               "time_to_solve",
-                              "brax_compare"]
+                              "brax_compare",
+                              "results_summary", "results_fetch_h200", "results_her_rule", "ip_returns", "ip_bias",
+                              "ip_atoms_critics", "paper_table", "ant_d_bias", "risk_seeds_0_2", "risk_seeds_3_5",
+                              "risk_tuning"]
 
 
 # ------------------------------------------------------------------------------------ a tree of its own
