@@ -24,6 +24,17 @@ def test_committed_tables_are_the_build_of_their_files():
     assert headline.update_figure(ROOT, write=False) == []  # the picture's data is its files' (the same command)
 
 
+def test_no_table_of_the_docs_is_typed_by_hand():
+    # Every table of README.md and docs/*.md is a generated block or a declared descriptive one (a map of files,
+    # options or envs, with its reason in tables_results / tables_benchmarks / tables_envs .DESCRIPTIVE).
+    from tqc_jax.analysis.tables import DESCRIPTIVE, documents, hand_typed, tables_outside_blocks
+
+    assert hand_typed(ROOT) == [], "generate it (docs/results/ + a spec), or declare it descriptive with a reason"
+    present = {(rel, head) for rel in documents(ROOT) for _, head in tables_outside_blocks((ROOT / rel).read_text())}
+    assert sorted(set(DESCRIPTIVE) - present) == []  # no reason kept for a table that is gone
+    assert all(reason.strip() for reason in DESCRIPTIVE.values())
+
+
 @pytest.mark.parametrize("name", sorted(REGISTRY))
 def test_committed_tables_cite_only_files_that_exist(name):
     table = REGISTRY[name]
