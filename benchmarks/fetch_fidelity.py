@@ -21,12 +21,12 @@ errors against ``original`` (median and max over episodes) and the success rates
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+import common  # noqa: E402  (benchmarks/common.py: the results file's writer)
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
@@ -127,9 +127,7 @@ def main(argv=None):
                 print(f"{task:<13} {policy:<9} {name:<13} {r['grip_final_err_median']:>9.2e} {r['grip_final_err_max']:>9.2e} "
                       f"{r.get('obj_final_err_median', float('nan')):>9.2e} {r.get('obj_final_err_max', float('nan')):>9.2e} "
                       f"{r.get('obj_travel_mean', float('nan')):>7.3f} {r['success']:>7.2f}", flush=True)
-        if args.out:
-            args.out.parent.mkdir(parents=True, exist_ok=True)
-            args.out.write_text(json.dumps(results, indent=2))
+        common.write(args.out, results)
     return results
 
 

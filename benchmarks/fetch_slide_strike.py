@@ -21,6 +21,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+import common  # noqa: E402  (benchmarks/common.py: the results file's writer)
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import mujoco  # noqa: E402
@@ -150,9 +151,7 @@ def main(argv=None):
                       f"{r['direction_deg'][i]:>6.1f} {ref['direction_deg'][i]:>6.1f}")
         print(f"{name:<14} summary (strikes that moved the original's puck > 2 cm, n={int(hit.sum())}): "
               + " ".join(f"{k}={v:.3g}" for k, v in results["runs"][name]["summary"].items()), flush=True)
-    if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps(results, indent=2))
+    common.write(args.out, results)
     return results
 
 

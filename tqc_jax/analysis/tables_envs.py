@@ -275,28 +275,27 @@ def _gen(name: str, target: str, paths: Sequence[str], render: Callable[[Mapping
     return dict(name=name, target=target, sources=sources, render=render)
 
 
+def _records(target: str, names: Sequence[str]) -> List[Dict[str, Any]]:
+    return [_rec(name, target) for name in names]
+
+
 TABLES: List[Dict[str, Any]] = [
-    _rec("fetch_reset_agreement", "docs/ENV_FETCH.md"),
-    _rec("fetch_reset_tolerances", "docs/ENV_FETCH.md"),
-    _rec("fetch_contact_episodes", "docs/ENV_FETCH.md"),
-    _rec("fetch_contact_tolerances", "docs/ENV_FETCH.md"),
+    *_records("docs/ENV_FETCH.md", ("fetch_reset_agreement", "fetch_reset_tolerances", "fetch_contact_episodes",
+                                    "fetch_contact_tolerances")),
     _gen("fetch_fidelity_c", "docs/ENV_FETCH.md", [FIDELITY_C], render_fidelity_c),
     _gen("fetch_jdotv", "docs/ENV_FETCH.md", [MJX_ABLATION], render_jdotv),
     _gen("fetch_push_iterations", "docs/ENV_FETCH.md", [MJX_ABLATION], render_push_iterations),
     _gen("fetch_reset_cost", "docs/ENV_FETCH.md", [RESET], render_reset),
-    _rec("fetch_substeps", "docs/ENV_FETCH.md"),
+    *_records("docs/ENV_FETCH.md", ("fetch_substeps",)),
     _gen("fetch_substep_cost", "docs/ENV_FETCH.md", [SUBSTEP_COST], render_substep_cost),
     _gen("fetch_slide_hand_shape", "docs/ENV_FETCH.md", [HAND_SHAPE], render_hand_shape),
-    _rec("fetch_slide_transfer_200", "docs/ENV_FETCH.md"),
+    *_records("docs/ENV_FETCH.md", ("fetch_slide_transfer_200",)),
     _gen("fetch_slide_failures", "docs/ENV_FETCH.md", [SLIDE_FAILURES], render_slide_failures),
-    _rec("pointmaze_wall_push", "docs/ENV_POINTMAZE.md"),
-    _rec("pointmaze_trajectory_agreement", "docs/ENV_POINTMAZE.md"),
-    _rec("pointmaze_random_policy", "docs/ENV_POINTMAZE.md"),
-    _rec("pointmaze_cpu_throughput", "docs/ENV_POINTMAZE.md"),
-    _rec("pointmaze_tolerances", "docs/ENV_POINTMAZE.md"),
+    *_records("docs/ENV_POINTMAZE.md", ("pointmaze_wall_push", "pointmaze_trajectory_agreement",
+                                        "pointmaze_random_policy", "pointmaze_cpu_throughput", "pointmaze_tolerances")),
     _gen("pointmaze_path_length", "docs/ENV_POINTMAZE.md", [MAZE_HORIZON], render_maze_path_length),
     _gen("pointmaze_horizon", "docs/ENV_POINTMAZE.md", [MAZE_HORIZON], render_maze_horizon),
-    _rec("playground_install_cost", "docs/ENV_PLAYGROUND.md"),
+    *_records("docs/ENV_PLAYGROUND.md", ("playground_install_cost",)),
 ]
 
 DESCRIPTIVE: Dict[Tuple[str, str], str] = {
