@@ -2,10 +2,12 @@
 renderer on a tiny hand-made input, its cells worked out by hand; and no table of those files is typed by hand.
 Plain JSON and text: no JAX."""
 
+import json
 from pathlib import Path
 
 from tqc_jax.analysis import tables
 from tqc_jax.analysis import tables_results as tr
+from tqc_jax.analysis import tables_summary as ts
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -134,3 +136,33 @@ def test_fetch_h200_bolds_the_first_evaluation_at_the_threshold_and_joins_the_or
                         "| **0.99** |")
     assert lines[3] == ("| FetchSlide, sharing the card | 0.006 (220 s) |  | 0.006 at 0.51M (220 s): 0.8 not reached "
                         "|  |")
+
+
+def test_summary_rows_are_built_from_a_run_folder_and_the_record_fills_its_places(tmp_path):
+    # A run evaluated at 20 and 40 env steps. Its clock: 10 s (the first chunk), 11 (a 1 s chunk), 23 (the first
+    # evaluating chunk: 12 s), 24 (1 s), 27 (a 3 s evaluating chunk). Compilation: (10 - 1) + (12 - 3) = 18 -> ~20 s.
+    f = "docs/results/T_cpu"
+    csv = "env_steps,wall_time,eval_success\n10,10.0,\n15,11.0,\n20,23.0,0.5\n30,24.0,\n40,27.0,0.96\n"
+    record = {"columns": ["task", "a", "b"], "rows": [["*heading*", "", ""]],
+              "provenance": {"machine": "M", "date": "D"}, "source": "typed."}
+    files = {f"{f}/summary.json": {"summary": {"env": "T", "wall_time_s": 27.4, "device": "gpu x1 (NVIDIA H100 80GB)"}},
+             f"{f}/metrics.csv": csv,
+             f"{f}/eval_mjx_1000.json": {"success_rate": 0.8, "success_stderr": 0.0124, "episodes": 1000},
+             f"{f}/eval_gym_300.json": {"success_rate": 0.9, "success_stderr": 0.0, "episodes": 300}, ts.RECORD: record}
+    rows = (ts.RECORDED, ts.row(ts.run_folder(f, "eval_gym_300.json", 0.9, 0.95), "{task} on {card}, >= {thr}",
+                                "{mjx:.3f} ± {mjx_se:.3f} ({mjx_n}), original {gym:.2f} ({gym_n}), x{ratio:.3f}",
+                                "{first_k:.2f}k of {total_k:.2f}k at {to_s:.0f} s (~{compile:.0f} s), {end_s:.0f} s; "
+                                "peak {peak} at {peak_m:.5f}M"))
+    assert ts.sources(tmp_path, rows) == [ts.RECORD] + [p for p in files if p != ts.RECORD]
+    lines = ts.render(files, rows).splitlines()
+    assert lines[:3] == ["| task | a | b |", "|---|---|---|", "| *heading* |  |  |"]
+    # 0.9 / 0.8 = 1.125; the first evaluation >= 0.95 is the last (40 steps = 0.04k, at 27.0 s), also the peak.
+    assert lines[3] == ("| T on H100, >= 0.9 | 0.800 ± 0.012 (1000), original 0.90 (300), x1.125 | "
+                        "0.04k of 0.04k at 27 s (~20 s), 27 s; peak 0.96 at 0.00004M |")
+    assert "[T_cpu](results/T_cpu). The other rows from the record [results_summary.json]" in lines[5]
+    assert lines[5].endswith("(M, D): typed.")
+    (tmp_path / ts.RECORD).parent.mkdir(parents=True)
+    (tmp_path / ts.RECORD).write_text(json.dumps(record))
+    assert ts.validate(tmp_path, rows) == []
+    assert ts.validate(tmp_path, rows + (ts.RECORDED,)) == [
+        f"{ts.RECORD} holds 1 rows, the table has 2 places for recorded rows"]

@@ -23,7 +23,7 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
-from typing import Any, Callable, List, Mapping, Tuple
+from typing import Any, Callable, List, Mapping, Sequence, Tuple
 
 REQUIRED = ("columns", "rows", "provenance", "source")
 PROVENANCE_REQUIRED = ("date", "machine")
@@ -65,12 +65,16 @@ def cell(value: Any) -> str:
     return (value if isinstance(value, str) else repr(value)).replace("|", "\\|")
 
 
+def table_lines(columns: Sequence[Any], rows: Sequence[Sequence[Any]]) -> List[str]:
+    """The Markdown lines of a table: the header, the rule under it, one line per row (cells by `cell`)."""
+    lines = ["| " + " | ".join(cell(c) for c in columns) + " |", "|" + "---|" * len(columns)]
+    return lines + ["| " + " | ".join(cell(c) for c in r) + " |" for r in rows]
+
+
 def render(record: Mapping[str, Any], link: str, link_from: str) -> str:
     """The Markdown table of `record`, then one line citing the record file (`link`, relative to the target's
     folder) and what it says of the numbers' source; raw `files` are cited relative to `link_from`."""
-    cols = record["columns"]
-    lines = ["| " + " | ".join(cell(c) for c in cols) + " |", "|" + "---|" * len(cols)]
-    lines += ["| " + " | ".join(cell(c) for c in row) + " |" for row in record["rows"]]
+    lines = table_lines(record["columns"], record["rows"])
     prov = record["provenance"]
     where = ", ".join(str(prov[k]) for k in ("machine", "date", "commit") if prov.get(k))
     files = record.get("files", [])
@@ -102,4 +106,4 @@ def record_table(path: str, link_from: str) -> Tuple[Callable, Callable, Callabl
     return sources, render_files, validate
 
 
-__all__ = ["REQUIRED", "PROVENANCE_REQUIRED", "problems", "cell", "render", "record_table"]
+__all__ = ["REQUIRED", "PROVENANCE_REQUIRED", "problems", "cell", "table_lines", "render", "record_table"]

@@ -10,7 +10,8 @@ seeds are population ones, as the runs' own summaries (`tqc_jax.run.stats.mean_s
 
 `DESCRIPTIVE` maps (target file, the table's header line as written) to why the table is not a results or benchmark
 table (a list of files, options or envs): `tables.hand_typed` lists every other table outside a generated block.
-Imports nothing of `tqc_jax` but `tqc_jax.analysis.records`.
+RESULTS' Summary is built by `tqc_jax.analysis.tables_summary` (each row from its run's files). Imports nothing of
+`tqc_jax` but `tqc_jax.analysis.records` and `tqc_jax.analysis.tables_summary`.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from decimal import ROUND_HALF_UP, Decimal
 from pathlib import Path
 from typing import Any, Callable, Dict, List, Mapping, Sequence, Tuple
 
+from tqc_jax.analysis import tables_summary
 from tqc_jax.analysis.records import record_table
 
 EXP = "docs/results/experiments"
@@ -307,7 +309,8 @@ def _included(name: str, target: str, path: str, what: str) -> Dict[str, Any]:
 
 RESULTS, EXPERIMENTS = "docs/RESULTS.md", "docs/EXPERIMENTS.md"
 TABLES: List[Dict[str, Any]] = [
-    _recorded("results_summary", RESULTS, "results_summary"),
+    dict(name="results_summary", target=RESULTS, sources=tables_summary.sources, render=tables_summary.render,
+         validate=tables_summary.validate),
     dict(name="results_fetch_h200", target=RESULTS, sources=fetch_h200_sources, render=render_fetch_h200,
          validate=fetch_h200_validate),
     _recorded("results_her_rule", RESULTS, "her_rule"),
