@@ -267,7 +267,7 @@ def test_the_gpu_script_measures_what_it_says():
     assert "source benchmarks/gpu/gpu_setup.sh" in script
     assert 'DEADLINE_S=${DEADLINE_S:-570}' in script  # 9.5 min
     assert 'NUM_ENVS=${NUM_ENVS:-128}; SEEDS=${SEEDS:-5}' in script
-    assert 'ENVS=${ENVS:-"hopper walker2d halfcheetah"}; PHYSICS=${PHYSICS:-"default playground cheap"}' in script
+    assert 'ENVS=${ENVS:-"hopper walker2d halfcheetah"}; PHYSICS=${PHYSICS:-"default cheap"}' in script
     assert 'TRANSFER_SEEDS=${TRANSFER_SEEDS:-3}' in script and 'EPISODES=${EPISODES:-100}' in script
     assert "--physics default --episodes" in script  # the transfer is judged under the default options
 

@@ -25,7 +25,7 @@ from tqc_jax.config import (  # noqa: E402
 )
 from tqc_jax.run.policy import export_policy, load_policy  # noqa: E402
 
-__version__ = "0.2.0"
+__version__ = "0.3.0"
 __all__ = [
     "make_train",
     "TQC",
