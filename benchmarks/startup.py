@@ -6,7 +6,9 @@
 Each launch is ``CODE/scripts/train.py --env ENV --run-dir TMP --compile-cache C`` in a child process (CODE
 first on PYTHONPATH, as `time_to_solve.py --code` does), timed from its launch to the first start line
 (``tqc-jax <algo> on <env> | device: ...``: the env, its MJX model and constants, the agent and the buffer
-plan are built; the replay buffer is not allocated and nothing is compiled yet), and then killed. Two modes:
+plan are built; the replay buffer is not allocated and no program of the run is compiled yet: what compiles
+before it, the eager JAX ops of the env build, is the ``XLA compile xN`` span of the phases), and then killed.
+Two modes:
 
 * ``cold``: ``--compile-cache off`` (a fresh machine: every constant computed, nothing loaded);
 * ``warm``: ``--compile-cache DIR``, DIR filled by one launch of the same code first (a second run on the

@@ -14,6 +14,7 @@ from typing import Callable, Dict, Tuple
 from envs import playground
 from envs.core import Env
 from tqc_platform.errors import InputTypeError, InputValueError, type_name
+from tqc_platform.startup import timed_span
 
 # name -> (module, factory, fixed kwargs). Factories take the env's overrides as keyword arguments.
 _REGISTRY: Dict[str, Tuple[str, str, dict]] = {}
@@ -93,9 +94,11 @@ def make(name: str, **overrides) -> Env:
     if bad:
         raise InputValueError(f"env {name!r} has no override {', '.join(map(repr, bad))}; valid overrides: {', '.join(valid)}")
     if not overrides:
-        return fn(**fixed)
+        with timed_span("env build"):  # after the env's module import (`_factory`): the build alone
+            return fn(**fixed)
     try:
-        return fn(**fixed, **overrides)
+        with timed_span("env build"):
+            return fn(**fixed, **overrides)
     except ValueError as e:  # the env's one-line check of an override's value (its traceback stays chained)
         if isinstance(e, InputValueError):
             raise

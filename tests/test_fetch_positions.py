@@ -152,7 +152,7 @@ def test_fetch_setup_state_compiles_nothing():
 def test_env_build_gives_the_eager_jax_values_with_few_compiles(task, puck_hand):
     """The template data and the collision models are built with NumPy and transferred, not by eager JAX ops
     (each an XLA compile: 25 in a FetchPush build before, 6 now, all inside MJX's own put_model and
-    make_data). The values are those of the eager JAX construction bit for bit: each entry is one correctly
+    make_data, which run on the host's CPU device: the next test). The values are those of the eager JAX construction bit for bit: each entry is one correctly
     rounded IEEE operation on the same inputs (a float64 -> float32 cast; a multiply by 0 or 1 and one add)."""
     env, compiles = _count_compiles(lambda: make_fetch(task, puck_hand=puck_hand))
     assert compiles <= 6
@@ -174,6 +174,35 @@ def test_env_build_gives_the_eager_jax_values_with_few_compiles(task, puck_hand)
         cyl = fm.puck_hand_cylinder(m)
         want = mx.geom_size.at[cyl.geom, 0].add(cyl.margin)
         np.testing.assert_array_equal(np.asarray(cyl.collision_model(mx).geom_size), np.asarray(want))
+
+
+def test_mjx_model_built_on_the_host_device_is_mjx_own():
+    """MJX's `put_model` / `make_data` run on the host's CPU device and the results go to MJX's default device
+    in one transfer (`envs.fetch.env.device_model_and_data`): their 6 eager ops then compile for XLA:CPU, not
+    the accelerator, before the start lines. On two CPU devices (the host taken to be device 1): the same
+    leaves as MJX's plain build on device 0 (bits, dtypes, weak types, device, committed), and the eager ops ran
+    on device 1 (tests/scripts/two_devices_host_build.py)."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from tqc_platform import configure_cpu_xla_flags
+
+    env = dict(os.environ)
+    if "XLA_FLAGS" not in env:
+        configure_cpu_xla_flags(env)
+    env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2").strip()
+    script = Path(__file__).resolve().parent / "scripts" / "two_devices_host_build.py"
+    out = subprocess.run([sys.executable, str(script)], env=env, capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0 and out.stdout.strip().endswith("OK"), out.stdout[-3000:] + out.stderr[-3000:]
+
+
+def test_host_device_is_the_default_on_a_cpu_machine():
+    from tqc_platform import host_device
+
+    if jax.default_backend() == "cpu":
+        assert host_device() == jax.devices()[0]  # so the env build places everything as before
 
 
 # ------------------------------------------------------------------------------- against MJX (compiles)

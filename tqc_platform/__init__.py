@@ -9,6 +9,9 @@
   (`repair_unreadable_cache_entries`);
 * `configure_cpu_collectives`: cross-process collectives for the CPU backend (gloo), which a multi-process
   run on CPUs needs (`tqc_jax.training.processes`; GPUs reduce through NCCL regardless);
+* `host_device`: the host's CPU device, where a run's set-up (an MJX model, its template data) can be built
+  before one transfer to the accelerator: the eager JAX ops inside MJX's `put_model` / `make_data` then
+  compile for XLA:CPU (~10 ms each) instead of the accelerator (0.1-1 s each on a GPU);
 * `startup.CLOCK`: the phases from the process's start to its run's start (printed among the run's start
   lines; `tqc_platform.startup`);
 * `package_versions`: the installed versions of what a run depends on (written into checkpoints, exported
@@ -112,6 +115,18 @@ def configure_cpu_xla_flags(environ: Optional[dict] = None) -> bool:
         environ.setdefault("TQC_JAX_SET_XLA_FLAGS", "1")
         return True
     return False
+
+
+# ------------------------------------------------------------------------------------------ host device
+def host_device():
+    """The host's CPU device (the first of JAX's CPU backend), or None where JAX has none (``JAX_PLATFORMS``
+    without cpu). On a CPU-only machine it is the default device, so work placed on it is placed as before."""
+    import jax
+
+    try:
+        return jax.local_devices(backend="cpu")[0]
+    except RuntimeError:  # no CPU backend
+        return None
 
 
 # ------------------------------------------------------------------------------------------ MJX import

@@ -26,6 +26,7 @@ after `reset` and `step`. The model is the original MJCF with the collision edit
 
 from __future__ import annotations
 
+import contextlib
 import math
 from typing import Dict
 
@@ -41,6 +42,7 @@ from envs.core import GoalEnv, State, make_state
 from envs.fetch import model as fm
 from envs.fetch.physics import BoxBoxContacts, ObjectIsland, make_step
 from envs.fetch.positions import position_stage
+from tqc_platform import host_device
 from tqc_platform.startup import timed_span
 
 # rotations.mat2euler's threshold (4 x float64 eps), kept as in the original.
@@ -143,6 +145,20 @@ class _FreeBody:
         return d.tree_replace({"_impl.cinert": d._impl.cinert.at[b].set(cinert)})
 
 
+def device_model_and_data(m: mujoco.MjModel) -> tuple[mjx.Model, mjx.Data]:
+    """``(mjx.put_model(m), mjx.make_data(m))`` on JAX's default device (where MJX puts them), built on the
+    host's CPU device (`tqc_platform.host_device`) and then transferred: the eager JAX ops inside the two (the
+    weak-typed scalars' casts, ``jnp.zeros(1, float).dtype``, the qpos0 cast; 6 for a Fetch model) compile for
+    XLA:CPU, not the accelerator, where each would be an XLA compile of 0.1-1 s before the run's start lines.
+    The same arrays, bits and dtypes (a transfer copies them). On a CPU-only machine the two devices are one."""
+    with timed_span("MJX model"):
+        host, target = host_device(), jax.devices()[0]  # MJX's own default: jax.devices()[0]
+        with jax.default_device(host) if host is not None else contextlib.nullcontext():
+            model = mjx.put_model(m, device=host or target)
+            data = mjx.make_data(m, device=host or target)
+        return jax.device_put(model, target), jax.device_put(data, target)
+
+
 class FetchEnv(GoalEnv):
     """One Fetch task in MJX. See the module docstring for the step semantics."""
 
@@ -181,7 +197,7 @@ class FetchEnv(GoalEnv):
         # The edited model MJX steps.
         self.mj_model = fm.mjx_model(task, self.solver_iterations, self.ls_iterations, self.n_substeps, self.puck_hand)
         m = self.mj_model
-        self.mjx_model = mjx.put_model(m)
+        self.mjx_model, data0 = device_model_and_data(m)
         # mjx.step plus C MuJoCo's weld Jdot*v term (envs.fetch.physics).
         fixes = [BoxBoxContacts(m)]
         for fix in (fm.table_top_gate(m), fm.puck_hand_cylinder(m)):
@@ -209,10 +225,10 @@ class FetchEnv(GoalEnv):
             self._object = _FreeBody(m, fm.OBJECT_JOINT)
 
         # Template data: what mj_resetData + the restored qpos/qvel/time give (mocap at the model's pose,
-        # ctrl, act and warm start zero). Made from the MjModel and cast with NumPy, then transferred: from
-        # `self.mjx_model` (device arrays) MJX gathers the mocap rows with eager JAX ops, and a jnp cast is one
-        # more, each an XLA compile of its own (the same values: tests/test_fetch_positions.py).
-        data0 = mjx.make_data(m)
+        # ctrl, act and warm start zero). Made from the MjModel (`device_model_and_data`) and cast with NumPy,
+        # then transferred: from `self.mjx_model` (device arrays) MJX gathers the mocap rows with eager JAX ops,
+        # and a jnp cast is one more, each an XLA compile of its own (the same values:
+        # tests/test_fetch_positions.py).
         self._data0 = data0.replace(
             qpos=jax.device_put(np.asarray(setup.qpos, data0.qpos.dtype)),
             qvel=jax.device_put(np.asarray(setup.qvel, data0.qvel.dtype)),

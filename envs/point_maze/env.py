@@ -76,7 +76,7 @@ class PointMaze(GoalEnv):
         self.episode_length = EPISODE_LENGTHS[maze] if episode_length is None else int(episode_length)
         self.layout = layout(maze)
         # Goal and reset cells are the free cells in all four maps (none marks r/g/c cells).
-        self._cells_xy = jnp.asarray(self.layout.free_xy)
+        self._cells_xy = jax.device_put(self.layout.free_xy)  # float32 already: a transfer, no eager op (compile)
         self._redraw_goals = continuing_task and reset_target and len(self.layout.free_xy) > 1
         if physics == "analytic":
             grid = analytic.WallGrid(self.layout)

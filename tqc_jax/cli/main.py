@@ -354,6 +354,7 @@ def train_main(argv: Optional[Sequence[str]] = None) -> int:
     from tqc_jax.training.driver import NonFiniteError
 
     startup.CLOCK.mark("imports")  # the run's start lines list the startup phases (tqc_platform.startup)
+    startup.watch_compiles()  # each XLA compile before the start lines: a span of the startup line
     argv = sys.argv[1:] if argv is None else list(argv)
     spec = None
     try:

@@ -22,6 +22,7 @@ from tqc_jax.config import MAX_SEED, CheckpointConfig, ConfigError, LogConfig, T
 from tqc_jax.run.lock import LOCK_NAME, holder, in_use
 from tqc_jax.training.arguments import check_train_arguments
 from tqc_platform.errors import InputError, InputTypeError, type_name
+from tqc_platform import startup
 from tqc_platform.preflight import first_unwritable, path_problem
 
 
@@ -179,7 +180,8 @@ def prepare(spec: RunSpec, program=None) -> Tuple[Path, Any, Optional[str]]:
     program = build_program(spec) if program is None else program
     if spec.resume:
         check_resume(run_dir, program, spec.cfg.loop.total_steps)
-    check_sinks(spec.log.tensorboard, spec.log.wandb_project)  # the logging packages, before anything compiles
+    with startup.timed_span("logging sinks"):  # tensorboardX's import, which the run's logger needs anyway
+        check_sinks(spec.log.tensorboard, spec.log.wandb_project)  # the logging packages, before anything compiles
     return run_dir, program, her_note(spec, program)
 
 

@@ -46,6 +46,7 @@ from tqc_jax.training import returns as returns_lib
 from tqc_jax.training.evaluation import rollout_episodes
 from tqc_jax.core.normalizer import RunningNorm
 from tqc_jax.core.obs import flat_obs, flat_size
+from tqc_platform.startup import timed_span
 
 # The evaluation key of the run with integer seed s at env step t is fold_in(PRNGKey(s + EVAL_KEY_OFFSET), t)
 # (`eval_key`; the host-env path seeds its Gymnasium eval envs with s + EVAL_KEY_OFFSET + t).
@@ -204,20 +205,23 @@ class Loop:
         self.action_size = int(self.env.action_size)
         self.goal_env = bool(self.env.is_goal_env)
         self.use_her = uses_her(cfg, self.env)
-        self.state_example = jax.eval_shape(self.eval_env.reset, jax.random.PRNGKey(0))  # one env's State
+        with timed_span("env shapes"):  # one env's State, traced (the key abstract too: no eager PRNGKey op)
+            self.state_example = jax.eval_shape(lambda: self.eval_env.reset(jax.random.PRNGKey(0)))
         self.obs_example = self.state_example.obs
         self.obs_size = flat_size(self.obs_example)
-        if agent_factory is None:
-            self.agent = make_agent(cfg, self.obs_size, self.action_size, axis_name)
-        else:
-            self.agent = agent_factory(cfg.agent, self.obs_size, self.action_size, axis_name=axis_name)
-        # The whole run's buffer (all envs), and this shard's slice of it (the same rows over its envs).
-        self.global_plan = rb.plan(cfg.buffer.capacity, loop.num_envs, self.obs_example, self.action_size)
-        plan = (self.global_plan if self.num_shards == 1 else
-                rb.plan(self.global_plan.rows * self.num_envs, self.num_envs, self.obs_example, self.action_size))
-        # The replay buffer, as one bundle of pure functions (`tqc_jax.data.replay`): this shard's slice.
-        self.replay: ReplayBuffer = make_replay(cfg, self.env, plan, self.obs_example, self.action_size,
-                                                self.batch_size)
+        with timed_span("agent"):
+            if agent_factory is None:
+                self.agent = make_agent(cfg, self.obs_size, self.action_size, axis_name)
+            else:
+                self.agent = agent_factory(cfg.agent, self.obs_size, self.action_size, axis_name=axis_name)
+        with timed_span("buffer plan"):
+            # The whole run's buffer (all envs), and this shard's slice of it (the same rows over its envs).
+            self.global_plan = rb.plan(cfg.buffer.capacity, loop.num_envs, self.obs_example, self.action_size)
+            plan = (self.global_plan if self.num_shards == 1 else
+                    rb.plan(self.global_plan.rows * self.num_envs, self.num_envs, self.obs_example, self.action_size))
+            # The replay buffer, as one bundle of pure functions (`tqc_jax.data.replay`): this shard's slice.
+            self.replay: ReplayBuffer = make_replay(cfg, self.env, plan, self.obs_example, self.action_size,
+                                                    self.batch_size)
         self.learning_starts_vec = math.ceil(loop.learning_starts / loop.num_envs)
         self.env_steps_per_chunk = loop.steps_per_chunk * loop.num_envs
         self.total_env_steps = planned_env_steps(cfg, whole_chunks)
