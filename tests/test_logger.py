@@ -192,6 +192,27 @@ def test_tensorboard_missing_is_a_clear_error(tmp_path, monkeypatch):
     RunLogger(tmp_path, CONFIG, tensorboard=False).log(1, {"x": 1.0})
 
 
+def test_tensorboardx_is_imported_without_its_extras():
+    """tensorboardX's import leaves out torch, boto3, google-cloud-storage and Comet (`TENSORBOARDX_EXTRAS`:
+    seconds of a GPU machine's start for torch alone) and leaves no marker behind: in a fresh process none of
+    them is imported after `check_sinks`, and each stays importable (here google-cloud-storage, where
+    installed)."""
+    import subprocess
+    from pathlib import Path
+
+    code = ("import importlib.util, sys\n"
+            "from tqc_jax.run.logger import TENSORBOARDX_EXTRAS, check_sinks\n"
+            "check_sinks(tensorboard=True)\n"
+            "assert 'tensorboardX' in sys.modules\n"
+            "assert not [n for n in TENSORBOARDX_EXTRAS if n in sys.modules], [n for n in TENSORBOARDX_EXTRAS if n in sys.modules]\n"
+            "if importlib.util.find_spec('google') and importlib.util.find_spec('google.cloud.storage'):\n"
+            "    import google.cloud.storage\n"
+            "print('OK')\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300,
+                         cwd=str(Path(__file__).resolve().parents[1]))
+    assert out.returncode == 0 and out.stdout.strip().endswith("OK"), out.stdout[-2000:] + out.stderr[-3000:]
+
+
 def test_wandb_missing_is_a_clear_error(tmp_path, monkeypatch):
     monkeypatch.setitem(sys.modules, "wandb", None)  # import wandb -> ImportError
     with pytest.raises(LoggerError, match="wandb_project='proj' was given but wandb is not installed"):

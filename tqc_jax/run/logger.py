@@ -118,10 +118,42 @@ def check_logs(run_dir) -> None:
     _read_jsonl(Path(run_dir) / "metrics.jsonl")
 
 
+# What tensorboardX imports at its own import when installed, for features `RunLogger` never uses (torch
+# tensors as values, s3:// and gs:// log dirs, Comet): `import torch` alone is seconds of a GPU machine's start
+# (its CUDA libraries), google-cloud-storage 0.5 s on the CPU. Left out of tensorboardX's import (`_without`).
+TENSORBOARDX_EXTRAS = ("torch", "boto3", "google.cloud.storage", "comet_ml")
+
+
+class _without:
+    """``with _without("torch"):`` makes ``import torch`` fail inside the block where torch is not imported yet,
+    and leaves nothing behind: a later ``import torch`` imports it as usual."""
+
+    def __init__(self, *names: str):
+        self.names = names
+
+    def __enter__(self):
+        import sys
+
+        self.blocked = [n for n in self.names if n not in sys.modules]
+        for n in self.blocked:
+            sys.modules[n] = None  # the import system's "not importable" marker
+        return self
+
+    def __exit__(self, *exc):
+        import sys
+
+        for n in self.blocked:
+            if sys.modules.get(n, 0) is None:
+                del sys.modules[n]
+        return False
+
+
 def _summary_writer_class():
-    """tensorboardX's SummaryWriter, else torch's (same API); LoggerError when neither is installed."""
+    """tensorboardX's SummaryWriter (imported without `TENSORBOARDX_EXTRAS`: scalars to a local directory are
+    all `RunLogger` writes), else torch's (same API); LoggerError when neither is installed."""
     try:
-        from tensorboardX import SummaryWriter
+        with _without(*TENSORBOARDX_EXTRAS):
+            from tensorboardX import SummaryWriter
     except ImportError:
         try:
             from torch.utils.tensorboard import SummaryWriter  # type: ignore[no-redef]
