@@ -106,9 +106,13 @@ def test_the_estimate_reproduces_the_measured_utd_cells():
     # at --utd 0.008 on the H100 (2026-12-25): TQC 102.8 s wall, 34.8 s compile: 68.0 + 34.8 = 102.8 s again
     low = rates.estimate("t", "ant", "tqc", 5, 1_011_200, utd.TABLE[0.008].sizes)
     assert low.per_card["H100"].total_s == pytest.approx(102.8, abs=1e-9) and low.per_card["H200"] is None
-    # at --utd 0.5 nothing is measured
-    assert rates.estimate("t", "ant", "tqc", 5, 1_011_200, utd.TABLE[0.5].sizes).per_card == {"H100": None, "H200": None}
-    lines = rates.describe([tqc, rates.estimate("u", "ant", "tqc", 5, 1_011_200, utd.TABLE[0.5].sizes)])
+    # at --utd 0.5 on the H200 (2026-12-25): TQC 504.9 s wall, 67.4 s compile: 437.5 + 67.4 = 504.9 s again
+    high = rates.estimate("t", "ant", "tqc", 5, 1_011_200, utd.TABLE[0.5].sizes)
+    assert high.per_card["H200"].total_s == pytest.approx(504.9, abs=1e-9) and high.per_card["H100"] is None
+    # walker2d at --utd 0.5: nothing measured
+    assert rates.estimate("w", "walker2d", "tqc", 5, 1_011_200, utd.TABLE[0.5].sizes).per_card == {
+        "H100": None, "H200": None}
+    lines = rates.describe([tqc, rates.estimate("u", "walker2d", "tqc", 5, 1_011_200, utd.TABLE[0.5].sizes)])
     assert ("  t: 5 runs x 1,011,200 env steps at 128 envs, batch 1024, G 16: H200 3.4 min (rate of 5 vmapped runs, "
             "compile 0.8 min of it)") in lines
     assert ("  u: 5 runs x 1,011,200 env steps at 128 envs, batch 1024, G 64: unmeasured (no rate for this task and "

@@ -67,7 +67,9 @@ _HOPPER = ("docs/results/gpu/2026-12-24_h200/hopper_utd0.125_*.log (commit ca0b6
            "--max-minutes at 409,600 / 588,800 env steps: the loop's clock at its last line less the compile)")
 _MAP = ("docs/results/experiments/utd_map/2026-12-25_h100/ant_utd*/summary.json (commit 2274156, 5 seeds vmapped, "
         "1,011,200 env steps: wall_time_s less compile_s)")
-UTD_0008, UTD_003 = UTD_TABLE[0.008].sizes, UTD_TABLE[0.03].sizes
+_MAP_H200 = ("docs/results/experiments/utd_map/2026-12-25_h200/ant_utd0.5_*/summary.json and logs (commit 8b11abf, "
+             "5 seeds vmapped, 1,011,200 env steps: wall_time_s less the log's chunk compile)")
+UTD_0008, UTD_003, UTD_05 = UTD_TABLE[0.008].sizes, UTD_TABLE[0.03].sizes, UTD_TABLE[0.5].sizes
 
 RATES: Tuple[Rate, ...] = (
     Rate("ant", "tqc", "H200", PRESET, 1, 93_688, _BRAX),
@@ -84,6 +86,8 @@ RATES: Tuple[Rate, ...] = (
     Rate("ant", "sac", "H100", UTD_0008, 5, from_wall(1_011_200, 102.8, 33.9), _MAP, compile_s=33.9),
     Rate("ant", "tqc", "H100", UTD_003, 5, from_wall(1_011_200, 145.2, 52.4), _MAP, compile_s=52.4),
     Rate("ant", "sac", "H100", UTD_003, 5, from_wall(1_011_200, 105.6, 31.4), _MAP, compile_s=31.4),
+    Rate("ant", "tqc", "H200", UTD_05, 5, from_wall(1_011_200, 504.9, 67.4), _MAP_H200, compile_s=67.4),
+    Rate("ant", "sac", "H200", UTD_05, 5, from_wall(1_011_200, 303.9, 51.2), _MAP_H200, compile_s=51.2),
 )
 """Every measured program. hopper's wall-clock is its log's last line: env steps over the steps/s printed there."""
 
