@@ -12,15 +12,14 @@ Imports nothing of `tqc_jax`, and no JAX.
 
 from __future__ import annotations
 
-import os
 import re
-from pathlib import Path
 from typing import Any, Callable, Dict, List, Mapping, Sequence, Tuple
 
+from tqc_jax.analysis.records import link, table_lines
 
-def link(path: str, link_from: str) -> str:
-    """A Markdown link to `path` (from the repository root) from a file in the folder `link_from`."""
-    return f"[{Path(path).name}]({os.path.relpath(path, link_from)})"
+
+def _table(columns: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
+    return "\n".join(table_lines(columns, rows))
 
 
 def cite(paths: Sequence[str], link_from: str) -> str:
@@ -31,12 +30,6 @@ def cite(paths: Sequence[str], link_from: str) -> str:
 def rate(value: float) -> str:
     """A rate as the tables show it: 2,903 (100 and above, no decimals), 47.1 (below 100, one decimal)."""
     return f"{value:,.0f}" if abs(value) >= 99.95 else f"{value:.1f}"
-
-
-def table(columns: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
-    """A Markdown table of string cells."""
-    lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
-    return "\n".join(lines + ["| " + " | ".join(row) + " |" for row in rows])
 
 
 def sized(sources: List[str], render: Callable[[Mapping[str, Any]], str]) -> Dict[str, Any]:
@@ -50,7 +43,7 @@ def core_updates(path: str, link_from: str, compile_label: str) -> Callable[[Map
 
     def render(files: Mapping[str, Any]) -> str:
         rows = [[str(u["batch"]), rate(u["updates_per_s"]), f"{u['compile_s']:.1f} s"] for u in files[path]["updates"]]
-        return table(["batch", "updates/s", compile_label], rows) + "\n\n" + cite([path], link_from)
+        return _table(["batch", "updates/s", compile_label], rows) + "\n\n" + cite([path], link_from)
 
     return render
 
@@ -76,7 +69,7 @@ def core_loop(path: str, link_from: str, compile_label: str) -> Callable[[Mappin
                              f"{r['loop']['compile_s']:.0f} s"])
         cols = ["env", "num_envs", "loop env steps/s", "env alone env steps/s", "update alone updates/s",
                 "loop / ideal", compile_label]
-        return table(cols, rows) + "\n\n" + cite([path], link_from)
+        return _table(cols, rows) + "\n\n" + cite([path], link_from)
 
     return render
 
@@ -99,7 +92,7 @@ def point_maze(path: str, link_from: str) -> Callable[[Mapping[str, Any]], str]:
                if r["kind"] == "env" and r["physics"] == "analytic"}
         mazes = [m for m in data["args"]["mazes"] if any((m, n) in got for n in sizes)]
         rows = [[m] + [millions(got[m, n]) if (m, n) in got else "not measured" for n in sizes] for m in mazes]
-        return (table(["map"] + [f"{n} envs" for n in sizes], rows) + "\n\nEnv steps/s (M: millions). "
+        return (_table(["map"] + [f"{n} envs" for n in sizes], rows) + "\n\nEnv steps/s (M: millions). "
                 + cite([path], link_from))
 
     return render
@@ -121,7 +114,7 @@ def fetch_env(paths: Sequence[str], link_from: str, compile_digits: int) -> Call
                              f"{env['compile_s']:.{compile_digits}f} s / {raw['compile_s']:.{compile_digits}f} s"])
         cols = ["task", "num_envs", "env steps/s", "raw mjx.step, env-step equivalent/s", "env / raw",
                 "compile env / raw"]
-        return table(cols, rows) + "\n\n" + cite(paths, link_from)
+        return _table(cols, rows) + "\n\n" + cite(paths, link_from)
 
     return render
 
@@ -140,7 +133,7 @@ def truncation_mask(path: str, link_from: str) -> Callable[[Mapping[str, Any]], 
                          f"{m['time_vs_slice']:.2f}", f"{v['time_vs_slice']:.2f}"])
         cols = ["batch", "slice updates/s", "mask updates/s", "mask time / slice time",
                 "mask x5 vmapped, time per run / slice"]
-        return table(cols, rows) + "\n\n" + cite([path], link_from)
+        return _table(cols, rows) + "\n\n" + cite([path], link_from)
 
     return render
 
@@ -159,7 +152,7 @@ def compile_g(path: str, link_from: str) -> Callable[[Mapping[str, Any]], str]:
                          str(r["hlo_fusions"]), str(r["hlo_whiles"]), kept, f"{r['compile_seconds']:.1f}"])
         cols = ["G", "StableHLO ops (whiles)", "optimised HLO instructions", "fusions", "HLO whiles",
                 "the G-update scan's while (trip count)", "compile s"]
-        return table(cols, rows) + "\n\n" + cite([path], link_from)
+        return _table(cols, rows) + "\n\n" + cite([path], link_from)
 
     return render
 
@@ -180,10 +173,10 @@ def compile_cache(runs: Sequence[Tuple[str, str]], link_from: str) -> Callable[[
             rows.append([s["call"], f"{s['compile_chunk_s']['mean']:.1f} s", f"{s['compile_evaluate_s']['mean']:.1f} s",
                          f"{float(first.group(1)):.1f} s" if first else "not in the log"])
         cols = ["run", "training chunk", "evaluation (background)", "first chunk done after the run started"]
-        return table(cols, rows) + "\n\n" + cite([p for run in runs for p in run], link_from)
+        return _table(cols, rows) + "\n\n" + cite([p for run in runs for p in run], link_from)
 
     return render
 
 
-__all__ = ["link", "cite", "rate", "table", "sized", "core_updates", "core_loop", "millions", "point_maze",
+__all__ = ["cite", "rate", "sized", "core_updates", "core_loop", "millions", "point_maze",
            "fetch_env", "truncation_mask", "compile_g", "FIRST_CHUNK", "compile_cache"]

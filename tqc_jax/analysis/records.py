@@ -25,6 +25,7 @@ import os
 from pathlib import Path
 from typing import Any, Callable, List, Mapping, Sequence, Tuple
 
+RECORDS = "docs/results/records"
 REQUIRED = ("columns", "rows", "provenance", "source")
 PROVENANCE_REQUIRED = ("date", "machine")
 
@@ -65,21 +66,30 @@ def cell(value: Any) -> str:
     return (value if isinstance(value, str) else repr(value)).replace("|", "\\|")
 
 
+def table_row(cells: Sequence[Any]) -> str:
+    """One Markdown table line of `cells` (each by `cell`)."""
+    return "| " + " | ".join(cell(c) for c in cells) + " |"
+
+
 def table_lines(columns: Sequence[Any], rows: Sequence[Sequence[Any]]) -> List[str]:
-    """The Markdown lines of a table: the header, the rule under it, one line per row (cells by `cell`)."""
-    lines = ["| " + " | ".join(cell(c) for c in columns) + " |", "|" + "---|" * len(columns)]
-    return lines + ["| " + " | ".join(cell(c) for c in r) + " |" for r in rows]
+    """The Markdown lines of a table: the header, the rule under it, one line per row (`table_row`)."""
+    return [table_row(columns), "|" + "---|" * len(columns)] + [table_row(r) for r in rows]
 
 
-def render(record: Mapping[str, Any], link: str, link_from: str) -> str:
-    """The Markdown table of `record`, then one line citing the record file (`link`, relative to the target's
-    folder) and what it says of the numbers' source; raw `files` are cited relative to `link_from`."""
+def link(path: str, link_from: str) -> str:
+    """A Markdown link to `path` (relative to the repository root) from a file in the folder `link_from`."""
+    return f"[{Path(path).name}]({os.path.relpath(path, link_from)})"
+
+
+def render(record: Mapping[str, Any], record_link: str, link_from: str) -> str:
+    """The Markdown table of `record`, then one line citing the record file (`record_link`, relative to the
+    target's folder) and what it says of the numbers' source; raw `files` are cited relative to `link_from`."""
     lines = table_lines(record["columns"], record["rows"])
     prov = record["provenance"]
     where = ", ".join(str(prov[k]) for k in ("machine", "date", "commit") if prov.get(k))
     files = record.get("files", [])
-    raw = ("; raw: " + ", ".join(f"[{Path(f).name}]({os.path.relpath(f, link_from)})" for f in files)) if files else ""
-    tail = [f"Recorded in [{Path(link).name}]({link}) ({where}): {record['source'].strip()}{raw}"]
+    raw = ("; raw: " + ", ".join(link(f, link_from) for f in files)) if files else ""
+    tail = [f"Recorded in [{Path(record_link).name}]({record_link}) ({where}): {record['source'].strip()}{raw}"]
     if record.get("note"):
         tail.append(f"{record['note'].strip()}")
     return "\n".join(lines) + "\n\n" + "\n".join(tail)
@@ -88,13 +98,13 @@ def render(record: Mapping[str, Any], link: str, link_from: str) -> str:
 def record_table(path: str, link_from: str) -> Tuple[Callable, Callable, Callable]:
     """(sources, render, validate) of a table built from the record at `path` (relative to the repository root),
     placed in a Markdown file in the folder `link_from` (relative to the root)."""
-    link = os.path.relpath(path, link_from)
+    record_link = os.path.relpath(path, link_from)
 
     def sources(root: Path) -> List[str]:
         return [path]
 
     def render_files(files: Mapping[str, Any]) -> str:
-        return render(files[path], link, link_from)
+        return render(files[path], record_link, link_from)
 
     def validate(root: Path) -> List[str]:
         try:
@@ -106,4 +116,12 @@ def record_table(path: str, link_from: str) -> Tuple[Callable, Callable, Callabl
     return sources, render_files, validate
 
 
-__all__ = ["REQUIRED", "PROVENANCE_REQUIRED", "problems", "cell", "table_lines", "render", "record_table"]
+def record_spec(name: str, target: str, record: str = "") -> dict:
+    """The spec (`tables.Table`'s fields) of table `name` in the Markdown file `target`, built from the record
+    `docs/results/records/<record or name>.json`."""
+    sources, render_files, validate = record_table(f"{RECORDS}/{record or name}.json", str(Path(target).parent))
+    return dict(name=name, target=target, sources=sources, render=render_files, validate=validate)
+
+
+__all__ = ["REQUIRED", "PROVENANCE_REQUIRED", "RECORDS", "problems", "cell", "table_row", "table_lines", "link",
+           "render", "record_table", "record_spec"]

@@ -17,12 +17,11 @@ from typing import Any, Dict, List, Tuple
 
 from tqc_jax.analysis import bench_render as br
 from tqc_jax.analysis.headline import included
-from tqc_jax.analysis.records import record_table
+from tqc_jax.analysis.records import record_spec
 
 TARGET = "docs/BENCHMARKS.md"
 DOCS = "docs"
 CPU, GPU = "docs/results/cpu", "docs/results/gpu"
-RECORDS = "docs/results/records"
 
 
 def _included(name: str, path: str) -> Dict[str, Any]:
@@ -32,11 +31,6 @@ def _included(name: str, path: str) -> Dict[str, Any]:
 
 def _rendered(name: str, sources: List[str], render) -> Dict[str, Any]:
     return {"name": name, "target": TARGET, **br.sized(sources, render)}
-
-
-def _recorded(name: str) -> Dict[str, Any]:
-    sources, render, validate = record_table(f"{RECORDS}/{name}.json", DOCS)
-    return {"name": name, "target": TARGET, "sources": sources, "render": render, "validate": validate}
 
 
 _CORE_H100, _CORE_CPU = f"{GPU}/core_h100.json", "docs/results/core_cpu.json"
@@ -51,14 +45,14 @@ _MAZE_H100 = f"{GPU}/point_maze_h100.json"
 TABLES: List[Dict[str, Any]] = [
     _included("bench_startup_cpu", f"{CPU}/startup_FetchPush_2026-12-25.md"),
     _included("bench_startup_gpu", f"{GPU}/2026-12-25_h200/startup_FetchPush.md"),
-    _recorded("bench_startup_profile_b8fc436"),
+    record_spec("bench_startup_profile_b8fc436", TARGET),
     _rendered("bench_compile_g", [_COMPILE_G], br.compile_g(_COMPILE_G, DOCS)),
     _included("bench_profile_cpu", f"{CPU}/profile_FetchPush_cpu.md"),
     _included("bench_update_options", f"{CPU}/update_cpu.md"),
     _rendered("bench_compile_cache", [p for run in _CACHE for p in run], br.compile_cache(_CACHE, DOCS)),
     _included("bench_program_size", f"{CPU}/program_size_fetchpush.md"),
     _rendered("bench_truncation_mask", [_MASK], br.truncation_mask(_MASK, DOCS)),
-    _recorded("bench_grid_rates"),
+    record_spec("bench_grid_rates", TARGET),
     _rendered("bench_core_h100_updates", [_CORE_H100],
               br.core_updates(_CORE_H100, DOCS, "compile (a cache load, phase 2)")),
     _rendered("bench_core_h100_loop", [_CORE_H100], br.core_loop(_CORE_H100, DOCS, "loop compile (a cache load)")),
@@ -67,9 +61,9 @@ TABLES: List[Dict[str, Any]] = [
     _rendered("bench_core_cpu_updates", [_CORE_CPU], br.core_updates(_CORE_CPU, DOCS, "compile")),
     _rendered("bench_core_cpu_loop", [_CORE_CPU], br.core_loop(_CORE_CPU, DOCS, "loop compile")),
     _rendered("bench_fetch_cpu", _FETCH_CPU, br.fetch_env(_FETCH_CPU, DOCS, 0)),
-    _recorded("bench_tools_fetchreach"),
-    _recorded("bench_allreduce_volume"),
-    _recorded("bench_allreduce_ceiling"),
+    record_spec("bench_tools_fetchreach", TARGET),
+    record_spec("bench_allreduce_volume", TARGET),
+    record_spec("bench_allreduce_ceiling", TARGET),
 ]
 
 DESCRIPTIVE: Dict[Tuple[str, str], str] = {

@@ -14,11 +14,9 @@ Imports nothing of `tqc_jax` but `tqc_jax.analysis.records`.
 from __future__ import annotations
 
 import math
-import os
-from pathlib import Path
 from typing import Any, Callable, Dict, List, Mapping, Sequence, Tuple
 
-from tqc_jax.analysis.records import record_table
+from tqc_jax.analysis.records import link, record_spec, table_lines
 
 LINK_FROM = "docs"
 FETCH = "docs/results/fetch"
@@ -61,18 +59,13 @@ def thousands(n: float) -> str:
     return f"{int(round(n)):,}"
 
 
-def _row(cells: Sequence[Any]) -> str:
-    return "| " + " | ".join(str(c) for c in cells) + " |"
-
-
 def _table(header: Sequence[str], rows: Sequence[Sequence[Any]], indent: str = "") -> str:
-    lines = [_row(header), "|" + "---|" * len(header)] + [_row(r) for r in rows]
-    return "\n".join(indent + line for line in lines)
+    return "\n".join(indent + line for line in table_lines(header, rows))
 
 
 def _cite(paths: Sequence[str], what: str = "", indent: str = "") -> str:
     """One line citing the files a table was built from, relative to docs/."""
-    links = ", ".join(f"[{Path(p).name}]({os.path.relpath(p, LINK_FROM)})" for p in paths)
+    links = ", ".join(link(p, LINK_FROM) for p in paths)
     return f"{indent}Generated from {links}{what}."
 
 
@@ -265,18 +258,13 @@ def render_maze_horizon(files: Mapping[str, Any], bold: Tuple[str, str] = ("Larg
 
 # --- the specs -----------------------------------------------------------------------------------------------------
 
-def _rec(name: str, target: str) -> Dict[str, Any]:
-    sources, render, validate = record_table(f"docs/results/records/{name}.json", LINK_FROM)
-    return dict(name=name, target=target, sources=sources, render=render, validate=validate)
-
-
 def _gen(name: str, target: str, paths: Sequence[str], render: Callable[[Mapping[str, Any]], str]) -> Dict[str, Any]:
     sources, render = _from(paths, render)
     return dict(name=name, target=target, sources=sources, render=render)
 
 
 def _records(target: str, names: Sequence[str]) -> List[Dict[str, Any]]:
-    return [_rec(name, target) for name in names]
+    return [record_spec(name, target) for name in names]
 
 
 TABLES: List[Dict[str, Any]] = [

@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import Any, Callable, Dict, List, Mapping, Sequence, Tuple
 
 from tqc_jax.analysis import tables_summary
-from tqc_jax.analysis.records import record_table
+from tqc_jax.analysis.records import link, record_spec, record_table, table_lines, table_row
 
 EXP = "docs/results/experiments"
 IP = f"{EXP}/inverted_pendulum/results.json"
@@ -41,11 +41,6 @@ MINUS = "\u2212"
 
 
 # ------------------------------------------------------------------------------------------------ cells
-def link(path: str, link_from: str) -> str:
-    """A Markdown link to `path` (relative to the root) from a file in the folder `link_from`."""
-    return f"[{Path(path).name}]({os.path.relpath(path, link_from)})"
-
-
 def mean_std(values: Sequence[float]) -> Tuple[float, float]:
     """(mean, population std) of `values`."""
     return statistics.fmean(values), statistics.pstdev(values)
@@ -71,14 +66,6 @@ def steps_k(step: int) -> str:
     return f"{step // 1000}k" if step % 1000 == 0 else f"{step / 1000:g}k"
 
 
-def row(cells: Sequence[Any]) -> str:
-    return "| " + " | ".join(str(c) for c in cells) + " |"
-
-
-def header(cols: Sequence[str]) -> List[str]:
-    return [row(cols), "|" + "---|" * len(cols)]
-
-
 # -------------------------------------------------------------------------- the grid runner's results.json
 def _tqc_d(cell: Mapping[str, Any]) -> int:
     return cell["agent"]["drop_per_critic"]
@@ -88,7 +75,7 @@ def render_ip_returns(files: Mapping[str, Any]) -> str:
     """The first inverted_pendulum grid: per cell the final and AUC eval return (mean ± std over seeds) and, per
     seed, the first evaluation at the task's maximum 1000 (with the evaluation before it where that was >= 900)."""
     cells = files[IP]["cells"]
-    lines = header(["cell", "final eval return", "AUC eval return", "first eval at 1000 (per seed)"])
+    lines = table_lines(["cell", "final eval return", "AUC eval return", "first eval at 1000 (per seed)"], [])
     for c in cells:
         steps, firsts = c["curve"]["steps"], []
         for values in c["curve"]["values"]:
@@ -100,7 +87,7 @@ def render_ip_returns(files: Mapping[str, Any]) -> str:
             if i > 0 and values[i - 1] >= 900:
                 near = f" ({fixed(values[i - 1], 0, '')} at {steps_k(steps[i - 1])})"
             firsts.append(steps_k(steps[i]) + near)
-        lines.append(row([c["label"], pm(c["final"]["mean"], c["final"]["std"], sep=""),
+        lines.append(table_row([c["label"], pm(c["final"]["mean"], c["final"]["std"], sep=""),
                           pm(c["auc"]["mean"], c["auc"]["std"], sep=""),
                           ", ".join(firsts)]))
     return "\n".join(lines) + f"\n\nFrom {link(IP, 'docs')} (the grid's `final` and `auc`, and each seed's curve)."
@@ -115,9 +102,9 @@ def render_ip_bias(files: Mapping[str, Any]) -> str:
     seeds (SAC: the mean of its two critics)."""
     cells = files[IP]["cells"]
     steps = cells[0]["bias"]["steps"]
-    lines = header(["env steps"] + [_cell_name(c) for c in cells])
+    lines = table_lines(["env steps"] + [_cell_name(c) for c in cells], [])
     for i, step in enumerate(steps):
-        lines.append(row([f"{step:,}"] + [pm(*mean_std([s[i] for s in c["bias"]["bias_mean"]])) for c in cells]))
+        lines.append(table_row([f"{step:,}"] + [pm(*mean_std([s[i] for s in c["bias"]["bias_mean"]])) for c in cells]))
     return "\n".join(lines) + f"\n\nFrom {link(IP, 'docs')} (each seed's `bias_mean`)."
 
 
@@ -134,7 +121,7 @@ def render_ip_atoms(files: Mapping[str, Any]) -> str:
     in bold) and the cell's wall-clock."""
     cells = files[IP_ATOMS]["cells"]
     best = max(c["auc"]["mean"] for c in cells)
-    lines = header(["cell", "final eval return (per seed)", "AUC eval return", "final Q − MC", "wall-clock"])
+    lines = table_lines(["cell", "final eval return (per seed)", "AUC eval return", "final Q − MC", "wall-clock"], [])
     for c in cells:
         final = pm(c["final"]["mean"], c["final"]["std"], 0, sep="")
         if c["final"]["std"] > 0:
@@ -142,7 +129,7 @@ def render_ip_atoms(files: Mapping[str, Any]) -> str:
         auc = pm(c["auc"]["mean"], c["auc"]["std"])
         bias = c["final_bias"]["mean"]
         b = pm(bias["mean"], bias["std"], plus="+")
-        lines.append(row([_atoms_name(c), final, f"**{auc}**" if c["auc"]["mean"] == best else auc,
+        lines.append(table_row([_atoms_name(c), final, f"**{auc}**" if c["auc"]["mean"] == best else auc,
                           f"**{b}**" if bias["mean"] > 0 else b, f"{fixed(c['wall_time_s'], 0)} s"]))
     return "\n".join(lines) + (f"\n\nFrom {link(IP_ATOMS, 'docs')} (the grid's `final`, `auc`, `final_bias` and "
                                "`wall_time_s`).")
@@ -159,7 +146,7 @@ def render_paper_table(files: Mapping[str, Any]) -> str:
     evaluation by the wall-clock says so."""
     cols = ["task", "env steps (both)", "TQC (N_c 3, N 25, d 2)", "SAC", "TQC / SAC", "TQC AUC", "SAC AUC",
             "TQC / SAC AUC", "wall-clock (s)", "TQC at it", "SAC at it", "TQC / SAC"]
-    lines = header(cols)
+    lines = table_lines(cols, [])
     for i, r in enumerate(files[PAPER_TABLE]):
         t, s = r["tqc_at_steps"], r["sac_at_steps"]
         ms = lambda x: pm(x["mean"], x["std"], 0)  # noqa: E731
@@ -167,13 +154,13 @@ def render_paper_table(files: Mapping[str, Any]) -> str:
         aucs = (["= final (one evaluation)", "", ""] if one_eval
                 else [ms(t["auc"]), ms(s["auc"]), _ratio(r["ratio_auc"])])
         tqc_clock = r["tqc_at_clock"]["return"]
-        lines.append(row([r["task"], f"{r['common_env_steps']:,}", ms(t["return"]), ms(s["return"]),
+        lines.append(table_row([r["task"], f"{r['common_env_steps']:,}", ms(t["return"]), ms(s["return"]),
                           _ratio(r["ratio_final"])] + aucs +
                          [fixed(r["wall_clock_s"], 0), ms(tqc_clock) if tqc_clock["n"] else "no evaluation yet",
                           ms(r["sac_at_clock"]["return"]), _ratio(r["ratio_wall_clock"])]))
         paper = r["paper"]
         regime = " (1 env, 1 update per env step, Gym v3, ~1-3M steps)" if i == 0 else ""
-        lines.append(row([f"{r['task']}, **the paper's**{regime}", "", f"{paper['tqc']:,}", f"{paper['sac']:,}",
+        lines.append(table_row([f"{r['task']}, **the paper's**{regime}", "", f"{paper['tqc']:,}", f"{paper['sac']:,}",
                           fixed(paper["tqc"] / paper["sac"], 2)] + [""] * 7))
     return "\n".join(lines) + f"\n\nFrom {link(PAPER_TABLE, 'docs')} (`benchmarks/paper_table.py`)."
 
@@ -213,12 +200,12 @@ def render_ant_bias(files: Mapping[str, Any]) -> str:
         columns.append(col)
     shared = sorted(set.intersection(*(set(col) for col in columns)))
     last = max(set(columns[1]) & set(columns[2]))
-    lines = header(["env steps", "TQC d = 0: return", "bias", "TQC d = 2: return", "bias", "SAC: return", "bias"])
+    lines = table_lines(["env steps", "TQC d = 0: return", "bias", "TQC d = 2: return", "bias", "SAC: return", "bias"], [])
     for step in shared + ([last] if last not in shared else []):
         cells = [f"{step:,}"]
         for col in columns:
             cells += list(col[step]) if step in col else ["(not reached)", ""]
-        lines.append(row(cells))
+        lines.append(table_row(cells))
     return "\n".join(lines) + (f"\n\nFrom {link(ANT, 'docs')} (TQC d = 2 and SAC: each seed's curve and `bias_mean`) "
                                "and "
                                f"the d = 0 cell's per-seed `metrics.jsonl` ([{Path(ANT_D0).name}/]"
@@ -268,7 +255,7 @@ def render_fetch_h200(files: Mapping[str, Any], evaluations: int = 6) -> str:
     original = {r[0]: r[1] for r in files[FETCH_H200_ORIGINAL]["rows"]}
     cols = ["run"] + [f"{0.5 * (i + 1):.1f}M" for i in range(evaluations)] + ["at the end",
                                                                             "original env (200 episodes)"]
-    lines = header(cols)
+    lines = table_lines(cols, [])
     for result in files[FETCH_H200]["results"]:
         seed = result["seeds"][0]
         curve, threshold = seed["curve"], result["threshold"]
@@ -284,16 +271,10 @@ def render_fetch_h200(files: Mapping[str, Any], evaluations: int = 6) -> str:
         end = (f"{fixed(curve['values'][-1], 3)} at {fixed(curve['steps'][-1] / 1e6, 2)}M "
                f"({fixed(curve['clock'][-1], 0)} s)"
                + ("" if seed["reached"] else f": {threshold:g} not reached"))
-        lines.append(row(cells + [end, original.get(task, "")]))
+        lines.append(table_row(cells + [end, original.get(task, "")]))
     return "\n".join(lines) + (f"\n\nFrom {link(FETCH_H200, 'docs')} (the runs' evaluations and clock, by `campaign.py "
                                f"curves`); the original-env column from the record "
                                f"{link(FETCH_H200_ORIGINAL, 'docs')} (the evaluations' output was not kept).")
-
-
-def _recorded(name: str, target: str, record: str) -> Dict[str, Any]:
-    """The spec of a table built from the record `docs/results/records/<record>.json` (`records.record_table`)."""
-    sources, render, validate = record_table(f"docs/results/records/{record}.json", str(Path(target).parent))
-    return dict(name=name, target=target, sources=sources, render=render, validate=validate)
 
 
 def _from(name: str, target: str, paths: Sequence[str], render: Callable) -> Dict[str, Any]:
@@ -313,7 +294,7 @@ TABLES: List[Dict[str, Any]] = [
          validate=tables_summary.validate),
     dict(name="results_fetch_h200", target=RESULTS, sources=fetch_h200_sources, render=render_fetch_h200,
          validate=fetch_h200_validate),
-    _recorded("results_her_rule", RESULTS, "her_rule"),
+    record_spec("results_her_rule", RESULTS, "her_rule"),
     _from("ip_returns", EXPERIMENTS, [IP], render_ip_returns),
     _from("ip_bias", EXPERIMENTS, [IP], render_ip_bias),
     _from("ip_atoms_critics", EXPERIMENTS, [IP_ATOMS], render_ip_atoms),
@@ -321,7 +302,7 @@ TABLES: List[Dict[str, Any]] = [
     dict(name="ant_d_bias", target=EXPERIMENTS, sources=ant_sources, render=render_ant_bias),
     _included("risk_seeds_0_2", EXPERIMENTS, f"{RISK}/results.md", "`scripts/risk_experiment.py`"),
     _included("risk_seeds_3_5", EXPERIMENTS, f"{RISK}/seeds_3_5/results.md", "`scripts/risk_experiment.py`"),
-    _recorded("risk_tuning", EXPERIMENTS, "risk_tuning"),
+    record_spec("risk_tuning", EXPERIMENTS, "risk_tuning"),
 ]
 
 DESCRIPTIVE: Dict[Tuple[str, str], str] = {

@@ -32,7 +32,6 @@ from __future__ import annotations
 import csv
 import io
 import json
-import os
 import re
 import statistics
 from dataclasses import dataclass
@@ -40,7 +39,7 @@ from pathlib import Path
 from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence, Tuple
 
 from tqc_jax.analysis.records import problems as record_problems
-from tqc_jax.analysis.records import table_lines
+from tqc_jax.analysis.records import link, table_lines
 
 RECORD = "docs/results/records/results_summary.json"
 H200_1215 = "docs/results/gpu/2026-12-15_h200"
@@ -323,7 +322,7 @@ def cited(path: str) -> str:
 def links(paths: Sequence[str], link_from: str) -> str:
     """Links to what `cited` names for `paths` (each once, in order), from a file in the folder `link_from`."""
     targets = list(dict.fromkeys(cited(p) for p in paths))
-    return ", ".join(f"[{Path(t).name}]({os.path.relpath(t, link_from)})" for t in targets)
+    return ", ".join(link(t, link_from) for t in targets)
 
 
 def render(files: Mapping[str, Any], rows: Sequence[Optional[Row]] = ROWS, link_from: str = "docs") -> str:
@@ -337,7 +336,7 @@ def render(files: Mapping[str, Any], rows: Sequence[Optional[Row]] = ROWS, link_
     return "\n".join(table_lines(record["columns"], cells)) + (
         "\n\nEach row from its run's files, every number from a field that `tqc_jax/analysis/tables_summary.py` "
         f"names: {links(built, link_from)}. The other rows from the record "
-        f"[{Path(RECORD).name}]({os.path.relpath(RECORD, link_from)}) ({where}): {record['source'].strip()}")
+        f"{link(RECORD, link_from)} ({where}): {record['source'].strip()}")
 
 
 __all__ = ["Row", "RECORDED", "ROWS", "row", "steps", "evaluations", "compile_estimate", "evaluation", "card",
