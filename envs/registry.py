@@ -93,13 +93,12 @@ def make(name: str, **overrides) -> Env:
     bad = sorted(set(overrides) - set(valid))
     if bad:
         raise InputValueError(f"env {name!r} has no override {', '.join(map(repr, bad))}; valid overrides: {', '.join(valid)}")
-    if not overrides:
-        with timed_span("env build"):  # after the env's module import (`_factory`): the build alone
+    with timed_span("env build"):  # after the env's module import (`_factory`): the build alone
+        if not overrides:
             return fn(**fixed)
-    try:
-        with timed_span("env build"):
+        try:
             return fn(**fixed, **overrides)
-    except ValueError as e:  # the env's one-line check of an override's value (its traceback stays chained)
-        if isinstance(e, InputValueError):
-            raise
-        raise InputValueError(f"env {name!r}: {e}") from e
+        except ValueError as e:  # the env's one-line check of an override's value (its traceback stays chained)
+            if isinstance(e, InputValueError):
+                raise
+            raise InputValueError(f"env {name!r}: {e}") from e

@@ -32,6 +32,7 @@ from envs.fetch import TASKS, make_fetch
 from envs.fetch import model as fm
 from envs.fetch.physics import BoxBoxContacts
 from envs.fetch.positions import FIELDS, position_stage
+from compiles import count_compiles
 
 ROW_ULPS = 8
 ROUNDING = 1e-6  # float32 rounding of O(1) positions, a few operations' worth (as test_fetch_physics_options)
@@ -122,27 +123,12 @@ def test_position_stage_refuses_a_batch_in_one_line():
         position_stage(model, batch)
 
 
-def _count_compiles(fn):
-    """(fn(), the number of XLA backend compiles it ran)."""
-    compiles = []
-
-    def listen(event, seconds, **kwargs):
-        if event == "/jax/core/compile/backend_compile_duration":
-            compiles.append(seconds)
-
-    jax.monitoring.register_event_duration_secs_listener(listen)
-    try:
-        return fn(), len(compiles)
-    finally:
-        jax.monitoring.unregister_event_duration_listener(listen)
-
-
 def test_fetch_setup_state_compiles_nothing():
     """The setup state, and the reset's trace that bakes it in, run no XLA compile (before: one MJX program,
     26 s of a cold start on an H200)."""
     env = make_fetch("Push")
     key = jax.random.PRNGKey(0)
-    (setup, state), compiles = _count_compiles(lambda: (env._setup_data(), jax.eval_shape(env.reset, key)))
+    (setup, state), compiles = count_compiles(lambda: (env._setup_data(), jax.eval_shape(env.reset, key)))
     assert compiles == 0
     assert not isinstance(setup.xpos, jax.core.Tracer) and setup.xpos.dtype == jnp.float32
     assert state.obs["observation"].shape == (25,)
@@ -154,7 +140,7 @@ def test_env_build_gives_the_eager_jax_values_with_few_compiles(task, puck_hand)
     (each an XLA compile: 25 in a FetchPush build before, 6 now, all inside MJX's own put_model and
     make_data, which run on the host's CPU device: the next test). The values are those of the eager JAX construction bit for bit: each entry is one correctly
     rounded IEEE operation on the same inputs (a float64 -> float32 cast; a multiply by 0 or 1 and one add)."""
-    env, compiles = _count_compiles(lambda: make_fetch(task, puck_hand=puck_hand))
+    env, compiles = count_compiles(lambda: make_fetch(task, puck_hand=puck_hand))
     assert compiles <= 6
     setup = fm.env_setup(fm.original_model(task), task)
     eager = mjx.make_data(env.mjx_model)

@@ -12,20 +12,7 @@ from mujoco import mjx
 
 from envs.fetch import env as fetch_env
 from envs.fetch import model as fm
-
-
-def count_compiles(fn):
-    seen = []
-
-    def listen(event, seconds, **kwargs):
-        if event == "/jax/core/compile/backend_compile_duration":
-            seen.append(seconds)
-
-    jax.monitoring.register_event_duration_secs_listener(listen)
-    try:
-        return fn(), len(seen)
-    finally:
-        jax.monitoring.unregister_event_duration_listener(listen)
+from compiles import count_compiles
 
 
 def leaves(tree):

@@ -23,6 +23,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import sys
 import time
 from pathlib import Path
 from typing import Any, Dict, Iterable, List, Mapping, Optional, Tuple
@@ -132,16 +133,12 @@ class _without:
         self.names = names
 
     def __enter__(self):
-        import sys
-
         self.blocked = [n for n in self.names if n not in sys.modules]
         for n in self.blocked:
             sys.modules[n] = None  # the import system's "not importable" marker
         return self
 
     def __exit__(self, *exc):
-        import sys
-
         for n in self.blocked:
             if sys.modules.get(n, 0) is None:
                 del sys.modules[n]
